@@ -1,0 +1,5 @@
+//! Files in and out: safetensors weights with their config, named tensors.
+#![forbid(unsafe_code)]
+
+pub mod tensor_file;
+pub mod weights;
