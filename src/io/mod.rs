@@ -1,5 +1,6 @@
 //! Files in and out: safetensors weights with their config, named tensors.
 #![forbid(unsafe_code)]
 
+pub mod dtype;
 pub mod tensor_file;
 pub mod weights;

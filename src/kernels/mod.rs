@@ -1,9 +1,16 @@
 //! Compute kernels: the only home of `unsafe` in the crate.
 //!
 //! Every fast kernel has a naive scalar reference in [`reference`] that the
-//! tests compare it against, and runs on the path chosen by [`Isa`].
+//! tests compare it against, and runs on the path chosen by [`Isa`]: the
+//! weights are packed for one path at load time and the packed data records
+//! which.
 
+pub mod conv1d;
 pub mod isa;
+pub mod parallel;
+pub mod reference;
 pub mod simd;
+pub mod vmath;
 
 pub use isa::Isa;
+pub use parallel::ThreadPool;

@@ -158,7 +158,8 @@ mod x86 {
     impl Avx2 {
         /// The token, if this CPU has AVX2 and FMA.
         pub fn new() -> Option<Self> {
-            (is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma")).then_some(Avx2(()))
+            (is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"))
+                .then_some(Avx2(()))
         }
     }
 

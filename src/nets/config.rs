@@ -1,0 +1,693 @@
+//! Network configs read from the weight file's `__metadata__["config"]`
+//! JSON object (SPEC section 4), with defaults, enums and checks that name
+//! every bad field.
+
+use serde_json::{Map, Value};
+
+use crate::error::Problems;
+use crate::io::tensor_file::json_kind;
+
+/// The only config format this build reads.
+pub const FORMAT_VERSION: u64 = 1;
+
+/// Upper bound on every size field (`n_max`, `t_obs`, `kernel`, ...), so
+/// that every shape derived from a config fits in `usize` with room to spare.
+pub const MAX_SIZE: usize = 65_536;
+
+/// Networks this build can load.
+const SUPPORTED_NETWORKS: [&str; 1] = ["ia_tcnn"];
+/// Networks of the format that later builds load.
+const PLANNED_NETWORKS: [&str; 2] = ["attenet", "arcp"];
+
+/// IA-TCNN architecture variant.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Variant {
+    /// Three causal blocks of dilated convolutions (dilation 1, 2, 3, ...).
+    IaTcnn,
+    /// As IA-TCNN with one conv per block and every dilation 1.
+    IaLinConv,
+    /// The middle block is a residual block of two convs; ReLU for tanh.
+    IaDResTcnn,
+}
+
+impl Variant {
+    /// Every variant, in the order of the config names.
+    pub const ALL: [Variant; 3] = [Variant::IaTcnn, Variant::IaLinConv, Variant::IaDResTcnn];
+
+    /// The config name: `"ia_tcnn"`, `"ia_linconv"` or `"ia_drestcnn"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Variant::IaTcnn => "ia_tcnn",
+            Variant::IaLinConv => "ia_linconv",
+            Variant::IaDResTcnn => "ia_drestcnn",
+        }
+    }
+
+    /// The variant of a config name.
+    pub fn from_name(name: &str) -> Option<Variant> {
+        Self::ALL.into_iter().find(|v| v.name() == name)
+    }
+}
+
+/// Feature profile of the agents' tracks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Profile {
+    /// (x, y), as in ETH/UCY.
+    Xy,
+    /// (x, y, v, qw, qz), as in FSC and L-CAS.
+    Pose,
+}
+
+impl Profile {
+    /// Every profile, in the order of the config names.
+    pub const ALL: [Profile; 2] = [Profile::Xy, Profile::Pose];
+
+    /// Features per agent and frame, F: 2 or 5.
+    pub fn features(self) -> usize {
+        match self {
+            Profile::Xy => 2,
+            Profile::Pose => 5,
+        }
+    }
+
+    /// Head outputs per agent and step, P: 6 or 10.
+    pub fn head_params(self) -> usize {
+        match self {
+            Profile::Xy => 6,
+            Profile::Pose => 10,
+        }
+    }
+
+    /// Dimensions of the predicted mean and sigma: 2 (x, y) or 3 (x, y, v).
+    pub fn mean_dims(self) -> usize {
+        match self {
+            Profile::Xy => 2,
+            Profile::Pose => 3,
+        }
+    }
+
+    /// The config name: `"xy"` or `"pose"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Profile::Xy => "xy",
+            Profile::Pose => "pose",
+        }
+    }
+
+    /// The profile of a config name.
+    pub fn from_name(name: &str) -> Option<Profile> {
+        Self::ALL.into_iter().find(|p| p.name() == name)
+    }
+}
+
+/// Origin subtracted from positions before scaling.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Origin {
+    /// Zero: positions are already in the robot's frame.
+    Robot,
+    /// Mean of the last observed positions of all valid agents.
+    Centroid,
+}
+
+impl Origin {
+    /// Every origin, in the order of the config names.
+    pub const ALL: [Origin; 2] = [Origin::Robot, Origin::Centroid];
+
+    /// The config name: `"robot"` or `"centroid"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Origin::Robot => "robot",
+            Origin::Centroid => "centroid",
+        }
+    }
+
+    /// The origin of a config name.
+    pub fn from_name(name: &str) -> Option<Origin> {
+        Self::ALL.into_iter().find(|o| o.name() == name)
+    }
+}
+
+/// The config of an IA-TCNN (any variant).
+#[derive(Clone, Debug, PartialEq)]
+pub struct IaTcnnConfig {
+    /// Architecture variant (default `ia_tcnn`).
+    pub variant: Variant,
+    /// Feature profile (required).
+    pub profile: Profile,
+    /// Agent slots, N_max (required).
+    pub n_max: usize,
+    /// Observed frames, T_obs (required).
+    pub t_obs: usize,
+    /// Predicted frames, T_pred (required).
+    pub t_pred: usize,
+    /// Conv kernel size (default 30).
+    pub kernel: usize,
+    /// Filters of every conv (default 128).
+    pub filters: usize,
+    /// Convs per block, n (default 1; must be 1 for IA-LinConv).
+    pub convs_per_block: usize,
+    /// Whether each slot's mask is an extra input channel (default true).
+    pub mask_channel: bool,
+    /// Whether predicted means are offsets from the last observed
+    /// position (default true).
+    pub residual: bool,
+    /// Normalisation origin (default `robot`).
+    pub origin: Origin,
+    /// Scale applied to x, y and v after subtracting the origin (default 1).
+    pub input_scale: f32,
+    /// Free text on the training data (default empty).
+    pub trained_on: String,
+}
+
+/// Fields an IA-TCNN config may hold.
+const IA_TCNN_FIELDS: [&str; 15] = [
+    "format_version",
+    "network",
+    "variant",
+    "profile",
+    "n_max",
+    "t_obs",
+    "t_pred",
+    "kernel",
+    "filters",
+    "convs_per_block",
+    "mask_channel",
+    "residual",
+    "origin",
+    "input_scale",
+    "trained_on",
+];
+
+impl IaTcnnConfig {
+    /// Reads an IA-TCNN config, recording every problem in `problems`
+    /// (each naming its field); `None` if there was any.
+    pub fn from_json(obj: &Map<String, Value>, problems: &mut Problems) -> Option<IaTcnnConfig> {
+        let mut f = Fields {
+            obj,
+            problems,
+            failed: false,
+        };
+        f.format_version();
+        f.network("ia_tcnn");
+        f.unknown(&IA_TCNN_FIELDS);
+        let variant = f.choice(
+            "variant",
+            Some(Variant::IaTcnn),
+            &Variant::ALL,
+            Variant::name,
+        );
+        let profile = f.choice("profile", None, &Profile::ALL, Profile::name);
+        let n_max = f.size("n_max", None);
+        let t_obs = f.size("t_obs", None);
+        let t_pred = f.size("t_pred", None);
+        let kernel = f.size("kernel", Some(30));
+        let filters = f.size("filters", Some(128));
+        let convs_per_block = f.size("convs_per_block", Some(1));
+        let mask_channel = f.boolean("mask_channel", true);
+        let residual = f.boolean("residual", true);
+        let origin = f.choice("origin", Some(Origin::Robot), &Origin::ALL, Origin::name);
+        let input_scale = f.positive_f32("input_scale", 1.0);
+        let trained_on = f.string("trained_on", "");
+        if variant == Some(Variant::IaLinConv) {
+            if let Some(n) = convs_per_block.filter(|&n| n != 1) {
+                f.fail(format!(
+                    "config field convs_per_block: ia_linconv has exactly one conv per block, got {n}"
+                ));
+            }
+        }
+        if f.failed {
+            return None;
+        }
+        Some(IaTcnnConfig {
+            variant: variant?,
+            profile: profile?,
+            n_max: n_max?,
+            t_obs: t_obs?,
+            t_pred: t_pred?,
+            kernel: kernel?,
+            filters: filters?,
+            convs_per_block: convs_per_block?,
+            mask_channel: mask_channel?,
+            residual: residual?,
+            origin: origin?,
+            input_scale: input_scale?,
+            trained_on: trained_on?,
+        })
+    }
+
+    /// The config as JSON, every field explicit, including
+    /// `"format_version": 1` and `"network": "ia_tcnn"`.
+    pub fn to_json(&self) -> Map<String, Value> {
+        let mut m = Map::new();
+        m.insert("format_version".into(), FORMAT_VERSION.into());
+        m.insert("network".into(), "ia_tcnn".into());
+        m.insert("variant".into(), self.variant.name().into());
+        m.insert("profile".into(), self.profile.name().into());
+        m.insert("n_max".into(), self.n_max.into());
+        m.insert("t_obs".into(), self.t_obs.into());
+        m.insert("t_pred".into(), self.t_pred.into());
+        m.insert("kernel".into(), self.kernel.into());
+        m.insert("filters".into(), self.filters.into());
+        m.insert("convs_per_block".into(), self.convs_per_block.into());
+        m.insert("mask_channel".into(), self.mask_channel.into());
+        m.insert("residual".into(), self.residual.into());
+        m.insert("origin".into(), self.origin.name().into());
+        m.insert("input_scale".into(), f64::from(self.input_scale).into());
+        m.insert("trained_on".into(), self.trained_on.clone().into());
+        m
+    }
+
+    /// Features per agent and frame, F.
+    pub fn features(&self) -> usize {
+        self.profile.features()
+    }
+
+    /// Length of the time axis, `t_obs + t_pred`.
+    pub fn seq_len(&self) -> usize {
+        self.t_obs + self.t_pred
+    }
+
+    /// Input channels C0: `n_max * (F + 1)` with the mask channel, else
+    /// `n_max * F`.
+    pub fn input_channels(&self) -> usize {
+        self.n_max * (self.features() + usize::from(self.mask_channel))
+    }
+
+    /// Dilation of every conv layer in network order.
+    ///
+    /// A counter starts at 1 and grows by 1 per conv across the whole
+    /// network: IA-TCNN has `3 * n` convs with dilations `1..=3n`;
+    /// IA-LinConv has 3 convs of dilation 1; IA-DResTCNN has `n` convs in
+    /// block 0, then the middle block's `conv_a` and `conv_b` sharing one
+    /// dilation, then `n` convs in block 2 (for n = 1: 1, 2, 2, 3).
+    pub fn dilations(&self) -> Vec<usize> {
+        let n = self.convs_per_block;
+        match self.variant {
+            Variant::IaTcnn => (1..=3 * n).collect(),
+            Variant::IaLinConv => vec![1; 3 * n],
+            Variant::IaDResTcnn => {
+                let mut d: Vec<usize> = (1..=n).collect();
+                d.extend([n + 1, n + 1]);
+                d.extend(n + 2..=2 * n + 1);
+                d
+            }
+        }
+    }
+}
+
+/// The config of any network this build loads.
+#[derive(Clone, Debug, PartialEq)]
+pub enum NetworkConfig {
+    /// IA-TCNN, IA-LinConv or IA-DResTCNN.
+    IaTcnn(IaTcnnConfig),
+}
+
+impl NetworkConfig {
+    /// Reads the config of the network named by its `network` field,
+    /// recording every problem in `problems`; `None` if there was any.
+    pub fn from_json(obj: &Map<String, Value>, problems: &mut Problems) -> Option<NetworkConfig> {
+        match obj.get("network") {
+            Some(Value::String(s)) if s == "ia_tcnn" => {
+                IaTcnnConfig::from_json(obj, problems).map(NetworkConfig::IaTcnn)
+            }
+            _ => {
+                let mut f = Fields {
+                    obj,
+                    problems,
+                    failed: false,
+                };
+                f.format_version();
+                f.network("");
+                None
+            }
+        }
+    }
+
+    /// The `network` name of the config: `"ia_tcnn"`.
+    pub fn network_name(&self) -> &'static str {
+        match self {
+            NetworkConfig::IaTcnn(_) => "ia_tcnn",
+        }
+    }
+
+    /// The config as JSON, every field explicit.
+    pub fn to_json(&self) -> Map<String, Value> {
+        match self {
+            NetworkConfig::IaTcnn(c) => c.to_json(),
+        }
+    }
+}
+
+/// Reads fields of one config object, recording problems.
+struct Fields<'a> {
+    obj: &'a Map<String, Value>,
+    problems: &'a mut Problems,
+    failed: bool,
+}
+
+impl Fields<'_> {
+    fn fail(&mut self, problem: String) {
+        self.problems.push(problem);
+        self.failed = true;
+    }
+
+    /// The value of `key`, or a "missing" problem when it is required
+    /// (`required`) and absent.
+    fn value(&mut self, key: &str, required: bool) -> Option<&Value> {
+        let obj = self.obj;
+        let v = obj.get(key);
+        if v.is_none() && required {
+            self.fail(format!("missing config field {key}"));
+        }
+        v
+    }
+
+    fn format_version(&mut self) {
+        let Some(v) = self.value("format_version", true) else {
+            return;
+        };
+        match v {
+            Value::Number(n) if n.as_u64() == Some(FORMAT_VERSION) => {}
+            Value::Number(n) => {
+                let n = n.clone();
+                self.fail(format!(
+                    "config field format_version: unknown format_version {n} \
+                     (this build reads {FORMAT_VERSION})"
+                ));
+            }
+            other => {
+                let kind = json_kind(other);
+                self.fail(format!(
+                    "config field format_version: expected an integer, got {kind}"
+                ));
+            }
+        }
+    }
+
+    /// Checks `network`; `expected` is the network the caller reads (empty
+    /// when it reads none: then any name is a problem).
+    fn network(&mut self, expected: &str) {
+        let Some(v) = self.value("network", true) else {
+            return;
+        };
+        let Value::String(name) = v else {
+            let kind = json_kind(v);
+            self.fail(format!(
+                "config field network: expected a string, got {kind}"
+            ));
+            return;
+        };
+        if !expected.is_empty() && name == expected {
+            return;
+        }
+        let name = name.clone();
+        if PLANNED_NETWORKS.contains(&name.as_str()) {
+            self.fail(format!("network {name} is not supported by this build yet"));
+        } else if SUPPORTED_NETWORKS.contains(&name.as_str()) {
+            self.fail(format!(
+                "config field network: expected {expected:?}, got {name:?}"
+            ));
+        } else {
+            let known: Vec<&str> = SUPPORTED_NETWORKS
+                .iter()
+                .chain(PLANNED_NETWORKS.iter())
+                .copied()
+                .collect();
+            self.fail(format!(
+                "config field network: unknown network {name:?} (known: {})",
+                known.join(", ")
+            ));
+        }
+    }
+
+    fn unknown(&mut self, known: &[&str]) {
+        let obj = self.obj;
+        for key in obj.keys() {
+            if !known.contains(&key.as_str()) {
+                self.fail(format!("unknown config field {key}"));
+            }
+        }
+    }
+
+    /// A size in `1..=MAX_SIZE`; required when `default` is None.
+    fn size(&mut self, key: &str, default: Option<usize>) -> Option<usize> {
+        let Some(v) = self.value(key, default.is_none()) else {
+            return default;
+        };
+        match v.as_u64() {
+            Some(0) | None => {
+                let shown = shown(v);
+                self.fail(format!(
+                    "config field {key}: expected a positive integer, got {shown}"
+                ));
+                None
+            }
+            Some(n) => match usize::try_from(n) {
+                Ok(n) if n <= MAX_SIZE => Some(n),
+                _ => {
+                    self.fail(format!(
+                        "config field {key}: {n} is over the limit of {MAX_SIZE}"
+                    ));
+                    None
+                }
+            },
+        }
+    }
+
+    fn boolean(&mut self, key: &str, default: bool) -> Option<bool> {
+        let Some(v) = self.value(key, false) else {
+            return Some(default);
+        };
+        if let Value::Bool(b) = v {
+            return Some(*b);
+        }
+        let shown = shown(v);
+        self.fail(format!(
+            "config field {key}: expected true or false, got {shown}"
+        ));
+        None
+    }
+
+    fn string(&mut self, key: &str, default: &str) -> Option<String> {
+        let Some(v) = self.value(key, false) else {
+            return Some(default.to_string());
+        };
+        if let Value::String(s) = v {
+            return Some(s.clone());
+        }
+        let shown = shown(v);
+        self.fail(format!(
+            "config field {key}: expected a string, got {shown}"
+        ));
+        None
+    }
+
+    /// A finite f32 > 0.
+    fn positive_f32(&mut self, key: &str, default: f32) -> Option<f32> {
+        let Some(v) = self.value(key, false) else {
+            return Some(default);
+        };
+        let x = v.as_f64().map(|x| x as f32);
+        if let Some(x) = x.filter(|x| x.is_finite() && *x > 0.0) {
+            return Some(x);
+        }
+        let shown = shown(v);
+        self.fail(format!(
+            "config field {key}: expected a finite number > 0 (as f32), got {shown}"
+        ));
+        None
+    }
+
+    /// One of `options` by name; required when `default` is None.
+    fn choice<T: Copy>(
+        &mut self,
+        key: &str,
+        default: Option<T>,
+        options: &[T],
+        name: fn(T) -> &'static str,
+    ) -> Option<T> {
+        let Some(v) = self.value(key, default.is_none()) else {
+            return default;
+        };
+        let allowed = options
+            .iter()
+            .map(|&o| format!("{:?}", name(o)))
+            .collect::<Vec<_>>()
+            .join(", ");
+        let Value::String(s) = v else {
+            let shown = shown(v);
+            self.fail(format!(
+                "config field {key}: expected one of {allowed}, got {shown}"
+            ));
+            return None;
+        };
+        if let Some(&o) = options.iter().find(|&&o| name(o) == s) {
+            return Some(o);
+        }
+        let s = s.clone();
+        self.fail(format!("config field {key}: {s:?} is not one of {allowed}"));
+        None
+    }
+}
+
+/// A JSON value for a message, shortened if long.
+fn shown(v: &Value) -> String {
+    let mut s = v.to_string();
+    if s.len() > 60 {
+        let cut = (0..=57).rev().find(|&i| s.is_char_boundary(i)).unwrap_or(0);
+        s.truncate(cut);
+        s.push_str("...");
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    fn obj(v: Value) -> Map<String, Value> {
+        match v {
+            Value::Object(m) => m,
+            _ => unreachable!("test objects only"),
+        }
+    }
+
+    fn problems_of(v: Value) -> Vec<String> {
+        let mut p = Problems::new();
+        let got = NetworkConfig::from_json(&obj(v), &mut p);
+        assert!(got.is_none());
+        p.into_result("cfg").unwrap_err().problems().to_vec()
+    }
+
+    fn minimal() -> Value {
+        json!({"format_version": 1, "network": "ia_tcnn", "profile": "xy",
+               "n_max": 4, "t_obs": 8, "t_pred": 12})
+    }
+
+    #[test]
+    fn defaults() {
+        let mut p = Problems::new();
+        let c = IaTcnnConfig::from_json(&obj(minimal()), &mut p).unwrap();
+        assert!(p.is_empty());
+        assert_eq!(c.variant, Variant::IaTcnn);
+        assert_eq!((c.kernel, c.filters, c.convs_per_block), (30, 128, 1));
+        assert!(c.mask_channel && c.residual);
+        assert_eq!(c.origin, Origin::Robot);
+        assert_eq!(c.input_scale, 1.0);
+        assert_eq!(c.trained_on, "");
+        assert_eq!(c.seq_len(), 20);
+        assert_eq!(c.input_channels(), 12);
+        assert_eq!(c.dilations(), [1, 2, 3]);
+    }
+
+    #[test]
+    fn round_trip_and_derived() {
+        let c = IaTcnnConfig {
+            variant: Variant::IaDResTcnn,
+            profile: Profile::Pose,
+            n_max: 3,
+            t_obs: 5,
+            t_pred: 6,
+            kernel: 4,
+            filters: 16,
+            convs_per_block: 2,
+            mask_channel: false,
+            residual: false,
+            origin: Origin::Centroid,
+            input_scale: 0.1,
+            trained_on: "fsc".into(),
+        };
+        let json = c.to_json();
+        assert_eq!(json.len(), IA_TCNN_FIELDS.len());
+        let mut p = Problems::new();
+        let back = NetworkConfig::from_json(&json, &mut p).unwrap();
+        assert!(p.is_empty());
+        assert_eq!(back, NetworkConfig::IaTcnn(c.clone()));
+        assert_eq!(back.network_name(), "ia_tcnn");
+        assert_eq!(c.input_channels(), 15);
+        assert_eq!(c.dilations(), [1, 2, 3, 3, 4, 5]);
+        let lin = IaTcnnConfig {
+            variant: Variant::IaLinConv,
+            convs_per_block: 1,
+            ..c.clone()
+        };
+        assert_eq!(lin.dilations(), [1, 1, 1]);
+        let tcnn = IaTcnnConfig {
+            variant: Variant::IaTcnn,
+            ..c
+        };
+        assert_eq!(tcnn.dilations(), [1, 2, 3, 4, 5, 6]);
+    }
+
+    #[test]
+    fn every_problem_is_reported() {
+        let p = problems_of(json!({
+            "format_version": 2, "network": "ia_tcnn", "variant": "ia_linconv",
+            "profile": "xyz", "n_max": 0, "t_obs": 2.5, "kernel": "30",
+            "convs_per_block": 2, "mask_channel": 1, "origin": "world",
+            "input_scale": -1.0, "trained_on": 5, "colour": "red"
+        }));
+        let want = [
+            "config field format_version: unknown format_version 2",
+            "unknown config field colour",
+            "config field profile: \"xyz\" is not one of \"xy\", \"pose\"",
+            "config field n_max: expected a positive integer, got 0",
+            "config field t_obs: expected a positive integer, got 2.5",
+            "missing config field t_pred",
+            "config field kernel: expected a positive integer, got \"30\"",
+            "config field mask_channel: expected true or false, got 1",
+            "config field origin: \"world\" is not one of \"robot\", \"centroid\"",
+            "config field input_scale: expected a finite number > 0",
+            "config field trained_on: expected a string, got 5",
+            "config field convs_per_block: ia_linconv has exactly one conv per block, got 2",
+        ];
+        assert_eq!(p.len(), want.len(), "{p:#?}");
+        for (got, want) in p.iter().zip(want) {
+            assert!(
+                got.starts_with(want),
+                "{got:?} does not start with {want:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn networks() {
+        assert_eq!(
+            problems_of(json!({"format_version": 1, "network": "attenet", "width": 1.0})),
+            ["network attenet is not supported by this build yet"]
+        );
+        assert_eq!(
+            problems_of(json!({"format_version": 1, "network": "arcp"})),
+            ["network arcp is not supported by this build yet"]
+        );
+        assert_eq!(
+            problems_of(json!({"format_version": 1, "network": "resnet"})),
+            ["config field network: unknown network \"resnet\" (known: ia_tcnn, attenet, arcp)"]
+        );
+        assert_eq!(
+            problems_of(json!({"network": 3})),
+            [
+                "missing config field format_version",
+                "config field network: expected a string, got a number"
+            ]
+        );
+        assert_eq!(problems_of(json!({}))[1], "missing config field network");
+    }
+
+    #[test]
+    fn limits_and_scale() {
+        let mut v = minimal();
+        v["n_max"] = json!(MAX_SIZE + 1);
+        v["input_scale"] = json!(1e300);
+        let p = problems_of(v);
+        assert_eq!(p.len(), 2, "{p:?}");
+        assert!(p[0].contains("n_max: 65537 is over the limit"));
+        assert!(p[1].contains("input_scale"));
+        let mut v = minimal();
+        v["input_scale"] = json!(0.25);
+        let mut pr = Problems::new();
+        let c = IaTcnnConfig::from_json(&obj(v), &mut pr).unwrap();
+        assert_eq!(c.input_scale, 0.25);
+    }
+}

@@ -3,3 +3,4 @@
 
 pub mod config;
 pub mod window;
+pub mod ia_tcnn;

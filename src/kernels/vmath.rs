@@ -1,0 +1,402 @@
+//! Vector math: `exp`, `expm1`, `tanh`, `sigmoid`, `relu`, `elu` and a row
+//! softmax, written once over [`Simd`].
+//!
+//! The `*_v` element functions are `#[inline(always)]` so other kernels can
+//! apply them to accumulator registers in their epilogues (the conv kernels
+//! call [`tanh_v`] and [`elu_v`] at store time). The slice kernels take an
+//! [`Isa`], build that ISA's token (which checks the CPU) and run the same
+//! generic body behind a `#[target_feature]` entry point.
+//!
+//! NaN in gives NaN out for every function. The [`Simd::min`] and
+//! [`Simd::max`] of the x86 paths return their *second* operand when either is
+//! NaN, so every clamp below puts the input second; `select_lt` is false for
+//! NaN, so every select puts the NaN-carrying value in its `else` arm.
+
+use crate::error::{Error, Result};
+use crate::kernels::isa::Isa;
+use crate::kernels::simd::{Scalar, Simd};
+
+#[cfg(target_arch = "x86_64")]
+use crate::kernels::simd::{Avx2, Avx512};
+
+/// Largest f32 whose exponential is finite: `ln(f32::MAX)` rounded down.
+/// Above it `exp` returns `+inf`.
+const EXP_HI: f32 = 88.722_83;
+/// Smallest f32 whose exponential is a normal float: `ln(f32::MIN_POSITIVE)`
+/// rounded up. Below it `exp` returns `0`, so no subnormal is ever produced.
+const EXP_LO: f32 = -87.336_54;
+const LOG2E: f32 = std::f32::consts::LOG2_E;
+/// `ln 2` split so that `n * LN2_HI` is exact for the `n` in use (Cephes):
+/// `LN2_HI` has 9 significant bits.
+const LN2_HI: f32 = 355.0 / 512.0;
+const LN2_LO: f32 = -2.121_944_4e-4;
+/// Cephes `expf` polynomial for `e^r` on `|r| <= ln2 / 2`:
+/// `1 + r + r^2 * P(r)`, coefficients highest degree first.
+const EXP_P: [f32; 6] = [
+    1.987_569_2e-4,
+    1.398_199_9e-3,
+    8.333_452e-3,
+    4.166_579_6e-2,
+    1.666_666_5e-1,
+    0.5,
+];
+/// Below this `|x|`, `expm1` uses its Taylor series: `exp(x) - 1` would lose
+/// up to all bits to cancellation there, while at 0.5 the subtraction costs
+/// at most about one ulp.
+const EXPM1_SERIES_BELOW: f32 = 0.5;
+/// `expm1(x) = x + x^2 * Q(x)` with `Q` the Taylor series `1/2! + x/3! + ...
+/// + x^7/9!`, highest degree first. The first dropped term, `x^10/10!`, is
+/// below 3e-10 for `|x| < 0.5`, far under half an ulp.
+const EXPM1_Q: [f32; 8] = [
+    1.0 / 362_880.0,
+    1.0 / 40_320.0,
+    1.0 / 5_040.0,
+    1.0 / 720.0,
+    1.0 / 120.0,
+    1.0 / 24.0,
+    1.0 / 6.0,
+    1.0 / 2.0,
+];
+/// Below this `|x|`, `tanh` uses the Cephes odd polynomial; above it, the
+/// `exp` form, whose cancellation is harmless there.
+const TANH_POLY_BELOW: f32 = 0.625;
+/// Cephes `tanhf` polynomial: `tanh x = x + x^3 * P(x^2)`, highest degree first.
+const TANH_P: [f32; 5] = [
+    -5.704_988_7e-3,
+    2.063_909e-2,
+    -5.373_971_6e-2,
+    1.333_144_2e-1,
+    -3.333_328e-1,
+];
+
+/// Widest vector of any path, in f32 lanes; sizes the tail buffers.
+const MAX_LANES: usize = 16;
+
+/// Horner evaluation of `c[0] * x^(n-1) + ... + c[n-1]`.
+#[inline(always)]
+fn horner<S: Simd>(s: S, x: S::V, c: &[f32]) -> S::V {
+    let mut acc = s.splat(c[0]);
+    for &ci in &c[1..] {
+        acc = s.mul_add(acc, x, s.splat(ci));
+    }
+    acc
+}
+
+/// `e^x` per lane, within about 1 ulp for normal results.
+///
+/// `x > ln(f32::MAX)` (about 88.7228) gives `+inf`, `x < ln(f32::MIN_POSITIVE)`
+/// (about -87.3365) gives `0`, and NaN gives NaN.
+#[inline(always)]
+pub fn exp_v<S: Simd>(s: S, x: S::V) -> S::V {
+    // Clamp first so the exponent `n` stays in `[-126, 128]` in every lane,
+    // including those the selects below replace. Input second: NaN survives.
+    let xc = s.max(s.splat(EXP_LO), s.min(s.splat(EXP_HI), x));
+    let n = s.round(s.mul(xc, s.splat(LOG2E)));
+    let r = s.mul_add(n, s.splat(-LN2_HI), xc);
+    let r = s.mul_add(n, s.splat(-LN2_LO), r);
+    // (r^2 * P(r) + r) + 1, in the Cephes order: the small terms are summed
+    // before the single rounding at the scale of 1.
+    let p = s.add(
+        s.mul_add(s.mul(r, r), horner(s, r, &EXP_P), r),
+        s.splat(1.0),
+    );
+    // Just below EXP_HI, `n` reaches 128, one past what `pow2i` can build:
+    // scale by 2^min(n, 127), then double once more where `n` was 128.
+    let m = s.min(s.splat(127.0), n);
+    let scaled = s.mul(p, s.pow2i(m));
+    let y = s.mul_add(scaled, s.sub(n, m), scaled);
+    let y = s.select_lt(s.splat(EXP_HI), x, s.splat(f32::INFINITY), y);
+    s.select_lt(x, s.splat(EXP_LO), s.splat(0.0), y)
+}
+
+/// `e^x - 1` per lane, accurate to a few ulp relative also near 0.
+///
+/// Large `x` gives `+inf`, very negative `x` gives exactly `-1`, NaN gives NaN.
+#[inline(always)]
+pub fn expm1_v<S: Simd>(s: S, x: S::V) -> S::V {
+    let series = s.mul_add(s.mul(x, x), horner(s, x, &EXPM1_Q), x);
+    let direct = s.sub(exp_v(s, x), s.splat(1.0));
+    // NaN fails the comparison and takes `direct`, which is NaN.
+    s.select_lt(s.abs(x), s.splat(EXPM1_SERIES_BELOW), series, direct)
+}
+
+/// `tanh x` per lane; exactly `±1` once `|x|` is large (about 9), NaN gives NaN.
+#[inline(always)]
+pub fn tanh_v<S: Simd>(s: S, x: S::V) -> S::V {
+    // Both branches work on |x| and the sign is put back once, so tanh is
+    // odd bit for bit and tanh(-0) = -0.
+    let a = s.abs(x);
+    let z = s.mul(a, a);
+    let small = s.mul_add(horner(s, z, &TANH_P), s.mul(z, a), a);
+    let e = exp_v(s, s.add(a, a));
+    // 1 - 2 / (e^2a + 1) lies in [0, 1] and is exactly 1 once e is large or inf.
+    let one = s.splat(1.0);
+    let large = s.sub(one, s.div(s.splat(2.0), s.add(e, one)));
+    // NaN fails the comparison and takes `large`, which is NaN.
+    let mag = s.select_lt(a, s.splat(TANH_POLY_BELOW), small, large);
+    s.with_sign_of(mag, x)
+}
+
+/// `1 / (1 + e^-x)` per lane, always in `[0, 1]`: `e^-x` saturates to `+inf`
+/// or `0`, never NaN, for large `|x|`. NaN gives NaN.
+#[inline(always)]
+pub fn sigmoid_v<S: Simd>(s: S, x: S::V) -> S::V {
+    let one = s.splat(1.0);
+    let e = exp_v(s, s.sub(s.splat(0.0), x));
+    s.div(one, s.add(one, e))
+}
+
+/// `max(x, 0)` per lane; NaN gives NaN and `-0` stays `-0`.
+#[inline(always)]
+pub fn relu_v<S: Simd>(s: S, x: S::V) -> S::V {
+    // Input second: `max` returns it when it is NaN.
+    s.max(s.splat(0.0), x)
+}
+
+/// ELU with alpha 1: `x` for `x > 0`, else `expm1(x)`; never below `-1`.
+/// NaN gives NaN.
+#[inline(always)]
+pub fn elu_v<S: Simd>(s: S, x: S::V) -> S::V {
+    // `0 < x` is false for NaN, which then takes `expm1(NaN)` = NaN.
+    s.select_lt(s.splat(0.0), x, x, expm1_v(s, x))
+}
+
+/// An element function, as a type so the `#[target_feature]` entry points
+/// can be instantiated per operation.
+trait Op {
+    /// Name used in error messages.
+    const NAME: &'static str;
+    fn apply<S: Simd>(s: S, x: S::V) -> S::V;
+}
+
+macro_rules! element_op {
+    ($ty:ident, $name:literal, $f:ident) => {
+        struct $ty;
+        impl Op for $ty {
+            const NAME: &'static str = $name;
+            #[inline(always)]
+            fn apply<S: Simd>(s: S, x: S::V) -> S::V {
+                $f(s, x)
+            }
+        }
+    };
+}
+
+element_op!(Tanh, "tanh", tanh_v);
+element_op!(Relu, "relu", relu_v);
+element_op!(Sigmoid, "sigmoid", sigmoid_v);
+element_op!(Exp, "exp", exp_v);
+element_op!(Elu, "elu", elu_v);
+
+/// Applies `O` to every element; the ragged tail goes through a stack buffer
+/// so no load or store ever leaves the slice.
+#[inline(always)]
+fn map_inplace<S: Simd, O: Op>(s: S, x: &mut [f32]) {
+    const { assert!(S::LANES <= MAX_LANES) };
+    let mut chunks = x.chunks_exact_mut(S::LANES);
+    for c in &mut chunks {
+        // SAFETY: `c` holds exactly `S::LANES` f32.
+        unsafe { s.store(c.as_mut_ptr(), O::apply(s, s.load(c.as_ptr()))) };
+    }
+    let tail = chunks.into_remainder();
+    if !tail.is_empty() {
+        let mut buf = [0.0f32; MAX_LANES];
+        buf[..tail.len()].copy_from_slice(tail);
+        // SAFETY: `buf` holds `MAX_LANES >= S::LANES` f32.
+        unsafe { s.store(buf.as_mut_ptr(), O::apply(s, s.load(buf.as_ptr()))) };
+        tail.copy_from_slice(&buf[..tail.len()]);
+    }
+}
+
+/// Softmax of each `row_len` row of `x`, in place. The caller checked that
+/// `row_len > 0` and divides `x.len()`.
+#[inline(always)]
+fn softmax_rows_body<S: Simd>(s: S, x: &mut [f32], row_len: usize) {
+    const { assert!(S::LANES <= MAX_LANES) };
+    // Checked by the caller already; repeated here so the body holds no
+    // panic path of its own (`chunks_exact_mut(0)` would be one).
+    if row_len == 0 {
+        return;
+    }
+    let lanes = S::LANES;
+    for row in x.chunks_exact_mut(row_len) {
+        let split = row.len() - row.len() % lanes;
+        let (body, tail) = row.split_at_mut(split);
+        // Padding with -inf is neutral for the max and gives e^(-inf) = 0 in
+        // the sum. A row holding NaN, +inf with -inf, or only -inf turns
+        // entirely NaN, as the reference does.
+        let mut buf = [f32::NEG_INFINITY; MAX_LANES];
+        buf[..tail.len()].copy_from_slice(tail);
+
+        let mut vmax = s.splat(f32::NEG_INFINITY);
+        for c in body.chunks_exact(lanes) {
+            // SAFETY: `c` holds exactly `S::LANES` f32.
+            vmax = s.max(vmax, unsafe { s.load(c.as_ptr()) });
+        }
+        if !tail.is_empty() {
+            // SAFETY: `buf` holds `MAX_LANES >= S::LANES` f32.
+            vmax = s.max(vmax, unsafe { s.load(buf.as_ptr()) });
+        }
+        // Subtracting the max keeps every exponent <= 0: no overflow, and the
+        // largest term is exactly 1, so the sum is at least 1.
+        let m = s.splat(s.reduce_max(vmax));
+
+        let mut vsum = s.splat(0.0);
+        for c in body.chunks_exact_mut(lanes) {
+            // SAFETY: `c` holds exactly `S::LANES` f32.
+            let e = exp_v(s, s.sub(unsafe { s.load(c.as_ptr()) }, m));
+            // SAFETY: as above.
+            unsafe { s.store(c.as_mut_ptr(), e) };
+            vsum = s.add(vsum, e);
+        }
+        if !tail.is_empty() {
+            // SAFETY: `buf` holds `MAX_LANES >= S::LANES` f32.
+            let e = exp_v(s, s.sub(unsafe { s.load(buf.as_ptr()) }, m));
+            vsum = s.add(vsum, e);
+            // SAFETY: as above.
+            unsafe { s.store(buf.as_mut_ptr(), e) };
+        }
+
+        let inv = s.splat(1.0 / s.reduce_add(vsum));
+        for c in body.chunks_exact_mut(lanes) {
+            // SAFETY: `c` holds exactly `S::LANES` f32.
+            unsafe { s.store(c.as_mut_ptr(), s.mul(s.load(c.as_ptr()), inv)) };
+        }
+        if !tail.is_empty() {
+            // SAFETY: `buf` holds `MAX_LANES >= S::LANES` f32.
+            unsafe { s.store(buf.as_mut_ptr(), s.mul(s.load(buf.as_ptr()), inv)) };
+            tail.copy_from_slice(&buf[..tail.len()]);
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn map_avx2<O: Op>(s: Avx2, x: &mut [f32]) {
+    map_inplace::<_, O>(s, x);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn map_avx512<O: Op>(s: Avx512, x: &mut [f32]) {
+    map_inplace::<_, O>(s, x);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn softmax_rows_avx2(s: Avx2, x: &mut [f32], row_len: usize) {
+    softmax_rows_body(s, x, row_len);
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn softmax_rows_avx512(s: Avx512, x: &mut [f32], row_len: usize) {
+    softmax_rows_body(s, x, row_len);
+}
+
+fn unsupported(op: &str, isa: Isa) -> Error {
+    Error::Unsupported {
+        what: format!("{op}: kernel path {isa} is not supported by this CPU"),
+    }
+}
+
+/// Runs `O` over `x` on `isa`, or fails without touching `x` when the CPU
+/// lacks `isa`.
+fn dispatch_map<O: Op>(isa: Isa, x: &mut [f32]) -> Result<()> {
+    match isa {
+        Isa::Scalar => map_inplace::<_, O>(Scalar, x),
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => {
+            let s = Avx2::new().ok_or_else(|| unsupported(O::NAME, isa))?;
+            // SAFETY: the token exists, so the CPU has AVX2 and FMA.
+            unsafe { map_avx2::<O>(s, x) }
+        }
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => {
+            let s = Avx512::new().ok_or_else(|| unsupported(O::NAME, isa))?;
+            // SAFETY: the token exists, so the CPU has AVX-512F.
+            unsafe { map_avx512::<O>(s, x) }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        Isa::Avx2 | Isa::Avx512 => return Err(unsupported(O::NAME, isa)),
+    }
+    Ok(())
+}
+
+/// `tanh` of every element of `x`, in place, on `isa`.
+///
+/// Fails with [`Error::Unsupported`], leaving `x` untouched, if the CPU
+/// cannot run `isa`.
+pub fn tanh_inplace(isa: Isa, x: &mut [f32]) -> Result<()> {
+    dispatch_map::<Tanh>(isa, x)
+}
+
+/// `max(x, 0)` of every element of `x`, in place, on `isa` (NaN stays NaN).
+///
+/// Fails with [`Error::Unsupported`], leaving `x` untouched, if the CPU
+/// cannot run `isa`.
+pub fn relu_inplace(isa: Isa, x: &mut [f32]) -> Result<()> {
+    dispatch_map::<Relu>(isa, x)
+}
+
+/// Logistic sigmoid of every element of `x`, in place, on `isa`.
+///
+/// Fails with [`Error::Unsupported`], leaving `x` untouched, if the CPU
+/// cannot run `isa`.
+pub fn sigmoid_inplace(isa: Isa, x: &mut [f32]) -> Result<()> {
+    dispatch_map::<Sigmoid>(isa, x)
+}
+
+/// `e^x` of every element of `x`, in place, on `isa`; see [`exp_v`] for the
+/// overflow and underflow limits.
+///
+/// Fails with [`Error::Unsupported`], leaving `x` untouched, if the CPU
+/// cannot run `isa`.
+pub fn exp_inplace(isa: Isa, x: &mut [f32]) -> Result<()> {
+    dispatch_map::<Exp>(isa, x)
+}
+
+/// ELU (alpha 1) of every element of `x`, in place, on `isa`.
+///
+/// Fails with [`Error::Unsupported`], leaving `x` untouched, if the CPU
+/// cannot run `isa`.
+pub fn elu_inplace(isa: Isa, x: &mut [f32]) -> Result<()> {
+    dispatch_map::<Elu>(isa, x)
+}
+
+/// Softmax over each consecutive row of `row_len` elements of `x`, in place,
+/// on `isa`. The row maximum is subtracted first, so no input overflows.
+///
+/// Fails with [`Error::Invalid`] if `row_len` is 0 or does not divide
+/// `x.len()`, and with [`Error::Unsupported`] if the CPU cannot run `isa`;
+/// either way `x` is left untouched.
+pub fn softmax_rows(isa: Isa, x: &mut [f32], row_len: usize) -> Result<()> {
+    // `checked_rem` is `None` for `row_len == 0`.
+    if x.len().checked_rem(row_len) != Some(0) {
+        return Err(Error::invalid(
+            "softmax_rows",
+            format!(
+                "slice of {} elements does not split into rows of {row_len}",
+                x.len()
+            ),
+        ));
+    }
+    match isa {
+        Isa::Scalar => softmax_rows_body(Scalar, x, row_len),
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => {
+            let s = Avx2::new().ok_or_else(|| unsupported("softmax_rows", isa))?;
+            // SAFETY: the token exists, so the CPU has AVX2 and FMA.
+            unsafe { softmax_rows_avx2(s, x, row_len) }
+        }
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => {
+            let s = Avx512::new().ok_or_else(|| unsupported("softmax_rows", isa))?;
+            // SAFETY: the token exists, so the CPU has AVX-512F.
+            unsafe { softmax_rows_avx512(s, x, row_len) }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        Isa::Avx2 | Isa::Avx512 => return Err(unsupported("softmax_rows", isa)),
+    }
+    Ok(())
+}

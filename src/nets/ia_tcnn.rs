@@ -1,0 +1,652 @@
+//! IA-TCNN and its variants: interaction-aware trajectory prediction for
+//! every agent of a scene at once (SPEC section 1).
+//!
+//! Data path of one forward pass, all in time-major `[T, C]` buffers of a
+//! workspace allocated once per batch size:
+//!
+//! ```text
+//! window, mask ─► normalise, mask, slot-major channels ─► x0 [L, N(F+1)]
+//!   ─► block 0 ─► block 1 (plain or residual) ─► block 2      [L, filters]
+//!   ─► head on the last T_pred steps ─► raw [T_pred, N*P]
+//!   ─► exp / tanh / normalise / sigmoid, residual offset, back to the caller's frame
+//! ```
+
+use crate::error::{Error, Problems, Result};
+use crate::io::weights::WeightFile;
+use crate::kernels::ThreadPool;
+use crate::kernels::conv1d::{Activation, Conv1dArgs, Conv1dShape, PackedConv1d, SeqLayout, conv1d};
+use crate::kernels::isa::Isa;
+use crate::nets::config::{IaTcnnConfig, NetworkConfig, Origin, Profile, Variant};
+
+/// A loaded IA-TCNN (any variant, either profile) with weights packed for
+/// one kernel path.
+#[derive(Debug)]
+pub struct IaTcnn {
+    config: IaTcnnConfig,
+    isa: Isa,
+    convs: Vec<PackedConv1d>,
+    blocks: [Block; 3],
+    head: PackedConv1d,
+}
+
+/// How conv layers (indices into `IaTcnn::convs`) form a causal block.
+#[derive(Clone, Debug)]
+enum Block {
+    /// Convs in sequence, `activation` after the last.
+    Plain { convs: std::ops::Range<usize>, activation: Activation },
+    /// `y = relu(x + conv_b(relu(conv_a(x))))`.
+    Residual { conv_a: usize, conv_b: usize },
+}
+
+/// The predicted future of every slot, in the caller's frame.
+///
+/// Every tensor is batch-first and slot-major, as `streetcross run` writes
+/// them: `mean [B, N, T_pred, D]` with D = 2 (x, y) or 3 (x, y, v), `sigma`
+/// likewise, `rho` and `p_valid` `[B, N, T_pred]`, `quat [B, N, T_pred, 2]`
+/// for the `pose` profile (empty for `xy`).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Prediction {
+    /// Batch size B.
+    pub batch: usize,
+    /// Agent slots N.
+    pub n_max: usize,
+    /// Predicted steps.
+    pub t_pred: usize,
+    /// Values per mean: 2 (x, y) or 3 (x, y, v).
+    pub mean_dims: usize,
+    /// Gaussian means.
+    pub mean: Vec<f32>,
+    /// Standard deviations, > 0.
+    pub sigma: Vec<f32>,
+    /// Correlation of x and y, in (-1, 1).
+    pub rho: Vec<f32>,
+    /// Probability that the slot's agent is still there.
+    pub p_valid: Vec<f32>,
+    /// Unit heading quaternion (qw, qz), `pose` only.
+    pub quat: Vec<f32>,
+}
+
+/// Buffers for one batch size, allocated once and reused by every forward.
+#[derive(Debug)]
+pub struct IaTcnnWorkspace {
+    batch: usize,
+    x0: Vec<f32>,
+    x0_layout: SeqLayout,
+    /// Three `filters`-wide buffers: ping, pong, and the residual block's
+    /// intermediate.
+    hidden: [Vec<f32>; 3],
+    hidden_layout: SeqLayout,
+    raw: Vec<f32>,
+    raw_layout: SeqLayout,
+    /// `[B][2]` origin in the caller's frame.
+    origin: Vec<f32>,
+    /// `[B][N][2]` last observed normalised position (residual offset).
+    last_pos: Vec<f32>,
+    prediction: Prediction,
+}
+
+impl IaTcnnWorkspace {
+    /// The batch size this workspace serves.
+    pub fn batch(&self) -> usize {
+        self.batch
+    }
+}
+
+/// Intermediate tensors of one forward pass, for layer-by-layer comparison
+/// with the reference (`trace.*` in the golden files), all time-major.
+#[derive(Clone, Debug, Default)]
+pub struct Trace {
+    /// `(name, shape, values)` in execution order.
+    pub tensors: Vec<(String, Vec<usize>, Vec<f32>)>,
+}
+
+impl Trace {
+    /// The recorded tensor `name`.
+    pub fn get(&self, name: &str) -> Option<(&[usize], &[f32])> {
+        self.tensors
+            .iter()
+            .find(|(n, _, _)| n == name)
+            .map(|(_, s, v)| (s.as_slice(), v.as_slice()))
+    }
+}
+
+impl IaTcnn {
+    /// Loads a weight file written by `tools/export_weights.py` (or any
+    /// trainer that follows SPEC's names) and packs it for `isa`.
+    pub fn load(path: impl AsRef<std::path::Path>, isa: Isa) -> Result<IaTcnn> {
+        IaTcnn::from_weights(&WeightFile::open(path.as_ref())?, isa)
+    }
+
+    /// Builds the network from an opened weight file. Every problem with the
+    /// config and the tensors is reported together in one error.
+    pub fn from_weights(file: &WeightFile, isa: Isa) -> Result<IaTcnn> {
+        let isa = isa.require()?;
+        let mut problems = Problems::new();
+        #[allow(unreachable_patterns, reason = "AtteNet and ARCP configs join NetworkConfig later")]
+        let config = match NetworkConfig::from_json(file.config(), &mut problems) {
+            Some(NetworkConfig::IaTcnn(c)) => c,
+            Some(other) => {
+                return Err(Error::invalid(
+                    file.source(),
+                    format!("holds a {} network, not ia_tcnn", other.network_name()),
+                ));
+            }
+            None => {
+                problems.into_result(file.source())?;
+                return Err(Error::invalid(file.source(), "config could not be read"));
+            }
+        };
+        let mut take = file.taker_with(problems);
+        let dilations = config.dilations();
+        let filters = config.filters;
+        let mut convs = Vec::with_capacity(dilations.len());
+        let mut names = Vec::with_capacity(dilations.len());
+        let mut blocks = Vec::with_capacity(3);
+        let block_act = match config.variant {
+            Variant::IaDResTcnn => Activation::Relu,
+            Variant::IaTcnn | Variant::IaLinConv => Activation::Tanh,
+        };
+        for b in 0..3 {
+            if b == 1 && config.variant == Variant::IaDResTcnn {
+                names.push("blocks.1.conv_a".to_string());
+                names.push("blocks.1.conv_b".to_string());
+                blocks.push(Block::Residual {
+                    conv_a: names.len() - 2,
+                    conv_b: names.len() - 1,
+                });
+            } else {
+                let first = names.len();
+                for j in 0..config.convs_per_block {
+                    names.push(format!("blocks.{b}.convs.{j}"));
+                }
+                blocks.push(Block::Plain {
+                    convs: first..names.len(),
+                    activation: block_act,
+                });
+            }
+        }
+        debug_assert_eq!(names.len(), dilations.len());
+        let mut pack_errors = Vec::new();
+        for (i, (name, &dilation)) in names.iter().zip(&dilations).enumerate() {
+            let c_in = if i == 0 { config.input_channels() } else { filters };
+            let shape = Conv1dShape {
+                c_in,
+                c_out: filters,
+                kernel: config.kernel,
+                dilation,
+            };
+            let w = take.get(&format!("{name}.weight"), &[filters, c_in, config.kernel]);
+            let bias = take.get(&format!("{name}.bias"), &[filters]);
+            if let (Some(w), Some(bias)) = (w, bias) {
+                match PackedConv1d::pack(isa, shape, w, bias) {
+                    Ok(p) => convs.push(p),
+                    Err(e) => pack_errors.push(format!("{name}: {e}")),
+                }
+            }
+        }
+        let head_out = config.n_max * config.profile.head_params();
+        let head_w = take.get("head.weight", &[head_out, filters]);
+        let head_b = take.get("head.bias", &[head_out]);
+        for e in pack_errors {
+            take.problem(e);
+        }
+        let head = match (head_w, head_b) {
+            (Some(w), Some(b)) => match PackedConv1d::pack_linear(isa, filters, head_out, w, b) {
+                Ok(h) => Some(h),
+                Err(e) => {
+                    take.problem(format!("head: {e}"));
+                    None
+                }
+            },
+            _ => None,
+        };
+        take.finish()?;
+        let head = head.ok_or_else(|| Error::invalid(file.source(), "head could not be packed"))?;
+        let blocks: [Block; 3] = blocks
+            .try_into()
+            .map_err(|_| Error::invalid(file.source(), "expected three blocks"))?;
+        Ok(IaTcnn {
+            config,
+            isa,
+            convs,
+            blocks,
+            head,
+        })
+    }
+
+    /// The network's config.
+    pub fn config(&self) -> &IaTcnnConfig {
+        &self.config
+    }
+
+    /// The kernel path the weights are packed for.
+    pub fn isa(&self) -> Isa {
+        self.isa
+    }
+
+    /// Expected length of a `window` slice for `batch` scenes.
+    pub fn window_len(&self, batch: usize) -> usize {
+        batch * self.config.n_max * self.config.t_obs * self.config.features()
+    }
+
+    /// Expected length of a `mask` slice for `batch` scenes.
+    pub fn mask_len(&self, batch: usize) -> usize {
+        batch * self.config.n_max * self.config.t_obs
+    }
+
+    /// Multiply-adds of one forward pass per scene, as the kernels run it
+    /// (taps wholly in the causal padding or in the empty prediction frames
+    /// skipped), and as a dense conv would.
+    pub fn macs_per_scene(&self) -> (u64, u64) {
+        let c = &self.config;
+        let len = c.seq_len();
+        let mut done = 0u64;
+        let mut dense = 0u64;
+        for (i, conv) in self.convs.iter().enumerate() {
+            let s = conv.shape();
+            let valid = if i == 0 { c.t_obs } else { len };
+            done += crate::kernels::reference::conv1d::causal_conv1d_macs(s, len, valid);
+            dense += (len * s.kernel * s.c_in * s.c_out) as u64;
+        }
+        let head = (c.t_pred * c.filters * self.head.shape().c_out) as u64;
+        (done + head, dense + head)
+    }
+
+    /// A workspace for `batch` scenes (at least 1).
+    pub fn workspace(&self, batch: usize) -> IaTcnnWorkspace {
+        let c = &self.config;
+        let batch = batch.max(1);
+        let len = c.seq_len();
+        let x0_layout = SeqLayout::padded(batch, len, c.input_channels());
+        let hidden_layout = SeqLayout::padded(batch, len, c.filters);
+        let raw_layout = SeqLayout::dense(batch, c.t_pred, self.head.shape().c_out);
+        let per_step = batch * c.n_max * c.t_pred;
+        let dims = c.profile.mean_dims();
+        IaTcnnWorkspace {
+            batch,
+            x0: vec![0.0; x0_layout.buffer_len()],
+            x0_layout,
+            hidden: std::array::from_fn(|_| vec![0.0; hidden_layout.buffer_len()]),
+            hidden_layout,
+            raw: vec![0.0; raw_layout.buffer_len()],
+            raw_layout,
+            origin: vec![0.0; batch * 2],
+            last_pos: vec![0.0; batch * c.n_max * 2],
+            prediction: Prediction {
+                batch,
+                n_max: c.n_max,
+                t_pred: c.t_pred,
+                mean_dims: dims,
+                mean: vec![0.0; per_step * dims],
+                sigma: vec![0.0; per_step * dims],
+                rho: vec![0.0; per_step],
+                p_valid: vec![0.0; per_step],
+                quat: if c.profile == Profile::Pose {
+                    vec![0.0; per_step * 2]
+                } else {
+                    Vec::new()
+                },
+            },
+        }
+    }
+
+    /// Predicts every slot's future for `ws.batch()` scenes.
+    ///
+    /// `window` is `[B, N_max, T_obs, F]` in the caller's frame, `mask`
+    /// `[B, N_max, T_obs]` of 0 or 1. Values where the mask is 0 are ignored
+    /// (even NaN); elsewhere they must be finite. Allocates nothing.
+    pub fn forward<'w>(
+        &self,
+        pool: &ThreadPool,
+        window: &[f32],
+        mask: &[f32],
+        ws: &'w mut IaTcnnWorkspace,
+    ) -> Result<&'w Prediction> {
+        self.run(pool, window, mask, ws, None)?;
+        Ok(&ws.prediction)
+    }
+
+    /// [`forward`](Self::forward), also recording every block's output.
+    pub fn forward_traced<'w>(
+        &self,
+        pool: &ThreadPool,
+        window: &[f32],
+        mask: &[f32],
+        ws: &'w mut IaTcnnWorkspace,
+        trace: &mut Trace,
+    ) -> Result<&'w Prediction> {
+        self.run(pool, window, mask, ws, Some(trace))?;
+        Ok(&ws.prediction)
+    }
+
+    fn run(
+        &self,
+        pool: &ThreadPool,
+        window: &[f32],
+        mask: &[f32],
+        ws: &mut IaTcnnWorkspace,
+        mut trace: Option<&mut Trace>,
+    ) -> Result<()> {
+        let c = &self.config;
+        let batch = ws.batch;
+        self.check_inputs(window, mask, ws)?;
+        self.build_input(window, mask, ws);
+        if let Some(t) = trace.as_deref_mut() {
+            record_seq(t, "trace.input", &ws.x0, ws.x0_layout);
+            t.tensors.push(("trace.origin".into(), vec![batch, 2], ws.origin.clone()));
+        }
+
+        let last_conv = self.convs.len() - 1;
+        let mut cur = Src::X0;
+        for (b, block) in self.blocks.iter().enumerate() {
+            match block {
+                Block::Plain { convs, activation } => {
+                    for i in convs.clone() {
+                        let dst = free_buffer(&[cur]);
+                        let act = if i + 1 == convs.end { *activation } else { Activation::None };
+                        // The head reads only the prediction steps of the last conv.
+                        let out_start = if i == last_conv && trace.is_none() { c.t_obs } else { 0 };
+                        self.conv_step(pool, ws, i, cur, dst, None, act, out_start)?;
+                        cur = Src::Hidden(dst);
+                    }
+                }
+                Block::Residual { conv_a, conv_b } => {
+                    let Src::Hidden(x) = cur else {
+                        return Err(Error::invalid("ia_tcnn", "a residual block cannot be the first block"));
+                    };
+                    let mid = free_buffer(&[cur]);
+                    let out = free_buffer(&[cur, Src::Hidden(mid)]);
+                    self.conv_step(pool, ws, *conv_a, cur, mid, None, Activation::Relu, 0)?;
+                    self.conv_step(pool, ws, *conv_b, Src::Hidden(mid), out, Some(x), Activation::Relu, 0)?;
+                    cur = Src::Hidden(out);
+                }
+            }
+            if let (Some(t), Src::Hidden(k)) = (trace.as_deref_mut(), cur) {
+                record_seq(t, &format!("trace.block{b}"), &ws.hidden[k], ws.hidden_layout);
+            }
+        }
+
+        let Src::Hidden(last) = cur else {
+            return Err(Error::invalid("ia_tcnn", "the network has no conv layer"));
+        };
+        conv1d(
+            pool,
+            &self.head,
+            Conv1dArgs {
+                input: &ws.hidden[last],
+                in_layout: ws.hidden_layout,
+                in_valid: c.seq_len(),
+                output: &mut ws.raw,
+                out_layout: ws.raw_layout,
+                out_start: c.t_obs,
+                residual: None,
+                activation: Activation::None,
+            },
+        )?;
+        if let Some(t) = trace.as_deref_mut() {
+            record_seq(t, "trace.head", &ws.raw, ws.raw_layout);
+        }
+        self.transform_head(ws);
+        Ok(())
+    }
+
+    /// Runs conv layer `conv` from `src` into hidden buffer `dst`, adding
+    /// hidden buffer `residual` before the activation when given.
+    #[allow(clippy::too_many_arguments)]
+    fn conv_step(
+        &self,
+        pool: &ThreadPool,
+        ws: &mut IaTcnnWorkspace,
+        conv: usize,
+        src: Src,
+        dst: usize,
+        residual: Option<usize>,
+        activation: Activation,
+        out_start: usize,
+    ) -> Result<()> {
+        let hl = ws.hidden_layout;
+        let aliased = || Error::invalid("ia_tcnn", "conv input, residual and output must be distinct buffers");
+        let (input, in_layout, in_valid, output, residual) = match (src, residual) {
+            (Src::X0, None) => (&ws.x0[..], ws.x0_layout, self.config.t_obs, &mut ws.hidden[dst][..], None),
+            (Src::Hidden(s), None) => {
+                let [i, o] = ws.hidden.get_disjoint_mut([s, dst]).map_err(|_| aliased())?;
+                (&i[..], hl, hl.len, &mut o[..], None)
+            }
+            (Src::Hidden(s), Some(r)) => {
+                let [i, r, o] = ws.hidden.get_disjoint_mut([s, r, dst]).map_err(|_| aliased())?;
+                (&i[..], hl, hl.len, &mut o[..], Some((&r[..], hl)))
+            }
+            (Src::X0, Some(_)) => return Err(aliased()),
+        };
+        conv1d(
+            pool,
+            &self.convs[conv],
+            Conv1dArgs {
+                input,
+                in_layout,
+                in_valid,
+                output,
+                out_layout: offset_layout(hl, out_start),
+                out_start,
+                residual,
+                activation,
+            },
+        )
+    }
+
+    fn check_inputs(&self, window: &[f32], mask: &[f32], ws: &IaTcnnWorkspace) -> Result<()> {
+        let c = &self.config;
+        let batch = ws.batch;
+        let mut problems = Problems::new();
+        if ws.prediction.n_max != c.n_max || ws.x0_layout.channels != c.input_channels() {
+            problems.push("workspace was made by a different network");
+        }
+        if window.len() != self.window_len(batch) {
+            problems.push(format!(
+                "window has {} values, expected [B={batch}, N_max={}, T_obs={}, F={}] = {}",
+                window.len(),
+                c.n_max,
+                c.t_obs,
+                c.features(),
+                self.window_len(batch)
+            ));
+        }
+        if mask.len() != self.mask_len(batch) {
+            problems.push(format!(
+                "mask has {} values, expected [B={batch}, N_max={}, T_obs={}] = {}",
+                mask.len(),
+                c.n_max,
+                c.t_obs,
+                self.mask_len(batch)
+            ));
+        }
+        if !problems.is_empty() {
+            return problems.into_result("ia_tcnn input");
+        }
+        let f = c.features();
+        let mut bad_mask = 0usize;
+        let mut first_bad_mask = None;
+        let mut bad_values = 0usize;
+        let mut first_bad_value = None;
+        for (i, &m) in mask.iter().enumerate() {
+            if m == 1.0 {
+                let row = &window[i * f..(i + 1) * f];
+                if row.iter().any(|v| !v.is_finite()) {
+                    bad_values += 1;
+                    first_bad_value.get_or_insert(i);
+                }
+            } else if m != 0.0 {
+                bad_mask += 1;
+                first_bad_mask.get_or_insert(i);
+            }
+        }
+        let at = |i: usize| {
+            let per_scene = c.n_max * c.t_obs;
+            format!(
+                "[b={}, slot={}, t={}]",
+                i / per_scene,
+                (i % per_scene) / c.t_obs,
+                i % c.t_obs
+            )
+        };
+        if let Some(i) = first_bad_mask {
+            problems.push(format!("mask holds {bad_mask} values other than 0 or 1, first at {}", at(i)));
+        }
+        if let Some(i) = first_bad_value {
+            problems.push(format!(
+                "window holds {bad_values} non-finite observations where the mask is 1, first at {}",
+                at(i)
+            ));
+        }
+        problems.into_result("ia_tcnn input")
+    }
+
+    /// Origin, normalisation, masking and slot-major channels into `x0`.
+    fn build_input(&self, window: &[f32], mask: &[f32], ws: &mut IaTcnnWorkspace) {
+        let c = &self.config;
+        let (n, t_obs, f) = (c.n_max, c.t_obs, c.features());
+        let scale = c.input_scale;
+        let stride = if c.mask_channel { f + 1 } else { f };
+        for b in 0..ws.batch {
+            let scene = &window[b * n * t_obs * f..(b + 1) * n * t_obs * f];
+            let scene_mask = &mask[b * n * t_obs..(b + 1) * n * t_obs];
+            let last_frame = |slot: usize| (0..t_obs).rev().find(|&t| scene_mask[slot * t_obs + t] == 1.0);
+            let origin = match c.origin {
+                Origin::Robot => [0.0f32, 0.0],
+                Origin::Centroid => {
+                    let (mut sx, mut sy, mut count) = (0.0f64, 0.0f64, 0usize);
+                    for slot in 0..n {
+                        if let Some(t) = last_frame(slot) {
+                            let at = (slot * t_obs + t) * f;
+                            sx += scene[at] as f64;
+                            sy += scene[at + 1] as f64;
+                            count += 1;
+                        }
+                    }
+                    if count == 0 {
+                        [0.0, 0.0]
+                    } else {
+                        [(sx / count as f64) as f32, (sy / count as f64) as f32]
+                    }
+                }
+            };
+            ws.origin[b * 2..b * 2 + 2].copy_from_slice(&origin);
+            for slot in 0..n {
+                let mut last = [0.0f32; 2];
+                for t in 0..t_obs {
+                    let valid = scene_mask[slot * t_obs + t] == 1.0;
+                    let obs = &scene[(slot * t_obs + t) * f..(slot * t_obs + t + 1) * f];
+                    let row = ws.x0_layout.index(b, t, slot * stride);
+                    let dst = &mut ws.x0[row..row + stride];
+                    if valid {
+                        dst[0] = (obs[0] - origin[0]) * scale;
+                        dst[1] = (obs[1] - origin[1]) * scale;
+                        if f == 5 {
+                            dst[2] = obs[2] * scale;
+                            dst[3] = obs[3];
+                            dst[4] = obs[4];
+                        }
+                        last = [dst[0], dst[1]];
+                    } else {
+                        dst[..f].fill(0.0);
+                    }
+                    if c.mask_channel {
+                        dst[f] = if valid { 1.0 } else { 0.0 };
+                    }
+                }
+                ws.last_pos[(b * n + slot) * 2..(b * n + slot) * 2 + 2].copy_from_slice(&last);
+            }
+        }
+    }
+
+    /// Raw head outputs to Gaussians in the caller's frame.
+    fn transform_head(&self, ws: &mut IaTcnnWorkspace) {
+        let c = &self.config;
+        let (n, t_pred) = (c.n_max, c.t_pred);
+        let p = c.profile.head_params();
+        let inv_scale = 1.0 / c.input_scale;
+        let pose = c.profile == Profile::Pose;
+        let dims = c.profile.mean_dims();
+        let pred = &mut ws.prediction;
+        for b in 0..ws.batch {
+            let origin = [ws.origin[b * 2], ws.origin[b * 2 + 1]];
+            for slot in 0..n {
+                let offset = if c.residual {
+                    [ws.last_pos[(b * n + slot) * 2], ws.last_pos[(b * n + slot) * 2 + 1]]
+                } else {
+                    [0.0, 0.0]
+                };
+                for step in 0..t_pred {
+                    let at = ws.raw_layout.index(b, step, slot * p);
+                    let raw = &ws.raw[at..at + p];
+                    let o = (b * n + slot) * t_pred + step;
+                    let mean = &mut pred.mean[o * dims..(o + 1) * dims];
+                    let sigma = &mut pred.sigma[o * dims..(o + 1) * dims];
+                    mean[0] = (raw[0] + offset[0]) * inv_scale + origin[0];
+                    mean[1] = (raw[1] + offset[1]) * inv_scale + origin[1];
+                    if pose {
+                        mean[2] = raw[2] * inv_scale;
+                        sigma[0] = raw[3].exp() * inv_scale;
+                        sigma[1] = raw[4].exp() * inv_scale;
+                        sigma[2] = raw[5].exp() * inv_scale;
+                        pred.rho[o] = raw[6].tanh();
+                        let norm = (raw[7] * raw[7] + raw[8] * raw[8]).sqrt().max(1e-12);
+                        pred.quat[o * 2] = raw[7] / norm;
+                        pred.quat[o * 2 + 1] = raw[8] / norm;
+                        pred.p_valid[o] = sigmoid(raw[9]);
+                    } else {
+                        sigma[0] = raw[2].exp() * inv_scale;
+                        sigma[1] = raw[3].exp() * inv_scale;
+                        pred.rho[o] = raw[4].tanh();
+                        pred.p_valid[o] = sigmoid(raw[5]);
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn sigmoid(x: f32) -> f32 {
+    if x >= 0.0 {
+        1.0 / (1.0 + (-x).exp())
+    } else {
+        let e = x.exp();
+        e / (1.0 + e)
+    }
+}
+
+/// A layout view whose step 0 is step `start` of `layout` (same buffer).
+fn offset_layout(layout: SeqLayout, start: usize) -> SeqLayout {
+    SeqLayout {
+        pad: layout.pad + start,
+        len: layout.len - start,
+        ..layout
+    }
+}
+
+/// Where a conv reads from: the built input, or a hidden buffer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Src {
+    X0,
+    Hidden(usize),
+}
+
+/// The lowest-numbered hidden buffer none of `busy` holds.
+fn free_buffer(busy: &[Src]) -> usize {
+    (0..3)
+        .find(|&i| !busy.contains(&Src::Hidden(i)))
+        .expect("three buffers, at most two in use")
+}
+
+/// Copies a padded sequence buffer into a dense `[B, len, C]` trace tensor.
+fn record_seq(trace: &mut Trace, name: &str, buf: &[f32], layout: SeqLayout) {
+    let mut out = Vec::with_capacity(layout.batch * layout.len * layout.channels);
+    for b in 0..layout.batch {
+        for t in 0..layout.len {
+            out.extend_from_slice(&buf[layout.row(b, t)]);
+        }
+    }
+    trace
+        .tensors
+        .push((name.to_string(), vec![layout.batch, layout.len, layout.channels], out));
+}

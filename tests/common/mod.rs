@@ -1,0 +1,90 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use streetcross::Isa;
+use streetcross::io::weights::Tensor;
+
+/// Path of a file in `tests/golden/`.
+pub fn golden(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/golden").join(name)
+}
+
+/// The kernel paths to test: every path this CPU runs. Paths it cannot run
+/// are named on stderr so a skipped path is visible, never a silent pass.
+pub fn isas_to_test() -> Vec<Isa> {
+    for isa in Isa::ALL {
+        if !isa.is_available() {
+            eprintln!("skipping kernel path {isa}: this CPU lacks it");
+        }
+    }
+    Isa::available()
+}
+
+/// SPEC's fp32 golden tolerance: |got - want| <= tol * max(1, |want|).
+/// Returns the worst violation ratio (<= 1 passes) and where it happened.
+pub fn worst_error(got: &[f32], want: &[f32], tol: f32) -> (f32, usize) {
+    assert_eq!(got.len(), want.len(), "length mismatch");
+    let mut worst = (0.0f32, 0usize);
+    for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
+        let ratio = if g.is_nan() || w.is_nan() {
+            if g.is_nan() && w.is_nan() { 0.0 } else { f32::INFINITY }
+        } else {
+            (g - w).abs() / (tol * w.abs().max(1.0))
+        };
+        if ratio > worst.0 {
+            worst = (ratio, i);
+        }
+    }
+    worst
+}
+
+/// Asserts `got` is within the SPEC tolerance of `want`, naming `what`.
+pub fn assert_close(what: &str, got: &[f32], want: &[f32], tol: f32) {
+    let (ratio, at) = worst_error(got, want, tol);
+    assert!(
+        ratio <= 1.0,
+        "{what}: element {at} is {} but the reference says {} (|diff| = {:.3e}, {ratio:.2}x the tolerance {tol:e})",
+        got[at],
+        want[at],
+        (got[at] - want[at]).abs()
+    );
+}
+
+/// The first `n` of `batch` equal slices of `data` (the first n scenes).
+pub fn first_of_batch(t: &Tensor, n: usize) -> Vec<f32> {
+    let per = t.data.len() / t.shape[0];
+    t.data[..n * per].to_vec()
+}
+
+/// Reads a golden IO file.
+pub fn read_io(name: &str) -> BTreeMap<String, Tensor> {
+    streetcross::io::tensor_file::read_tensors(&golden(name)).unwrap_or_else(|e| panic!("{name}: {e}"))
+}
+
+/// A small deterministic PRNG (SplitMix64) so property tests need no crate
+/// and print a seed that reproduces a failure.
+pub struct Rng(pub u64);
+
+impl Rng {
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    /// Uniform in `lo..=hi`.
+    pub fn range(&mut self, lo: usize, hi: usize) -> usize {
+        lo + (self.next_u64() % (hi - lo + 1) as u64) as usize
+    }
+    /// Uniform in [-1, 1).
+    pub fn unit(&mut self) -> f32 {
+        (self.next_u64() >> 40) as f32 / (1u64 << 23) as f32 - 1.0
+    }
+    pub fn vec(&mut self, n: usize) -> Vec<f32> {
+        (0..n).map(|_| self.unit()).collect()
+    }
+}

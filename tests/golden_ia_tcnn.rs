@@ -1,0 +1,136 @@
+//! IA-TCNN against the PyTorch reference: every variant and profile, batch 1
+//! and batch 3, every kernel path this CPU has, one and two threads. The
+//! comparison walks the network in order (input, blocks, head, outputs), so
+//! a failure names the first layer that diverges.
+
+mod common;
+
+use common::{assert_close, first_of_batch, isas_to_test, read_io};
+use streetcross::kernels::ThreadPool;
+use streetcross::nets::ia_tcnn::{IaTcnn, Prediction, Trace};
+
+const TOL: f32 = 1e-4;
+
+const CASES: [&str; 8] = [
+    "ia_tcnn_xy",
+    "ia_tcnn_pose",
+    "ia_tcnn_xy_deep",
+    "ia_tcnn_xy_full",
+    "ia_linconv_xy",
+    "ia_linconv_pose",
+    "ia_drestcnn_xy",
+    "ia_drestcnn_pose",
+];
+
+const TRACE_ORDER: [&str; 6] = [
+    "trace.input",
+    "trace.origin",
+    "trace.block0",
+    "trace.block1",
+    "trace.block2",
+    "trace.head",
+];
+
+fn outputs(p: &Prediction) -> Vec<(&'static str, &[f32])> {
+    let mut v = vec![
+        ("mean", &p.mean[..]),
+        ("sigma", &p.sigma[..]),
+        ("rho", &p.rho[..]),
+        ("p_valid", &p.p_valid[..]),
+    ];
+    if !p.quat.is_empty() {
+        v.push(("quat", &p.quat[..]));
+    }
+    v
+}
+
+fn check_case(case: &str) {
+    let io = read_io(&format!("{case}.io.safetensors"));
+    let batch = io["window"].shape[0];
+    for isa in isas_to_test() {
+        let net = IaTcnn::load(common::golden(&format!("{case}.safetensors")), isa)
+            .unwrap_or_else(|e| panic!("{case}: {e}"));
+        for threads in [1, 2] {
+            let pool = ThreadPool::new(threads).unwrap();
+            for b in [1, batch] {
+                let what = format!("{case} [{isa}, {threads} thread(s), B={b}]");
+                let window = first_of_batch(&io["window"], b);
+                let mask = first_of_batch(&io["mask"], b);
+                let mut ws = net.workspace(b);
+                let mut trace = Trace::default();
+                let pred = net
+                    .forward_traced(&pool, &window, &mask, &mut ws, &mut trace)
+                    .unwrap_or_else(|e| panic!("{what}: {e}"))
+                    .clone();
+                for name in TRACE_ORDER {
+                    let (shape, got) = trace.get(name).unwrap_or_else(|| panic!("{what}: no {name}"));
+                    let want = &io[name];
+                    assert_eq!(&shape[1..], &want.shape[1..], "{what}: {name} shape");
+                    assert_close(&format!("{what} {name}"), got, &first_of_batch(want, b), TOL);
+                }
+                for (name, got) in outputs(&pred) {
+                    assert_close(&format!("{what} {name}"), got, &first_of_batch(&io[name], b), TOL);
+                }
+                // The untraced path skips work (the last conv's observed
+                // steps); it must give the same outputs.
+                let fast = net.forward(&pool, &window, &mask, &mut ws).unwrap().clone();
+                for ((name, got), (_, want)) in outputs(&fast).into_iter().zip(outputs(&pred)) {
+                    assert_close(&format!("{what} untraced {name}"), got, want, TOL);
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn ia_tcnn_xy() {
+    check_case(CASES[0]);
+}
+
+#[test]
+fn ia_tcnn_pose() {
+    check_case(CASES[1]);
+}
+
+#[test]
+fn ia_tcnn_xy_deep() {
+    check_case(CASES[2]);
+}
+
+#[test]
+fn ia_tcnn_xy_full_size_f16_weights() {
+    check_case(CASES[3]);
+}
+
+#[test]
+fn ia_linconv_xy() {
+    check_case(CASES[4]);
+}
+
+#[test]
+fn ia_linconv_pose_bf16_weights() {
+    check_case(CASES[5]);
+}
+
+#[test]
+fn ia_drestcnn_xy() {
+    check_case(CASES[6]);
+}
+
+#[test]
+fn ia_drestcnn_pose() {
+    check_case(CASES[7]);
+}
+
+#[test]
+fn every_golden_file_is_covered() {
+    let dir = common::golden("");
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let name = entry.unwrap().file_name().into_string().unwrap();
+        if let Some(case) = name.strip_suffix(".io.safetensors") {
+            if case.starts_with("ia_") {
+                assert!(CASES.contains(&case), "golden case {case} has no test");
+            }
+        }
+    }
+}

@@ -1,0 +1,104 @@
+"""Weight, IO and checkpoint files.
+
+safetensors files are written here rather than with ``safetensors.save_file``
+because that writer orders ``__metadata__`` keys differently from run to run,
+and golden files must be the same bytes every time. The layout is the
+standard one (8-byte little-endian header length, JSON header padded with
+spaces to a multiple of 8, tensor data), readable by any safetensors reader.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from pathlib import Path
+
+import torch
+from safetensors import safe_open
+from torch import Tensor
+
+from .config import IATCNNConfig
+from .ia_tcnn import IATCNN
+
+DTYPES = {"f32": torch.float32, "f16": torch.float16, "bf16": torch.bfloat16}
+_DTYPE_TAGS = {torch.float32: "F32", torch.float16: "F16", torch.bfloat16: "BF16"}
+
+
+def write_safetensors(path: Path, tensors: dict[str, Tensor], metadata: dict[str, str]) -> None:
+    """Write tensors (widest dtype first, then by name, so data stays aligned)."""
+    order = sorted(tensors, key=lambda name: (-tensors[name].element_size(), name))
+    header: dict[str, object] = {"__metadata__": dict(sorted(metadata.items()))}
+    blobs, offset = [], 0
+    for name in order:
+        tensor = tensors[name].detach().cpu().contiguous()
+        blob = tensor.reshape(-1).view(torch.uint8).numpy().tobytes()
+        header[name] = {
+            "dtype": _DTYPE_TAGS[tensor.dtype],
+            "shape": list(tensor.shape),
+            "data_offsets": [offset, offset + len(blob)],
+        }
+        blobs.append(blob)
+        offset += len(blob)
+    text = json.dumps(header, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 8)
+    Path(path).write_bytes(struct.pack("<Q", len(text)) + text + b"".join(blobs))
+
+
+def read_safetensors(path: Path) -> tuple[dict[str, Tensor], dict[str, str]]:
+    """Tensors and metadata of a safetensors file, through the reference reader."""
+    with safe_open(str(path), framework="pt") as f:
+        return {name: f.get_tensor(name) for name in f.keys()}, f.metadata() or {}
+
+
+def stored_weights(model: IATCNN, dtype: str) -> dict[str, Tensor]:
+    """The state_dict rounded to the file's dtype: exactly what a weight file holds."""
+    return {name: t.detach().to(DTYPES[dtype]).contiguous() for name, t in model.state_dict().items()}
+
+
+def write_weights(path: Path, config: IATCNNConfig, weights: dict[str, Tensor]) -> None:
+    write_safetensors(path, weights, {"config": config.to_json()})
+
+
+def load_weights(path: Path, dtype: torch.dtype = torch.float32) -> IATCNN:
+    """A model from a weight file, its parameters converted to ``dtype``."""
+    tensors, metadata = read_safetensors(path)
+    model = IATCNN(IATCNNConfig.from_json(metadata["config"])).to(dtype)
+    model.load_state_dict({name: t.to(dtype) for name, t in tensors.items()})
+    return model
+
+
+def save_checkpoint(model: IATCNN, path: Path) -> None:
+    """A trainer checkpoint: ``{"config": {...}, "state_dict": {...}}``."""
+    torch.save({"config": model.config.to_dict(), "state_dict": model.state_dict()}, path)
+
+
+def load_checkpoint(path: Path) -> IATCNN:
+    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    model = IATCNN(IATCNNConfig.from_dict(checkpoint["config"]))
+    model.load_state_dict(checkpoint["state_dict"])
+    return model
+
+
+def reference_outputs(
+    config: IATCNNConfig, weights: dict[str, Tensor], window: Tensor, mask: Tensor
+) -> dict[str, Tensor]:
+    """Outputs and trace computed in float64 from the stored weights, returned as float32."""
+    model = IATCNN(config).double()
+    model.load_state_dict({name: t.double() for name, t in weights.items()})
+    with torch.no_grad():
+        out = model(window.double(), mask.double(), trace=True)
+    return {name: t.float().contiguous() for name, t in out.items()}
+
+
+def write_io(
+    path: Path,
+    case: str,
+    seed: int,
+    weights_name: str,
+    window: Tensor,
+    mask: Tensor,
+    outputs: dict[str, Tensor],
+) -> None:
+    tensors = {"window": window.float(), "mask": mask.float(), **outputs}
+    metadata = {"case": case, "seed": str(seed), "weights": weights_name}
+    write_safetensors(path, tensors, metadata)
