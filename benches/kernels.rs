@@ -1,1 +1,232 @@
-fn main() {}
+//! The conv kernel on every kernel path this CPU has, at the layer shapes of
+//! the two IA-TCNN configs the robot runs, and the head (a linear layer on
+//! the prediction steps) against faer's matmul on the same shape.
+//!
+//! Throughput is in elements = multiply-adds, so criterion's `elem/s` is
+//! MAC/s: GFLOP/s = 2 * Gelem/s (one multiply and one add per MAC).
+//!
+//! Ids: `conv1d/{isa}/c{c_in}_k{kernel}_d{dilation}_L{len}[_v{in_valid}][_out{steps}]/t{threads}`
+//! (`_v`: only the first `in_valid` input steps can be nonzero, the first
+//! layer; `_out`: only the last `steps` outputs are computed, the last layer)
+//! and `head/{isa|faer}/c{c_in}_n{c_out}_r{rows}/t1`.
+
+#[path = "common/mod.rs"]
+mod common;
+
+use std::hint::black_box;
+
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use faer::{Accum, MatMut, MatRef, Par};
+use streetcross::kernels::ThreadPool;
+use streetcross::kernels::conv1d::{
+    Activation, Conv1dArgs, Conv1dShape, PackedConv1d, SeqLayout, conv1d,
+};
+use streetcross::kernels::isa::Isa;
+use streetcross::kernels::reference::conv1d::causal_conv1d_macs;
+use streetcross::nets::config::IaTcnnConfig;
+
+use common::{ConvLayer, SplitMix64};
+
+/// Thread counts of the conv benches.
+const CONV_THREADS: [usize; 2] = [1, 2];
+
+/// A conv input buffer: random in steps `0..in_valid`, zero in the padding
+/// rows and after.
+fn conv_input(layout: SeqLayout, in_valid: usize, rng: &mut SplitMix64) -> Vec<f32> {
+    let mut input = vec![0.0f32; layout.buffer_len()];
+    for b in 0..layout.batch {
+        for t in 0..in_valid {
+            for v in &mut input[layout.row(b, t)] {
+                *v = rng.uniform(-1.0, 1.0);
+            }
+        }
+    }
+    input
+}
+
+fn layer_id(layer: &ConvLayer) -> String {
+    let s = layer.shape;
+    let mut id = format!("c{}_k{}_d{}_L{}", s.c_in, s.kernel, s.dilation, layer.len);
+    if layer.in_valid < layer.len {
+        id.push_str(&format!("_v{}", layer.in_valid));
+    }
+    if layer.out_start > 0 {
+        id.push_str(&format!("_out{}", layer.len - layer.out_start));
+    }
+    id
+}
+
+fn bench_conv(c: &mut Criterion) {
+    let pools: Vec<ThreadPool> = CONV_THREADS
+        .iter()
+        .map(|&t| ThreadPool::new(t).expect("thread pool"))
+        .collect();
+    let configs: [IaTcnnConfig; 2] = [common::xy_config(), common::pose_config()];
+    let mut group = c.benchmark_group("conv1d");
+    for config in &configs {
+        for (i, layer) in common::conv_layers(config).iter().enumerate() {
+            let in_layout = SeqLayout::padded(1, layer.len, layer.shape.c_in);
+            let out_layout = SeqLayout::dense(1, layer.len - layer.out_start, layer.shape.c_out);
+            let input = conv_input(in_layout, layer.in_valid, &mut SplitMix64::new(i as u64));
+            let mut output = vec![0.0f32; out_layout.buffer_len()];
+            group.throughput(Throughput::Elements(layer.macs()));
+            for isa in Isa::available() {
+                let conv = common::random_packed_conv(isa, layer.shape, 100 + i as u64);
+                for pool in &pools {
+                    let id = BenchmarkId::new(
+                        isa.name(),
+                        format!("{}/t{}", layer_id(layer), pool.threads()),
+                    );
+                    group.bench_function(id, |bench| {
+                        bench.iter(|| {
+                            conv1d(
+                                pool,
+                                &conv,
+                                Conv1dArgs {
+                                    input: black_box(&input),
+                                    in_layout,
+                                    in_valid: layer.in_valid,
+                                    output: &mut output,
+                                    out_layout,
+                                    out_start: layer.out_start,
+                                    residual: None,
+                                    activation: Activation::Tanh,
+                                },
+                            )
+                            .expect("valid conv call");
+                            black_box(&output);
+                        })
+                    });
+                }
+            }
+        }
+    }
+    group.finish();
+}
+
+/// The head: `[t_pred, filters] x [filters, N_max * P]` plus bias, read
+/// from the prediction steps of the last conv's output as the net does.
+fn bench_head(c: &mut Criterion) {
+    let pool = ThreadPool::new(1).expect("thread pool");
+    let mut group = c.benchmark_group("head");
+    for config in [common::xy_config(), common::pose_config()] {
+        let (c_in, c_out, rows) = (config.filters, common::head_outputs(&config), config.t_pred);
+        let shape = Conv1dShape::linear(c_in, c_out);
+        let mut rng = SplitMix64::new(7);
+        let (weight, bias) = common::random_conv_weights(shape, &mut rng);
+        let in_layout = SeqLayout::padded(1, config.seq_len(), c_in);
+        let input = conv_input(in_layout, config.seq_len(), &mut rng);
+        let out_layout = SeqLayout::dense(1, rows, c_out);
+        let mut output = vec![0.0f32; out_layout.buffer_len()];
+        let param = format!("c{c_in}_n{c_out}_r{rows}/t1");
+        group.throughput(Throughput::Elements(causal_conv1d_macs(shape, rows, rows)));
+
+        for isa in Isa::available() {
+            let head = PackedConv1d::pack_linear(isa, c_in, c_out, &weight, &bias)
+                .expect("valid head shape");
+            group.bench_function(BenchmarkId::new(isa.name(), &param), |bench| {
+                bench.iter(|| {
+                    conv1d(
+                        &pool,
+                        &head,
+                        Conv1dArgs {
+                            input: black_box(&input),
+                            in_layout,
+                            in_valid: config.seq_len(),
+                            output: &mut output,
+                            out_layout,
+                            out_start: config.t_obs,
+                            residual: None,
+                            activation: Activation::None,
+                        },
+                    )
+                    .expect("valid head call");
+                    black_box(&output);
+                })
+            });
+        }
+
+        // faer on the same data: the prediction rows of the row-major hidden
+        // buffer times the transposed PyTorch weight, single-threaded. It
+        // computes the product only; our kernel also adds the bias at store
+        // time, which favours faer slightly.
+        let first = in_layout.index(0, config.t_obs, 0);
+        let lhs = MatRef::from_row_major_slice(&input[first..first + rows * c_in], rows, c_in);
+        let rhs = MatRef::from_row_major_slice(&weight, c_out, c_in).transpose();
+        let mut dst = vec![0.0f32; rows * c_out];
+        check_head_against_faer(&pool, &config, &weight, &bias, &input, in_layout, lhs, rhs);
+        group.bench_function(BenchmarkId::new("faer", &param), |bench| {
+            bench.iter(|| {
+                faer::linalg::matmul::matmul(
+                    MatMut::from_row_major_slice_mut(&mut dst, rows, c_out),
+                    Accum::Replace,
+                    black_box(lhs),
+                    rhs,
+                    1.0f32,
+                    Par::Seq,
+                );
+                black_box(&dst);
+            })
+        });
+    }
+    group.finish();
+}
+
+/// Both sides of the head comparison compute the same thing (up to the
+/// bias and rounding): checked once before timing.
+#[allow(clippy::too_many_arguments)]
+fn check_head_against_faer(
+    pool: &ThreadPool,
+    config: &IaTcnnConfig,
+    weight: &[f32],
+    bias: &[f32],
+    input: &[f32],
+    in_layout: SeqLayout,
+    lhs: MatRef<'_, f32>,
+    rhs: MatRef<'_, f32>,
+) {
+    let (c_in, c_out, rows) = (config.filters, common::head_outputs(config), config.t_pred);
+    let mut want = vec![0.0f32; rows * c_out];
+    faer::linalg::matmul::matmul(
+        MatMut::from_row_major_slice_mut(&mut want, rows, c_out),
+        Accum::Replace,
+        lhs,
+        rhs,
+        1.0f32,
+        Par::Seq,
+    );
+    for isa in Isa::available() {
+        let head = PackedConv1d::pack_linear(isa, c_in, c_out, weight, bias).expect("head");
+        let out_layout = SeqLayout::dense(1, rows, c_out);
+        let mut got = vec![0.0f32; out_layout.buffer_len()];
+        conv1d(
+            pool,
+            &head,
+            Conv1dArgs {
+                input,
+                in_layout,
+                in_valid: config.seq_len(),
+                output: &mut got,
+                out_layout,
+                out_start: config.t_obs,
+                residual: None,
+                activation: Activation::None,
+            },
+        )
+        .expect("valid head call");
+        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+            let w = w + bias[i % c_out];
+            assert!(
+                (g - w).abs() <= 1e-4 * (1.0 + w.abs()),
+                "head on {isa} differs from faer at {i}: {g} vs {w}"
+            );
+        }
+    }
+}
+
+criterion_group! {
+    name = kernels;
+    config = common::criterion();
+    targets = bench_conv, bench_head
+}
+criterion_main!(kernels);

@@ -63,13 +63,25 @@ fn check_case(case: &str) {
                     .unwrap_or_else(|e| panic!("{what}: {e}"))
                     .clone();
                 for name in TRACE_ORDER {
-                    let (shape, got) = trace.get(name).unwrap_or_else(|| panic!("{what}: no {name}"));
+                    let (shape, got) = trace
+                        .get(name)
+                        .unwrap_or_else(|| panic!("{what}: no {name}"));
                     let want = &io[name];
                     assert_eq!(&shape[1..], &want.shape[1..], "{what}: {name} shape");
-                    assert_close(&format!("{what} {name}"), got, &first_of_batch(want, b), TOL);
+                    assert_close(
+                        &format!("{what} {name}"),
+                        got,
+                        &first_of_batch(want, b),
+                        TOL,
+                    );
                 }
                 for (name, got) in outputs(&pred) {
-                    assert_close(&format!("{what} {name}"), got, &first_of_batch(&io[name], b), TOL);
+                    assert_close(
+                        &format!("{what} {name}"),
+                        got,
+                        &first_of_batch(&io[name], b),
+                        TOL,
+                    );
                 }
                 // The untraced path skips work (the last conv's observed
                 // steps); it must give the same outputs.

@@ -261,7 +261,8 @@ fn element_ops_match_reference_on_dense_sweep() {
 fn expm1_matches_std_near_zero_and_beyond() {
     fn run<S: Simd>(s: S, name: &str, input: &[f32]) {
         let tol = Tol::ulp(3);
-        let mut err = MaxErr::default();
+        // Reported apart: |x| < 0.5 (the series) and the rest (exp - 1).
+        let (mut near, mut far) = (MaxErr::default(), MaxErr::default());
         for &x in input {
             let got = s.reduce_max(vmath::expm1_v(s, s.splat(x)));
             let want = x.exp_m1();
@@ -269,9 +270,11 @@ fn expm1_matches_std_near_zero_and_beyond() {
                 tol.accepts(got, want),
                 "expm1 on {name}: x = {x:e}: got {got:e}, want {want:e}"
             );
+            let err = if x.abs() < 0.5 { &mut near } else { &mut far };
             err.record(x, got, want);
         }
-        note(&format!("  expm1 {name:>6}: {}", err.summary()));
+        note(&format!("  expm1 {name:>6} |x| < 0.5: {}", near.summary()));
+        note(&format!("  expm1 {name:>6} |x| >= 0.5: {}", far.summary()));
     }
     let mut input: Vec<f32> = (-20_000..=20_000)
         .map(|i| (i as f64 * 1e-3) as f32)

@@ -107,7 +107,7 @@ mod tests {
             (0x7bff, 65504.0),
             (0x0400, 6.103_515_6e-5), // smallest normal, 2^-14
             (0x0001, 5.960_464_5e-8), // smallest subnormal, 2^-24
-            (0x03ff, 6.097_555e-5), // largest subnormal
+            (0x03ff, 6.097_555e-5),   // largest subnormal
             (0x0200, 3.051_757_8e-5), // 2^-15
             (0x8001, -5.960_464_5e-8),
             (0x7c00, f32::INFINITY),

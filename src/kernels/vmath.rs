@@ -2,8 +2,8 @@
 //! softmax, written once over [`Simd`].
 //!
 //! The `*_v` element functions are `#[inline(always)]` so other kernels can
-//! apply them to accumulator registers in their epilogues (the conv kernels
-//! call [`tanh_v`] and [`elu_v`] at store time). The slice kernels take an
+//! apply them to accumulator registers in their epilogues (a conv kernel
+//! applies [`tanh_v`] or [`elu_v`] at store time, not in an extra pass). The slice kernels take an
 //! [`Isa`], build that ISA's token (which checks the CPU) and run the same
 //! generic body behind a `#[target_feature]` entry point.
 //!
@@ -23,7 +23,7 @@ use crate::kernels::simd::{Avx2, Avx512};
 /// Above it `exp` returns `+inf`.
 const EXP_HI: f32 = 88.722_83;
 /// Smallest f32 whose exponential is a normal float: `ln(f32::MIN_POSITIVE)`
-/// rounded up. Below it `exp` returns `0`, so no subnormal is ever produced.
+/// rounded up. Below it `exp` returns `0` rather than a subnormal.
 const EXP_LO: f32 = -87.336_54;
 const LOG2E: f32 = std::f32::consts::LOG2_E;
 /// `ln 2` split so that `n * LN2_HI` is exact for the `n` in use (Cephes):
@@ -195,15 +195,17 @@ fn map_inplace<S: Simd, O: Op>(s: S, x: &mut [f32]) {
     const { assert!(S::LANES <= MAX_LANES) };
     let mut chunks = x.chunks_exact_mut(S::LANES);
     for c in &mut chunks {
-        // SAFETY: `c` holds exactly `S::LANES` f32.
-        unsafe { s.store(c.as_mut_ptr(), O::apply(s, s.load(c.as_ptr()))) };
+        let p = c.as_mut_ptr();
+        // SAFETY: `p` points to the `S::LANES` f32 of `c`.
+        unsafe { s.store(p, O::apply(s, s.load(p))) };
     }
     let tail = chunks.into_remainder();
     if !tail.is_empty() {
         let mut buf = [0.0f32; MAX_LANES];
         buf[..tail.len()].copy_from_slice(tail);
-        // SAFETY: `buf` holds `MAX_LANES >= S::LANES` f32.
-        unsafe { s.store(buf.as_mut_ptr(), O::apply(s, s.load(buf.as_ptr()))) };
+        let p = buf.as_mut_ptr();
+        // SAFETY: `p` points to `MAX_LANES >= S::LANES` f32 of `buf`.
+        unsafe { s.store(p, O::apply(s, s.load(p))) };
         tail.copy_from_slice(&buf[..tail.len()]);
     }
 }
@@ -243,28 +245,32 @@ fn softmax_rows_body<S: Simd>(s: S, x: &mut [f32], row_len: usize) {
 
         let mut vsum = s.splat(0.0);
         for c in body.chunks_exact_mut(lanes) {
-            // SAFETY: `c` holds exactly `S::LANES` f32.
-            let e = exp_v(s, s.sub(unsafe { s.load(c.as_ptr()) }, m));
+            let p = c.as_mut_ptr();
+            // SAFETY: `p` points to the `S::LANES` f32 of `c`.
+            let e = exp_v(s, s.sub(unsafe { s.load(p) }, m));
             // SAFETY: as above.
-            unsafe { s.store(c.as_mut_ptr(), e) };
+            unsafe { s.store(p, e) };
             vsum = s.add(vsum, e);
         }
         if !tail.is_empty() {
-            // SAFETY: `buf` holds `MAX_LANES >= S::LANES` f32.
-            let e = exp_v(s, s.sub(unsafe { s.load(buf.as_ptr()) }, m));
+            let p = buf.as_mut_ptr();
+            // SAFETY: `p` points to `MAX_LANES >= S::LANES` f32 of `buf`.
+            let e = exp_v(s, s.sub(unsafe { s.load(p) }, m));
             vsum = s.add(vsum, e);
             // SAFETY: as above.
-            unsafe { s.store(buf.as_mut_ptr(), e) };
+            unsafe { s.store(p, e) };
         }
 
         let inv = s.splat(1.0 / s.reduce_add(vsum));
         for c in body.chunks_exact_mut(lanes) {
-            // SAFETY: `c` holds exactly `S::LANES` f32.
-            unsafe { s.store(c.as_mut_ptr(), s.mul(s.load(c.as_ptr()), inv)) };
+            let p = c.as_mut_ptr();
+            // SAFETY: `p` points to the `S::LANES` f32 of `c`.
+            unsafe { s.store(p, s.mul(s.load(p), inv)) };
         }
         if !tail.is_empty() {
-            // SAFETY: `buf` holds `MAX_LANES >= S::LANES` f32.
-            unsafe { s.store(buf.as_mut_ptr(), s.mul(s.load(buf.as_ptr()), inv)) };
+            let p = buf.as_mut_ptr();
+            // SAFETY: `p` points to `MAX_LANES >= S::LANES` f32 of `buf`.
+            unsafe { s.store(p, s.mul(s.load(p), inv)) };
             tail.copy_from_slice(&buf[..tail.len()]);
         }
     }

@@ -208,12 +208,11 @@ impl IaTcnnConfig {
         let origin = f.choice("origin", Some(Origin::Robot), &Origin::ALL, Origin::name);
         let input_scale = f.positive_f32("input_scale", 1.0);
         let trained_on = f.string("trained_on", "");
-        if variant == Some(Variant::IaLinConv) {
-            if let Some(n) = convs_per_block.filter(|&n| n != 1) {
-                f.fail(format!(
-                    "config field convs_per_block: ia_linconv has exactly one conv per block, got {n}"
-                ));
-            }
+        // Sizes are >= 1 here, so `2..` is every count other than one.
+        if let (Some(Variant::IaLinConv), Some(n @ 2..)) = (variant, convs_per_block) {
+            f.fail(format!(
+                "config field convs_per_block: ia_linconv has exactly one conv per block, got {n}"
+            ));
         }
         if f.failed {
             return None;

@@ -14,7 +14,9 @@
 use crate::error::{Error, Problems, Result};
 use crate::io::weights::WeightFile;
 use crate::kernels::ThreadPool;
-use crate::kernels::conv1d::{Activation, Conv1dArgs, Conv1dShape, PackedConv1d, SeqLayout, conv1d};
+use crate::kernels::conv1d::{
+    Activation, Conv1dArgs, Conv1dShape, PackedConv1d, SeqLayout, conv1d,
+};
 use crate::kernels::isa::Isa;
 use crate::nets::config::{IaTcnnConfig, NetworkConfig, Origin, Profile, Variant};
 
@@ -33,7 +35,10 @@ pub struct IaTcnn {
 #[derive(Clone, Debug)]
 enum Block {
     /// Convs in sequence, `activation` after the last.
-    Plain { convs: std::ops::Range<usize>, activation: Activation },
+    Plain {
+        convs: std::ops::Range<usize>,
+        activation: Activation,
+    },
     /// `y = relu(x + conv_b(relu(conv_a(x))))`.
     Residual { conv_a: usize, conv_b: usize },
 }
@@ -122,7 +127,10 @@ impl IaTcnn {
     pub fn from_weights(file: &WeightFile, isa: Isa) -> Result<IaTcnn> {
         let isa = isa.require()?;
         let mut problems = Problems::new();
-        #[allow(unreachable_patterns, reason = "AtteNet and ARCP configs join NetworkConfig later")]
+        #[allow(
+            unreachable_patterns,
+            reason = "AtteNet and ARCP configs join NetworkConfig later"
+        )]
         let config = match NetworkConfig::from_json(file.config(), &mut problems) {
             Some(NetworkConfig::IaTcnn(c)) => c,
             Some(other) => {
@@ -168,7 +176,11 @@ impl IaTcnn {
         debug_assert_eq!(names.len(), dilations.len());
         let mut pack_errors = Vec::new();
         for (i, (name, &dilation)) in names.iter().zip(&dilations).enumerate() {
-            let c_in = if i == 0 { config.input_channels() } else { filters };
+            let c_in = if i == 0 {
+                config.input_channels()
+            } else {
+                filters
+            };
             let shape = Conv1dShape {
                 c_in,
                 c_out: filters,
@@ -333,7 +345,8 @@ impl IaTcnn {
         self.build_input(window, mask, ws);
         if let Some(t) = trace.as_deref_mut() {
             record_seq(t, "trace.input", &ws.x0, ws.x0_layout);
-            t.tensors.push(("trace.origin".into(), vec![batch, 2], ws.origin.clone()));
+            t.tensors
+                .push(("trace.origin".into(), vec![batch, 2], ws.origin.clone()));
         }
 
         let last_conv = self.convs.len() - 1;
@@ -343,26 +356,51 @@ impl IaTcnn {
                 Block::Plain { convs, activation } => {
                     for i in convs.clone() {
                         let dst = free_buffer(&[cur]);
-                        let act = if i + 1 == convs.end { *activation } else { Activation::None };
+                        let act = if i + 1 == convs.end {
+                            *activation
+                        } else {
+                            Activation::None
+                        };
                         // The head reads only the prediction steps of the last conv.
-                        let out_start = if i == last_conv && trace.is_none() { c.t_obs } else { 0 };
+                        let out_start = if i == last_conv && trace.is_none() {
+                            c.t_obs
+                        } else {
+                            0
+                        };
                         self.conv_step(pool, ws, i, cur, dst, None, act, out_start)?;
                         cur = Src::Hidden(dst);
                     }
                 }
                 Block::Residual { conv_a, conv_b } => {
                     let Src::Hidden(x) = cur else {
-                        return Err(Error::invalid("ia_tcnn", "a residual block cannot be the first block"));
+                        return Err(Error::invalid(
+                            "ia_tcnn",
+                            "a residual block cannot be the first block",
+                        ));
                     };
                     let mid = free_buffer(&[cur]);
                     let out = free_buffer(&[cur, Src::Hidden(mid)]);
                     self.conv_step(pool, ws, *conv_a, cur, mid, None, Activation::Relu, 0)?;
-                    self.conv_step(pool, ws, *conv_b, Src::Hidden(mid), out, Some(x), Activation::Relu, 0)?;
+                    self.conv_step(
+                        pool,
+                        ws,
+                        *conv_b,
+                        Src::Hidden(mid),
+                        out,
+                        Some(x),
+                        Activation::Relu,
+                        0,
+                    )?;
                     cur = Src::Hidden(out);
                 }
             }
             if let (Some(t), Src::Hidden(k)) = (trace.as_deref_mut(), cur) {
-                record_seq(t, &format!("trace.block{b}"), &ws.hidden[k], ws.hidden_layout);
+                record_seq(
+                    t,
+                    &format!("trace.block{b}"),
+                    &ws.hidden[k],
+                    ws.hidden_layout,
+                );
             }
         }
 
@@ -383,7 +421,7 @@ impl IaTcnn {
                 activation: Activation::None,
             },
         )?;
-        if let Some(t) = trace.as_deref_mut() {
+        if let Some(t) = trace {
             record_seq(t, "trace.head", &ws.raw, ws.raw_layout);
         }
         self.transform_head(ws);
@@ -405,15 +443,32 @@ impl IaTcnn {
         out_start: usize,
     ) -> Result<()> {
         let hl = ws.hidden_layout;
-        let aliased = || Error::invalid("ia_tcnn", "conv input, residual and output must be distinct buffers");
+        let aliased = || {
+            Error::invalid(
+                "ia_tcnn",
+                "conv input, residual and output must be distinct buffers",
+            )
+        };
         let (input, in_layout, in_valid, output, residual) = match (src, residual) {
-            (Src::X0, None) => (&ws.x0[..], ws.x0_layout, self.config.t_obs, &mut ws.hidden[dst][..], None),
+            (Src::X0, None) => (
+                &ws.x0[..],
+                ws.x0_layout,
+                self.config.t_obs,
+                &mut ws.hidden[dst][..],
+                None,
+            ),
             (Src::Hidden(s), None) => {
-                let [i, o] = ws.hidden.get_disjoint_mut([s, dst]).map_err(|_| aliased())?;
+                let [i, o] = ws
+                    .hidden
+                    .get_disjoint_mut([s, dst])
+                    .map_err(|_| aliased())?;
                 (&i[..], hl, hl.len, &mut o[..], None)
             }
             (Src::Hidden(s), Some(r)) => {
-                let [i, r, o] = ws.hidden.get_disjoint_mut([s, r, dst]).map_err(|_| aliased())?;
+                let [i, r, o] = ws
+                    .hidden
+                    .get_disjoint_mut([s, r, dst])
+                    .map_err(|_| aliased())?;
                 (&i[..], hl, hl.len, &mut o[..], Some((&r[..], hl)))
             }
             (Src::X0, Some(_)) => return Err(aliased()),
@@ -490,7 +545,10 @@ impl IaTcnn {
             )
         };
         if let Some(i) = first_bad_mask {
-            problems.push(format!("mask holds {bad_mask} values other than 0 or 1, first at {}", at(i)));
+            problems.push(format!(
+                "mask holds {bad_mask} values other than 0 or 1, first at {}",
+                at(i)
+            ));
         }
         if let Some(i) = first_bad_value {
             problems.push(format!(
@@ -510,7 +568,11 @@ impl IaTcnn {
         for b in 0..ws.batch {
             let scene = &window[b * n * t_obs * f..(b + 1) * n * t_obs * f];
             let scene_mask = &mask[b * n * t_obs..(b + 1) * n * t_obs];
-            let last_frame = |slot: usize| (0..t_obs).rev().find(|&t| scene_mask[slot * t_obs + t] == 1.0);
+            let last_frame = |slot: usize| {
+                (0..t_obs)
+                    .rev()
+                    .find(|&t| scene_mask[slot * t_obs + t] == 1.0)
+            };
             let origin = match c.origin {
                 Origin::Robot => [0.0f32, 0.0],
                 Origin::Centroid => {
@@ -572,7 +634,10 @@ impl IaTcnn {
             let origin = [ws.origin[b * 2], ws.origin[b * 2 + 1]];
             for slot in 0..n {
                 let offset = if c.residual {
-                    [ws.last_pos[(b * n + slot) * 2], ws.last_pos[(b * n + slot) * 2 + 1]]
+                    [
+                        ws.last_pos[(b * n + slot) * 2],
+                        ws.last_pos[(b * n + slot) * 2 + 1],
+                    ]
                 } else {
                     [0.0, 0.0]
                 };
@@ -646,7 +711,9 @@ fn record_seq(trace: &mut Trace, name: &str, buf: &[f32], layout: SeqLayout) {
             out.extend_from_slice(&buf[layout.row(b, t)]);
         }
     }
-    trace
-        .tensors
-        .push((name.to_string(), vec![layout.batch, layout.len, layout.channels], out));
+    trace.tensors.push((
+        name.to_string(),
+        vec![layout.batch, layout.len, layout.channels],
+        out,
+    ));
 }

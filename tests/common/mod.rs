@@ -9,7 +9,9 @@ use streetcross::io::weights::Tensor;
 
 /// Path of a file in `tests/golden/`.
 pub fn golden(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/golden").join(name)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/golden")
+        .join(name)
 }
 
 /// The kernel paths to test: every path this CPU runs. Paths it cannot run
@@ -30,7 +32,11 @@ pub fn worst_error(got: &[f32], want: &[f32], tol: f32) -> (f32, usize) {
     let mut worst = (0.0f32, 0usize);
     for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
         let ratio = if g.is_nan() || w.is_nan() {
-            if g.is_nan() && w.is_nan() { 0.0 } else { f32::INFINITY }
+            if g.is_nan() && w.is_nan() {
+                0.0
+            } else {
+                f32::INFINITY
+            }
         } else {
             (g - w).abs() / (tol * w.abs().max(1.0))
         };
@@ -61,7 +67,8 @@ pub fn first_of_batch(t: &Tensor, n: usize) -> Vec<f32> {
 
 /// Reads a golden IO file.
 pub fn read_io(name: &str) -> BTreeMap<String, Tensor> {
-    streetcross::io::tensor_file::read_tensors(&golden(name)).unwrap_or_else(|e| panic!("{name}: {e}"))
+    streetcross::io::tensor_file::read_tensors(&golden(name))
+        .unwrap_or_else(|e| panic!("{name}: {e}"))
 }
 
 /// A small deterministic PRNG (SplitMix64) so property tests need no crate

@@ -1,0 +1,307 @@
+//! Shared by the bench targets: the IA-TCNN configs the robot runs, a
+//! random-weight network built in memory, realistic random inputs, and the
+//! criterion settings that keep a full `cargo bench` to a few minutes.
+
+#![allow(dead_code, reason = "each bench target uses a different part")]
+
+use std::collections::HashMap;
+use std::time::Duration;
+
+use criterion::Criterion;
+use safetensors::Dtype;
+use safetensors::tensor::TensorView;
+use streetcross::io::weights::WeightFile;
+use streetcross::kernels::conv1d::{Conv1dShape, PackedConv1d};
+use streetcross::kernels::isa::Isa;
+use streetcross::nets::config::{IaTcnnConfig, Origin, Profile, Variant};
+use streetcross::nets::ia_tcnn::IaTcnn;
+
+/// Criterion settings for every bench: few samples, short runs.
+pub fn criterion() -> Criterion {
+    Criterion::default()
+        .sample_size(20)
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(3))
+        .configure_from_args()
+}
+
+/// SplitMix64: a tiny seeded PRNG, so every run benches the same numbers.
+pub struct SplitMix64(u64);
+
+impl SplitMix64 {
+    pub fn new(seed: u64) -> Self {
+        SplitMix64(seed)
+    }
+
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in [0, 1).
+    pub fn unit(&mut self) -> f32 {
+        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
+    }
+
+    /// Uniform in [lo, hi).
+    pub fn uniform(&mut self, lo: f32, hi: f32) -> f32 {
+        lo + (hi - lo) * self.unit()
+    }
+
+    /// Uniform in `0..n` (n > 0).
+    pub fn below(&mut self, n: usize) -> usize {
+        (self.next_u64() % n as u64) as usize
+    }
+
+    /// `n` values ~ U(-bound, bound).
+    pub fn vec(&mut self, n: usize, bound: f32) -> Vec<f32> {
+        (0..n).map(|_| self.uniform(-bound, bound)).collect()
+    }
+}
+
+/// The IA-TCNN both profiles use: variant `ia_tcnn`, kernel 30, 128 filters,
+/// one conv per block (dilations 1, 2, 3), mask channel, residual means.
+fn ia_tcnn_config(profile: Profile, n_max: usize, t_obs: usize, t_pred: usize) -> IaTcnnConfig {
+    IaTcnnConfig {
+        variant: Variant::IaTcnn,
+        profile,
+        n_max,
+        t_obs,
+        t_pred,
+        kernel: 30,
+        filters: 128,
+        convs_per_block: 1,
+        mask_channel: true,
+        residual: true,
+        origin: Origin::Robot,
+        input_scale: 1.0,
+        trained_on: String::new(),
+    }
+}
+
+/// ETH/UCY-style tracks: N_max 64, (x, y), T_obs 8, T_pred 12.
+pub fn xy_config() -> IaTcnnConfig {
+    ia_tcnn_config(Profile::Xy, 64, 8, 12)
+}
+
+/// FSC-style tracks: N_max 40, (x, y, v, qw, qz), T_obs 25, T_pred 25.
+pub fn pose_config() -> IaTcnnConfig {
+    ia_tcnn_config(Profile::Pose, 40, 25, 25)
+}
+
+/// One conv layer of a config as the net runs it.
+#[derive(Clone, Copy, Debug)]
+pub struct ConvLayer {
+    pub shape: Conv1dShape,
+    /// Steps of the time axis, `t_obs + t_pred`.
+    pub len: usize,
+    /// Input steps that can be nonzero (`t_obs` for the first layer).
+    pub in_valid: usize,
+    /// First output step computed (`t_obs` for the last layer, whose only
+    /// reader is the head on the prediction steps).
+    pub out_start: usize,
+}
+
+impl ConvLayer {
+    /// Multiply-adds of one sequence, as the kernel runs it.
+    pub fn macs(&self) -> u64 {
+        use streetcross::kernels::reference::conv1d::causal_conv1d_macs;
+        causal_conv1d_macs(self.shape, self.len, self.in_valid)
+            - causal_conv1d_macs(self.shape, self.out_start, self.in_valid)
+    }
+}
+
+/// The conv layers of `config` in network order (plain blocks only: the
+/// `ia_tcnn` and `ia_linconv` variants).
+pub fn conv_layers(config: &IaTcnnConfig) -> Vec<ConvLayer> {
+    let dilations = config.dilations();
+    let last = dilations.len() - 1;
+    dilations
+        .iter()
+        .enumerate()
+        .map(|(i, &dilation)| ConvLayer {
+            shape: Conv1dShape {
+                c_in: if i == 0 {
+                    config.input_channels()
+                } else {
+                    config.filters
+                },
+                c_out: config.filters,
+                kernel: config.kernel,
+                dilation,
+            },
+            len: config.seq_len(),
+            in_valid: if i == 0 {
+                config.t_obs
+            } else {
+                config.seq_len()
+            },
+            out_start: if i == last { config.t_obs } else { 0 },
+        })
+        .collect()
+}
+
+/// Head outputs of `config`: `N_max * P`.
+pub fn head_outputs(config: &IaTcnnConfig) -> usize {
+    config.n_max * config.profile.head_params()
+}
+
+/// PyTorch-layout weights `[c_out, c_in, kernel]` and bias `[c_out]`,
+/// ~U(-1, 1) / sqrt(fan_in) as PyTorch initialises them.
+pub fn random_conv_weights(shape: Conv1dShape, rng: &mut SplitMix64) -> (Vec<f32>, Vec<f32>) {
+    let fan_in = shape.c_in * shape.kernel;
+    let bound = 1.0 / (fan_in as f32).sqrt();
+    let w = rng.vec(shape.c_out * shape.c_in * shape.kernel, bound);
+    let b = rng.vec(shape.c_out, bound);
+    (w, b)
+}
+
+/// A random conv layer packed for `isa`.
+pub fn random_packed_conv(isa: Isa, shape: Conv1dShape, seed: u64) -> PackedConv1d {
+    let (w, b) = random_conv_weights(shape, &mut SplitMix64::new(seed));
+    PackedConv1d::pack(isa, shape, &w, &b).expect("bench conv shapes are valid")
+}
+
+/// A safetensors file in memory holding a random-weight IA-TCNN of
+/// `config` (plain or residual variant), with the config in its metadata.
+pub fn random_weight_bytes(config: &IaTcnnConfig, seed: u64) -> Vec<u8> {
+    let mut rng = SplitMix64::new(seed);
+    let mut names = Vec::new();
+    for b in 0..3 {
+        if b == 1 && config.variant == Variant::IaDResTcnn {
+            names.push("blocks.1.conv_a".to_string());
+            names.push("blocks.1.conv_b".to_string());
+        } else {
+            for j in 0..config.convs_per_block {
+                names.push(format!("blocks.{b}.convs.{j}"));
+            }
+        }
+    }
+    // (name, shape, values)
+    let mut tensors: Vec<(String, Vec<usize>, Vec<f32>)> = Vec::new();
+    for (i, (name, &dilation)) in names.iter().zip(&config.dilations()).enumerate() {
+        let c_in = if i == 0 {
+            config.input_channels()
+        } else {
+            config.filters
+        };
+        let shape = Conv1dShape {
+            c_in,
+            c_out: config.filters,
+            kernel: config.kernel,
+            dilation,
+        };
+        let (w, b) = random_conv_weights(shape, &mut rng);
+        tensors.push((
+            format!("{name}.weight"),
+            vec![config.filters, c_in, config.kernel],
+            w,
+        ));
+        tensors.push((format!("{name}.bias"), vec![config.filters], b));
+    }
+    let head = Conv1dShape::linear(config.filters, head_outputs(config));
+    let (w, b) = random_conv_weights(head, &mut rng);
+    tensors.push(("head.weight".into(), vec![head.c_out, head.c_in], w));
+    tensors.push(("head.bias".into(), vec![head.c_out], b));
+
+    let bytes: Vec<Vec<u8>> = tensors
+        .iter()
+        .map(|(_, _, v)| v.iter().flat_map(|x| x.to_le_bytes()).collect())
+        .collect();
+    let views = tensors
+        .iter()
+        .zip(&bytes)
+        .map(|((name, shape, _), data)| {
+            let view =
+                TensorView::new(Dtype::F32, shape.clone(), data).expect("shape matches the data");
+            (name.as_str(), view)
+        })
+        .collect::<Vec<_>>();
+    let config_json = serde_json::Value::Object(config.to_json()).to_string();
+    let metadata = HashMap::from([("config".to_string(), config_json)]);
+    safetensors::serialize(views.iter().map(|(n, v)| (*n, v)), Some(metadata))
+        .expect("serialising in memory cannot fail")
+}
+
+/// A random-weight IA-TCNN of `config`, loaded through the weight file
+/// path the robot uses and packed for `isa`.
+pub fn random_net(config: &IaTcnnConfig, isa: Isa, seed: u64) -> IaTcnn {
+    let bytes = random_weight_bytes(config, seed);
+    let file = WeightFile::from_bytes(&bytes, "<random weights>").expect("valid weight bytes");
+    IaTcnn::from_weights(&file, isa).expect("random weights load")
+}
+
+/// How many slots of a scene hold an agent and how often it is seen.
+#[derive(Clone, Copy, Debug)]
+pub enum Occupancy {
+    /// Every slot seen in every frame.
+    Full,
+    /// A street scene: a third to two thirds of the slots hold an agent;
+    /// agents enter during the window (slot order is order of first
+    /// appearance) and are missed in ~5% of frames.
+    Realistic,
+}
+
+/// Frame period of the tracks, seconds (ETH/UCY annotate at 2.5 Hz).
+const FRAME_DT: f32 = 0.4;
+
+/// `window [B, N_max, T_obs, F]` and `mask [B, N_max, T_obs]` for `batch`
+/// scenes of pedestrians walking at ~1.3 m/s within 15 m of the robot.
+pub fn random_inputs(
+    config: &IaTcnnConfig,
+    batch: usize,
+    occupancy: Occupancy,
+    seed: u64,
+) -> (Vec<f32>, Vec<f32>) {
+    let mut rng = SplitMix64::new(seed);
+    let (n, t_obs, f) = (config.n_max, config.t_obs, config.features());
+    let mut window = vec![0.0f32; batch * n * t_obs * f];
+    let mut mask = vec![0.0f32; batch * n * t_obs];
+    for b in 0..batch {
+        let agents = match occupancy {
+            Occupancy::Full => n,
+            Occupancy::Realistic => n / 3 + rng.below(n / 3 + 1),
+        };
+        // First frames in ascending order, as the window builder assigns slots.
+        let mut starts: Vec<usize> = (0..agents)
+            .map(|_| match occupancy {
+                Occupancy::Full => 0,
+                Occupancy::Realistic if rng.unit() < 0.6 => 0,
+                Occupancy::Realistic => rng.below(t_obs),
+            })
+            .collect();
+        starts.sort_unstable();
+        for (slot, &start) in starts.iter().enumerate() {
+            let mut x = rng.uniform(-15.0, 15.0);
+            let mut y = rng.uniform(-15.0, 15.0);
+            let mut yaw = rng.uniform(-std::f32::consts::PI, std::f32::consts::PI);
+            let speed = rng.uniform(0.8, 1.8);
+            for t in 0..t_obs {
+                yaw += rng.uniform(-0.15, 0.15);
+                x += speed * FRAME_DT * yaw.cos();
+                y += speed * FRAME_DT * yaw.sin();
+                let missed = matches!(occupancy, Occupancy::Realistic)
+                    && t > start
+                    && t + 1 < t_obs
+                    && rng.unit() < 0.05;
+                if t < start || missed {
+                    continue;
+                }
+                let m = (b * n + slot) * t_obs + t;
+                mask[m] = 1.0;
+                let obs = &mut window[m * f..(m + 1) * f];
+                obs[0] = x;
+                obs[1] = y;
+                if f == 5 {
+                    obs[2] = speed;
+                    obs[3] = (yaw / 2.0).cos();
+                    obs[4] = (yaw / 2.0).sin();
+                }
+            }
+        }
+    }
+    (window, mask)
+}

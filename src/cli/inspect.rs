@@ -1,0 +1,64 @@
+//! `streetcross inspect`: what a weight file holds.
+
+use std::path::Path;
+
+use super::args::Args;
+use serde_json::{Value, json};
+use streetcross::io::weights::WeightFile;
+use streetcross::nets::Network;
+use streetcross::{Error, Isa, Result};
+
+pub fn inspect(mut args: Args) -> Result<()> {
+    let as_json = args.switch("json");
+    args.finish()?;
+    let [path] = args.positionals() else {
+        return Err(Error::Usage("inspect takes one weight file".into()));
+    };
+    let file = WeightFile::open(Path::new(path))?;
+    // Building the network checks the config against the tensors.
+    let net = Network::from_weights(&file, Isa::Scalar)?;
+    let macs = match &net {
+        Network::IaTcnn(n) => n.macs_per_scene(),
+    };
+    let tensors: Vec<Value> = file
+        .infos()
+        .iter()
+        .map(|t| json!({"name": t.name, "dtype": t.dtype, "shape": t.shape}))
+        .collect();
+    if as_json {
+        let out = json!({
+            "file": path,
+            "network": net.name(),
+            "config": Value::Object(file.config().clone()),
+            "tensors": tensors,
+            "parameters": file.parameter_count(),
+            "bytes": file.file_bytes(),
+            "macs_per_scene": macs.0,
+            "macs_per_scene_dense": macs.1,
+        });
+        println!("{}", serde_json::to_string_pretty(&out).unwrap_or_default());
+        return Ok(());
+    }
+    println!("{path}: {} network", net.name());
+    println!("config:");
+    for (k, v) in file.config() {
+        println!("  {k:<16} {v}");
+    }
+    println!("tensors:");
+    for t in file.infos() {
+        println!("  {:<28} {:<5} {:?}", t.name, t.dtype, t.shape);
+    }
+    println!(
+        "parameters: {} ({:.2} M), file size {:.2} MiB",
+        file.parameter_count(),
+        file.parameter_count() as f64 / 1e6,
+        file.file_bytes() as f64 / (1024.0 * 1024.0)
+    );
+    println!(
+        "multiply-adds per scene: {} computed, {} for a dense causal conv ({:.1}% skipped: padding taps and empty prediction frames)",
+        macs.0,
+        macs.1,
+        100.0 * (1.0 - macs.0 as f64 / macs.1 as f64)
+    );
+    Ok(())
+}

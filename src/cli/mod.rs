@@ -1,0 +1,131 @@
+//! Subcommands of the `streetcross` binary.
+
+mod args;
+mod compare;
+mod inspect;
+mod run;
+
+use std::process::ExitCode;
+
+use args::Args;
+use streetcross::{Error, Isa, Result};
+
+const USAGE: &str = "\
+streetcross: CPU inference for autonomous street crossing (IA-TCNN, AtteNet, ARCP)
+
+Usage: streetcross <command> [options]
+
+Commands:
+  run       run a network on named tensors from a safetensors file
+  inspect   show a weight file's config, tensors and size
+  compare   compare two tensor files within the golden tolerance
+  help      show help for a command
+
+Environment:
+  STREETCROSS_ISA=scalar|avx2|avx512   force a kernel path (default: the best this CPU has)
+
+Run 'streetcross help <command>' for the options of a command.";
+
+const RUN_HELP: &str = "\
+Usage: streetcross run --weights W --input X --output Y [options]
+
+Runs the network in weight file W on the named f32 tensors of X (batch first)
+and writes its outputs to Y, both safetensors (SPEC section 4):
+  ia_tcnn  in:  window [B, N_max, T_obs, F], mask [B, N_max, T_obs]
+           out: mean, sigma [B, N_max, T_pred, 2|3], rho, p_valid [B, N_max, T_pred],
+                quat [B, N_max, T_pred, 2] (pose profile)
+Tensors of X the network does not read are ignored (so a golden IO file works as X).
+
+Options:
+  --weights W      weight file (safetensors with config metadata)
+  --input X        input tensors
+  --output Y       where to write the outputs
+  --threads N      threads to run on (default: all cores)
+  --isa NAME       kernel path: scalar, avx2, avx512 (default: the best this CPU has)
+  --check REF      compare every output with the same-named tensor of REF and fail
+                   if any is outside the tolerance |got-want| <= tol*max(1,|want|)
+  --tol T          tolerance for --check (default 1e-4)";
+
+const INSPECT_HELP: &str = "\
+Usage: streetcross inspect W [--json]
+
+Prints the config, every tensor (name, dtype, shape), the parameter count and
+the file size of weight file W, and for IA-TCNN the multiply-adds per scene.
+  --json   print one JSON object instead";
+
+const COMPARE_HELP: &str = "\
+Usage: streetcross compare GOT WANT [--tol T]
+
+Compares every tensor of WANT with the same-named tensor of GOT: shape, the
+largest absolute difference, and whether |got-want| <= T*max(1,|want|) holds
+(default T = 1e-4, SPEC's fp32 golden tolerance). Exits 1 if any tensor fails
+or is missing.";
+
+/// Entry point: parse, dispatch, print errors, pick the exit code.
+pub fn main() -> ExitCode {
+    let raw: Vec<String> = std::env::args().skip(1).collect();
+    match dispatch(&raw) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(Error::Usage(msg)) => {
+            eprintln!("error: {msg}\n\nRun 'streetcross help' for usage.");
+            ExitCode::from(2)
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn dispatch(raw: &[String]) -> Result<()> {
+    let Some((command, rest)) = raw.split_first() else {
+        println!("{USAGE}");
+        return Ok(());
+    };
+    let wants_help = rest.iter().any(|a| a == "--help" || a == "-h");
+    let help_for = |cmd: &str| -> Option<&'static str> {
+        match cmd {
+            "run" => Some(RUN_HELP),
+            "inspect" => Some(INSPECT_HELP),
+            "compare" => Some(COMPARE_HELP),
+            _ => None,
+        }
+    };
+    if let Some(text) = help_for(command).filter(|_| wants_help) {
+        println!("{text}");
+        return Ok(());
+    }
+    match command.as_str() {
+        "run" => run::run(Args::parse(rest, &[])?),
+        "inspect" => inspect::inspect(Args::parse(rest, &["json"])?),
+        "compare" => compare::compare(Args::parse(rest, &[])?),
+        "help" | "--help" | "-h" => {
+            let text = rest.first().and_then(|c| help_for(c)).unwrap_or(USAGE);
+            println!("{text}");
+            Ok(())
+        }
+        "--version" | "-V" => {
+            println!("streetcross {}", env!("CARGO_PKG_VERSION"));
+            Ok(())
+        }
+        other => Err(Error::Usage(format!("unknown command {other:?}"))),
+    }
+}
+
+/// The kernel path from `--isa`, else `STREETCROSS_ISA`, else the best.
+fn isa_option(args: &mut Args) -> Result<Isa> {
+    match args.opt("isa") {
+        Some(name) => Isa::from_name(&name)?.require(),
+        None => Isa::selected(),
+    }
+}
+
+/// `--threads`, defaulting to every core.
+fn threads_option(args: &mut Args) -> Result<usize> {
+    let all = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let n = args.parsed("threads", all)?;
+    if n == 0 {
+        return Err(Error::Usage("--threads must be at least 1".into()));
+    }
+    Ok(n)
+}

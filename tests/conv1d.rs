@@ -1,0 +1,324 @@
+//! The packed causal conv kernel against the naive reference, on every
+//! kernel path this CPU has: seeded random shapes, dilations, lengths,
+//! known-zero tails, output windows, residuals and activations, plus the
+//! shapes around every register-tile boundary.
+
+mod common;
+
+use common::{Rng, assert_close, isas_to_test};
+use streetcross::Isa;
+use streetcross::kernels::ThreadPool;
+use streetcross::kernels::conv1d::{
+    Activation, Conv1dArgs, Conv1dShape, PackedConv1d, SeqLayout, conv1d,
+};
+use streetcross::kernels::reference::conv1d::causal_conv1d;
+
+/// One conv call and what the reference says it must produce.
+struct Case {
+    shape: Conv1dShape,
+    batch: usize,
+    len: usize,
+    in_valid: usize,
+    out_start: usize,
+    residual: bool,
+    activation: Activation,
+}
+
+impl std::fmt::Debug for Case {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let s = self.shape;
+        write!(
+            f,
+            "c_in {} c_out {} k {} d {} batch {} len {} in_valid {} out_start {} residual {} {:?}",
+            s.c_in,
+            s.c_out,
+            s.kernel,
+            s.dilation,
+            self.batch,
+            self.len,
+            self.in_valid,
+            self.out_start,
+            self.residual,
+            self.activation
+        )
+    }
+}
+
+fn activate(a: Activation, x: f32) -> f32 {
+    match a {
+        Activation::None => x,
+        Activation::Tanh => x.tanh(),
+        Activation::Relu => x.max(0.0),
+    }
+}
+
+fn run_case(isa: Isa, pool: &ThreadPool, case: &Case, rng: &mut Rng) {
+    let s = case.shape;
+    let weight = rng.vec(s.c_out * s.c_in * s.kernel);
+    let bias = rng.vec(s.c_out);
+    let packed = PackedConv1d::pack(isa, s, &weight, &bias).unwrap();
+
+    let in_layout = SeqLayout::padded(case.batch, case.len, s.c_in);
+    let out_len = case.len - case.out_start;
+    let out_layout = SeqLayout::dense(case.batch, out_len, s.c_out);
+    let res_layout = SeqLayout::dense(case.batch, case.len, s.c_out);
+    let mut input = vec![0.0f32; in_layout.buffer_len()];
+    let mut dense_inputs = Vec::new();
+    for b in 0..case.batch {
+        let mut seq = vec![0.0f32; case.len * s.c_in];
+        for t in 0..case.in_valid {
+            for c in 0..s.c_in {
+                let v = rng.unit();
+                seq[t * s.c_in + c] = v;
+                input[in_layout.index(b, t, c)] = v;
+            }
+        }
+        dense_inputs.push(seq);
+    }
+    let residual: Vec<f32> = rng.vec(res_layout.buffer_len());
+    // Poison the output so an element the kernel forgets to write shows.
+    let mut output = vec![f32::NAN; out_layout.buffer_len()];
+    conv1d(
+        pool,
+        &packed,
+        Conv1dArgs {
+            input: &input,
+            in_layout,
+            in_valid: case.in_valid,
+            output: &mut output,
+            out_layout,
+            out_start: case.out_start,
+            residual: case.residual.then_some((&residual[..], res_layout)),
+            activation: case.activation,
+        },
+    )
+    .unwrap();
+
+    let mut want = Vec::with_capacity(output.len());
+    for (b, seq) in dense_inputs.iter().enumerate() {
+        let full = causal_conv1d(s, seq, &weight, &bias, case.len);
+        for t in case.out_start..case.len {
+            for o in 0..s.c_out {
+                let mut y = full[t * s.c_out + o];
+                if case.residual {
+                    y += residual[res_layout.index(b, t, o)];
+                }
+                want.push(activate(case.activation, y));
+            }
+        }
+    }
+    // Sums of up to kernel*c_in products of values in [-1, 1]: scale the
+    // tolerance with the square root of the term count (f32 rounding grows
+    // like a random walk) relative to the 1e-4 golden bound.
+    let terms = (s.kernel * s.c_in) as f32;
+    let tol = 2e-6 * terms.sqrt().max(1.0);
+    assert_close(&format!("{isa} {case:?}"), &output, &want, tol);
+}
+
+#[test]
+fn random_shapes_match_the_reference_on_every_path() {
+    let pool1 = ThreadPool::new(1).unwrap();
+    let pool2 = ThreadPool::new(2).unwrap();
+    let activations = [Activation::None, Activation::Tanh, Activation::Relu];
+    for isa in isas_to_test() {
+        let mut rng = Rng(0x5eed_c0de ^ isa as u64);
+        for i in 0..300 {
+            let len = rng.range(1, 60);
+            let kernel = rng.range(1, 31);
+            let case = Case {
+                shape: Conv1dShape {
+                    c_in: rng.range(1, 70),
+                    c_out: rng.range(1, 70),
+                    kernel,
+                    dilation: rng.range(1, 5),
+                },
+                batch: rng.range(1, 3),
+                len,
+                in_valid: rng.range(0, len),
+                out_start: if rng.range(0, 2) == 0 {
+                    rng.range(0, len - 1)
+                } else {
+                    0
+                },
+                residual: rng.range(0, 1) == 1,
+                activation: activations[rng.range(0, 2)],
+            };
+            let pool = if i % 2 == 0 { &pool1 } else { &pool2 };
+            run_case(isa, pool, &case, &mut rng);
+        }
+    }
+}
+
+#[test]
+fn tile_boundaries_match_the_reference() {
+    // Output channels around each path's panel width (4, 16, 32) and rows
+    // around each row tile (4, 6, 8), at IA-TCNN's real kernel size.
+    let pool = ThreadPool::new(2).unwrap();
+    for isa in isas_to_test() {
+        let mut rng = Rng(42);
+        for c_out in [1, 3, 4, 5, 7, 8, 9, 15, 16, 17, 31, 32, 33, 63, 64, 65, 128] {
+            for len in [1, 2, 3, 5, 6, 7, 8, 9, 12, 13, 20] {
+                let case = Case {
+                    shape: Conv1dShape {
+                        c_in: 7,
+                        c_out,
+                        kernel: 30,
+                        dilation: 1 + len % 3,
+                    },
+                    batch: 2,
+                    len,
+                    in_valid: len,
+                    out_start: 0,
+                    residual: c_out % 2 == 1,
+                    activation: Activation::Tanh,
+                };
+                run_case(isa, &pool, &case, &mut rng);
+            }
+        }
+    }
+}
+
+#[test]
+fn ia_tcnn_layer_shapes_match_the_reference() {
+    let pool = ThreadPool::new(2).unwrap();
+    for isa in isas_to_test() {
+        let mut rng = Rng(7);
+        // xy, N_max 64: 192 inputs, 8 observed of 20 steps; then 128 -> 128.
+        for (c_in, len, in_valid, dilation) in [
+            (192, 20, 8, 1),
+            (128, 20, 20, 2),
+            (128, 20, 20, 3),
+            (240, 50, 25, 1),
+        ] {
+            let case = Case {
+                shape: Conv1dShape {
+                    c_in,
+                    c_out: 128,
+                    kernel: 30,
+                    dilation,
+                },
+                batch: 1,
+                len,
+                in_valid,
+                out_start: 0,
+                residual: false,
+                activation: Activation::Tanh,
+            };
+            run_case(isa, &pool, &case, &mut rng);
+        }
+    }
+}
+
+#[test]
+fn output_does_not_depend_on_future_inputs() {
+    // Causality: changing input step t0 changes no output before t0.
+    let pool = ThreadPool::new(1).unwrap();
+    for isa in isas_to_test() {
+        let mut rng = Rng(9);
+        let shape = Conv1dShape {
+            c_in: 5,
+            c_out: 19,
+            kernel: 30,
+            dilation: 2,
+        };
+        let packed = PackedConv1d::pack(isa, shape, &rng.vec(19 * 5 * 30), &rng.vec(19)).unwrap();
+        let layout = SeqLayout::padded(1, 24, 5);
+        let out_layout = SeqLayout::dense(1, 24, 19);
+        let mut input = vec![0.0f32; layout.buffer_len()];
+        for t in 0..24 {
+            for c in 0..5 {
+                input[layout.index(0, t, c)] = rng.unit();
+            }
+        }
+        let run = |input: &[f32]| {
+            let mut out = vec![0.0f32; out_layout.buffer_len()];
+            conv1d(
+                &pool,
+                &packed,
+                Conv1dArgs {
+                    input,
+                    in_layout: layout,
+                    in_valid: 24,
+                    output: &mut out,
+                    out_layout,
+                    out_start: 0,
+                    residual: None,
+                    activation: Activation::None,
+                },
+            )
+            .unwrap();
+            out
+        };
+        let before = run(&input);
+        for t0 in [0, 5, 17, 23] {
+            let mut changed = input.clone();
+            for t in t0..24 {
+                for c in 0..5 {
+                    changed[layout.index(0, t, c)] += 10.0;
+                }
+            }
+            let after = run(&changed);
+            assert_eq!(
+                &before[..t0 * 19],
+                &after[..t0 * 19],
+                "{isa}: output before step {t0} changed"
+            );
+            assert_ne!(
+                &before[t0 * 19..],
+                &after[t0 * 19..],
+                "{isa}: the change had no effect"
+            );
+        }
+    }
+}
+
+#[test]
+fn bad_calls_are_errors_not_panics() {
+    let pool = ThreadPool::new(1).unwrap();
+    let shape = Conv1dShape {
+        c_in: 3,
+        c_out: 4,
+        kernel: 5,
+        dilation: 1,
+    };
+    assert!(PackedConv1d::pack(Isa::Scalar, shape, &[0.0; 10], &[0.0; 4]).is_err());
+    let packed = PackedConv1d::pack(Isa::Scalar, shape, &[0.0; 60], &[0.0; 4]).unwrap();
+    let layout = SeqLayout::padded(1, 10, 3);
+    let input = vec![0.0; layout.buffer_len()];
+    let mut short = vec![0.0; 5];
+    let err = conv1d(
+        &pool,
+        &packed,
+        Conv1dArgs {
+            input: &input,
+            in_layout: layout,
+            in_valid: 10,
+            output: &mut short,
+            out_layout: SeqLayout::dense(1, 10, 4),
+            out_start: 0,
+            residual: None,
+            activation: Activation::None,
+        },
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("output buffer shorter"), "{err}");
+    // A layout without padding rows cannot feed a conv with kernel > 1.
+    let unpadded = SeqLayout::dense(1, 10, 3);
+    let mut out = vec![0.0; 40];
+    let err = conv1d(
+        &pool,
+        &packed,
+        Conv1dArgs {
+            input: &input,
+            in_layout: unpadded,
+            in_valid: 10,
+            output: &mut out,
+            out_layout: SeqLayout::dense(1, 10, 4),
+            out_start: 0,
+            residual: None,
+            activation: Activation::None,
+        },
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("padding rows"), "{err}");
+}

@@ -1,0 +1,89 @@
+//! After the first call, an IA-TCNN forward pass allocates nothing on the
+//! heap: a counting global allocator watches every thread (the pool's
+//! workers too) while the network runs. One test in this binary, so no other
+//! test allocates at the same time.
+
+mod common;
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+use common::{first_of_batch, isas_to_test, read_io};
+use streetcross::kernels::ThreadPool;
+use streetcross::nets::ia_tcnn::IaTcnn;
+
+struct Counting;
+
+static COUNTING: AtomicBool = AtomicBool::new(false);
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+// SAFETY: defers to the system allocator unchanged; only counts calls.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+#[test]
+fn forward_allocates_nothing_after_the_first_call() {
+    for case in [
+        "ia_tcnn_xy_full",
+        "ia_tcnn_pose",
+        "ia_drestcnn_xy",
+        "ia_linconv_pose",
+    ] {
+        let io = read_io(&format!("{case}.io.safetensors"));
+        for isa in isas_to_test() {
+            let net = IaTcnn::load(common::golden(&format!("{case}.safetensors")), isa).unwrap();
+            for threads in [1, 2] {
+                let pool = ThreadPool::new(threads).unwrap();
+                for batch in [1, 3] {
+                    let window = first_of_batch(&io["window"], batch);
+                    let mask = first_of_batch(&io["mask"], batch);
+                    let mut ws = net.workspace(batch);
+                    net.forward(&pool, &window, &mask, &mut ws).unwrap();
+
+                    ALLOCATIONS.store(0, Ordering::Relaxed);
+                    COUNTING.store(true, Ordering::Relaxed);
+                    for _ in 0..50 {
+                        let p = net.forward(&pool, &window, &mask, &mut ws).unwrap();
+                        std::hint::black_box(p);
+                    }
+                    COUNTING.store(false, Ordering::Relaxed);
+                    let n = ALLOCATIONS.load(Ordering::Relaxed);
+                    assert_eq!(
+                        n, 0,
+                        "{case} [{isa}, {threads} threads, B={batch}]: {n} allocations in 50 calls"
+                    );
+                }
+            }
+        }
+    }
+    // The counter itself works: a Vec allocates.
+    COUNTING.store(true, Ordering::Relaxed);
+    let v = std::hint::black_box(vec![1u8; 64]);
+    COUNTING.store(false, Ordering::Relaxed);
+    drop(v);
+    assert!(
+        ALLOCATIONS.load(Ordering::Relaxed) > 0,
+        "the counting allocator counts nothing"
+    );
+}
