@@ -139,10 +139,11 @@ fn every_golden_file_is_covered() {
     let dir = common::golden("");
     for entry in std::fs::read_dir(&dir).unwrap() {
         let name = entry.unwrap().file_name().into_string().unwrap();
-        if let Some(case) = name.strip_suffix(".io.safetensors") {
-            if case.starts_with("ia_") {
-                assert!(CASES.contains(&case), "golden case {case} has no test");
-            }
+        if let Some(case) = name
+            .strip_suffix(".io.safetensors")
+            .filter(|c| c.starts_with("ia_"))
+        {
+            assert!(CASES.contains(&case), "golden case {case} has no test");
         }
     }
 }

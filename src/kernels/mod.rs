@@ -1,6 +1,6 @@
 //! Compute kernels: the only home of `unsafe` in the crate.
 //!
-//! Every fast kernel has a naive scalar reference in [`reference`] that the
+//! Every fast kernel has a naive scalar reference in [`reference`](mod@reference) that the
 //! tests compare it against, and runs on the path chosen by [`Isa`]: the
 //! weights are packed for one path at load time and the packed data records
 //! which.
