@@ -13,7 +13,7 @@ mod common;
 
 use std::hint::black_box;
 
-use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use criterion::{Criterion, SamplingMode, Throughput, criterion_group, criterion_main};
 use streetcross::kernels::ThreadPool;
 use streetcross::kernels::isa::Isa;
 use streetcross::nets::config::IaTcnnConfig;
@@ -91,6 +91,13 @@ fn bench_ia_tcnn(c: &mut Criterion) {
             case.name
         );
         group.throughput(Throughput::Elements(case.batch as u64));
+        // A batch of 64 takes tens of milliseconds: the same iteration count
+        // per sample keeps 20 samples within the measurement time.
+        group.sampling_mode(if case.batch > 1 {
+            SamplingMode::Flat
+        } else {
+            SamplingMode::Auto
+        });
         for pool in &pools {
             let id = format!(
                 "{}/b{}/t{}{}",

@@ -2,5 +2,6 @@
 #![forbid(unsafe_code)]
 
 pub mod dtype;
+pub mod image;
 pub mod tensor_file;
 pub mod weights;

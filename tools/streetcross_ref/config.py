@@ -1,4 +1,4 @@
-"""IA-TCNN configuration: the JSON object of SPEC section 4, validated.
+"""Network configurations (IA-TCNN, AtteNet): the JSON objects of SPEC section 4, validated.
 
 The same object travels in every weight file's ``__metadata__["config"]``, so
 parsing is strict (unknown fields are an error) exactly like the engine's.
@@ -164,3 +164,203 @@ def _field_problems(config: dict[str, Any]) -> list[str]:
     if config["variant"] == "ia_linconv" and config["convs_per_block"] != 1:
         problems.append(f"ia_linconv requires convs_per_block 1, got {config['convs_per_block']!r}")
     return problems
+
+
+# --------------------------------------------------------------------------
+# AtteNet (SPEC sections 2 and 4)
+
+ATTENET = "attenet"
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+DEFAULT_CLASSES = ("off", "red", "green", "yellow")
+MAX_CLASSES = 16
+STAGE_STRIDES = (1, 2, 2, 2)
+
+
+def round_half_up(x: float) -> int:
+    """The SPEC's ``round`` of a width: half away from zero (Rust's ``f64::round``), not Python's half-to-even."""
+    return math.floor(x + 0.5)
+
+
+@dataclass(frozen=True)
+class AtteNetConfig:
+    """Shape and preprocessing of one AtteNet; field names are the JSON keys.
+
+    ``units``, ``mean``, ``std`` and ``classes`` are tuples here and JSON lists in the file.
+    """
+
+    width: float = 1.0
+    units: tuple[int, ...] = (3, 4, 6, 3)
+    se_reduction: int = 16
+    resize: int = 256
+    size: int = 224
+    mean: tuple[float, ...] = IMAGENET_MEAN
+    std: tuple[float, ...] = IMAGENET_STD
+    bn_eps: float = 1e-5
+    classes: tuple[str, ...] = DEFAULT_CLASSES
+    trained_on: str = ""
+
+    def __post_init__(self) -> None:
+        for name in ("units", "mean", "std", "classes"):  # accept lists from Python callers
+            value = getattr(self, name)
+            if isinstance(value, list):
+                object.__setattr__(self, name, tuple(value))
+        problems = _attenet_problems({name: getattr(self, name) for name in _ATTENET_ORDER})
+        if problems:
+            raise ConfigError("invalid attenet config: " + "; ".join(problems))
+
+    @property
+    def stem_channels(self) -> int:
+        return round_half_up(64 * self.width)
+
+    def planes(self, stage: int) -> int:
+        """p of stage s: round(64 * 2^s * width); the stage's units output 4p channels."""
+        return round_half_up(64 * 2**stage * self.width)
+
+    def se_hidden(self, stage: int) -> int:
+        """h of stage s's SE blocks: max(1, 4p // se_reduction)."""
+        return max(1, 4 * self.planes(stage) // self.se_reduction)
+
+    @property
+    def out_channels(self) -> int:
+        """Channels of F5 (and the fc input): 4p of the last stage."""
+        return 4 * self.planes(3)
+
+    @property
+    def num_classes(self) -> int:
+        return len(self.classes)
+
+    def unit_specs(self) -> list[tuple[int, int, int, int, int]]:
+        """(stage, unit, c_in, planes, stride) of every bottleneck unit in network order."""
+        specs, c_in = [], self.stem_channels
+        for s, count in enumerate(self.units):
+            p = self.planes(s)
+            for u in range(count):
+                specs.append((s, u, c_in, p, STAGE_STRIDES[s] if u == 0 else 1))
+                c_in = 4 * p
+        return specs
+
+    def feature_size(self) -> int:
+        """Spatial side of F5 for a size x size input (conv/pool output-size rule floor((n + 2pad - k) / st) + 1)."""
+        n = (self.size + 6 - 7) // 2 + 1  # stem conv 7x7 stride 2 pad 3
+        n = (n + 2 - 3) // 2 + 1  # max-pool 3x3 stride 2 pad 1
+        for stride in STAGE_STRIDES:
+            n = (n + 2 - 3) // stride + 1  # 3x3 pad 1
+        return n
+
+    def to_dict(self) -> dict[str, Any]:
+        """Every field explicitly, defaults included, in SPEC order."""
+        values = {name: getattr(self, name) for name in _ATTENET_ORDER}
+        for name in ("units", "mean", "std", "classes"):
+            values[name] = list(values[name])
+        return {"format_version": FORMAT_VERSION, "network": ATTENET, **values}
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, data: Any) -> AtteNetConfig:
+        if not isinstance(data, dict):
+            raise ConfigError("attenet config must be a JSON object")
+        problems = []
+        unknown = sorted(set(data) - {"format_version", "network", *_ATTENET_ORDER})
+        if unknown:
+            problems.append(f"unknown fields {unknown}")
+        version = data.get("format_version")
+        if isinstance(version, bool) or version != FORMAT_VERSION:
+            problems.append(f"format_version must be {FORMAT_VERSION}, got {version!r}")
+        if data.get("network") != ATTENET:
+            problems.append(f"network must be {ATTENET!r}, got {data.get('network')!r}")
+        values = {name: data[name] for name in _ATTENET_ORDER if name in data}
+        for name in ("width", "bn_eps"):  # some encoders write 1.0 as 1
+            if _is_int(values.get(name)):
+                values[name] = float(values[name])
+        for name in ("mean", "std"):
+            if isinstance(values.get(name), list):
+                values[name] = [float(v) if _is_int(v) else v for v in values[name]]
+        for name in ("units", "mean", "std", "classes"):
+            if isinstance(values.get(name), list):
+                values[name] = tuple(values[name])
+        problems += _attenet_problems({**_ATTENET_DEFAULTS, **values})
+        if problems:
+            raise ConfigError("invalid attenet config: " + "; ".join(problems))
+        return cls(**values)
+
+    @classmethod
+    def from_json(cls, text: str) -> AtteNetConfig:
+        return cls.from_dict(json.loads(text))
+
+
+_ATTENET_ORDER = (
+    "width", "units", "se_reduction", "resize", "size", "mean", "std", "bn_eps", "classes", "trained_on",
+)
+_ATTENET_DEFAULTS = {f.name: f.default for f in fields(AtteNetConfig)}
+assert set(_ATTENET_ORDER) == set(_ATTENET_DEFAULTS)
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_finite_float(value: Any) -> bool:
+    return isinstance(value, float) and math.isfinite(value)
+
+
+def _attenet_problems(config: dict[str, Any]) -> list[str]:
+    """Type and range checks of every AtteNet field."""
+    problems = []
+    width = config["width"]
+    if not _is_finite_float(width) or width <= 0:
+        problems.append(f"width must be a finite number > 0, got {width!r}")
+    elif round_half_up(64 * width) < 1:
+        problems.append(f"width {width!r} gives a stem of 0 channels (round(64 * width) must be >= 1)")
+    units = config["units"]
+    if not isinstance(units, tuple) or len(units) != 4 or not all(_is_int(u) and u >= 1 for u in units):
+        problems.append(f"units must be a list of 4 integers >= 1, got {_show(units)}")
+    for name in ("se_reduction", "resize", "size"):
+        if not _is_int(config[name]) or config[name] < 1:
+            problems.append(f"{name} must be an integer >= 1, got {config[name]!r}")
+    if _is_int(config["resize"]) and _is_int(config["size"]) and config["resize"] < config["size"]:
+        problems.append(f"resize ({config['resize']}) must be >= size ({config['size']})")
+    for name, positive in (("mean", False), ("std", True)):
+        value = config[name]
+        ok = isinstance(value, tuple) and len(value) == 3 and all(_is_finite_float(v) for v in value)
+        if not ok or (positive and min(value) <= 0):
+            kind = "finite numbers > 0" if positive else "finite numbers"
+            problems.append(f"{name} must be a list of 3 {kind} (r, g, b), got {_show(value)}")
+    eps = config["bn_eps"]
+    if not _is_finite_float(eps) or eps <= 0:
+        problems.append(f"bn_eps must be a finite number > 0, got {eps!r}")
+    classes = config["classes"]
+    if (
+        not isinstance(classes, tuple)
+        or not 2 <= len(classes) <= MAX_CLASSES
+        or not all(isinstance(c, str) and c for c in classes)
+        or len(set(classes)) != len(classes)
+    ):
+        problems.append(f"classes must be a list of 2..={MAX_CLASSES} distinct non-empty strings, got {_show(classes)}")
+    if not isinstance(config["trained_on"], str):
+        problems.append(f"trained_on must be a string, got {config['trained_on']!r}")
+    return problems
+
+
+def _show(value: Any) -> str:
+    return repr(list(value)) if isinstance(value, tuple) else repr(value)
+
+
+NetworkConfig = IATCNNConfig | AtteNetConfig
+_CONFIG_CLASSES = {NETWORK: IATCNNConfig, ATTENET: AtteNetConfig}
+
+
+def config_from_dict(data: Any) -> NetworkConfig:
+    """The config of any network, chosen by its ``network`` field."""
+    if not isinstance(data, dict):
+        raise ConfigError("config must be a JSON object")
+    network = data.get("network")
+    if not isinstance(network, str) or network not in _CONFIG_CLASSES:
+        raise ConfigError(f"network must be one of {sorted(_CONFIG_CLASSES)}, got {network!r}")
+    return _CONFIG_CLASSES[network].from_dict(data)
+
+
+def config_from_json(text: str) -> NetworkConfig:
+    return config_from_dict(json.loads(text))

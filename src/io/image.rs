@@ -1,0 +1,786 @@
+//! Image input for AtteNet (SPEC section 2, "Preprocessing"): JPEG/PNG
+//! decoding under explicit limits, and the reference preprocessing
+//! (shorter side to `resize` with PyTorch's antialiased bilinear filter,
+//! centre crop `size` x `size`, scale to [0, 1], per-channel normalisation),
+//! NHWC f32.
+//!
+//! Decoding rejects every hostile input with one [`Error::Invalid`] naming
+//! the source: empty, unknown format, truncated (a JPEG must reach its EOI
+//! marker and a PNG its IEND chunk, as PIL requires by default), corrupt, or
+//! larger than [`MAX_DIMENSION`] / [`MAX_DECODE_BYTES`] as read from the
+//! header before any pixel buffer is allocated.
+
+use std::fs::File;
+use std::io::{Cursor, Read};
+use std::ops::Range;
+use std::path::Path;
+
+use image::error::{ImageError, LimitErrorKind};
+use image::{DynamicImage, ImageDecoder, ImageFormat, ImageReader, Limits};
+
+use crate::error::{Error, Problems, Result};
+
+/// Largest accepted width or height of a decoded image, in pixels.
+pub const MAX_DIMENSION: u32 = 16_384;
+
+/// Largest buffer the decoder may allocate, and largest accepted file.
+pub const MAX_DECODE_BYTES: u64 = 512 * 1024 * 1024;
+
+/// Largest accepted pixel count: that of an 8-bit RGB image filling
+/// [`MAX_DECODE_BYTES`]. Bounding pixels (not only decoder bytes) keeps the
+/// f32 RGB copy of a gray image, 12 bytes per 1-byte pixel, as bounded as
+/// that of a colour one.
+const MAX_PIXELS: u64 = MAX_DECODE_BYTES / 3;
+
+/// Preprocessing settings (from the AtteNet config: resize, size, mean, std).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Preprocess {
+    /// Length the shorter side is resized to.
+    pub resize: usize,
+    /// Side of the square centre crop, at most `resize`.
+    pub size: usize,
+    /// Per-channel mean subtracted after scaling to [0, 1], RGB order.
+    pub mean: [f32; 3],
+    /// Per-channel divisor applied after the mean, RGB order; each > 0.
+    pub std: [f32; 3],
+}
+
+/// Decoded pixels, RGB, row-major HxWx3, values 0..=255 as f32 (16-bit
+/// images scaled to 0..=255 as f32 without rounding).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Rgb {
+    /// Columns.
+    pub width: usize,
+    /// Rows.
+    pub height: usize,
+    /// `height * width * 3` values, row-major, channels innermost.
+    pub data: Vec<f32>,
+}
+
+/// Reads and decodes a JPEG or PNG file (format from its content).
+///
+/// Files larger than [`MAX_DECODE_BYTES`] are refused without being read
+/// whole. See [`decode_bytes`] for the rest.
+pub fn decode_file(path: &Path) -> Result<Rgb> {
+    let file = File::open(path).map_err(|e| Error::io(path, e))?;
+    let hint = file.metadata().map(|m| m.len()).unwrap_or(0);
+    // `take` bounds the read even if the file grows or is not a regular file.
+    let cap = usize::try_from(hint.min(MAX_DECODE_BYTES)).unwrap_or(0);
+    let mut bytes = Vec::with_capacity(cap);
+    file.take(MAX_DECODE_BYTES + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| Error::io(path, e))?;
+    let what = path.display().to_string();
+    if bytes.len() as u64 > MAX_DECODE_BYTES {
+        return Err(Error::invalid(
+            what,
+            format!("file is larger than the {MAX_DECODE_BYTES}-byte limit for an image"),
+        ));
+    }
+    decode_bytes(&bytes, &what)
+}
+
+/// Decodes a JPEG or PNG held in memory; `source` names it in errors.
+///
+/// The format is taken from the content. RGB, RGBA, gray and gray-alpha at
+/// 8 or 16 bits are accepted (PNG palettes are expanded); alpha is dropped
+/// without compositing, as PIL's `convert("RGB")` does, and gray is
+/// replicated to three channels. EXIF orientation is not applied (PIL's
+/// `Image.open` does not apply it either).
+pub fn decode_bytes(bytes: &[u8], source: &str) -> Result<Rgb> {
+    if bytes.is_empty() {
+        return Err(Error::invalid(source, "empty input: no image data"));
+    }
+    let reader = ImageReader::new(Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| Error::invalid(source, format!("cannot read image data: {e}")))?;
+    let format = match reader.format() {
+        Some(f @ (ImageFormat::Png | ImageFormat::Jpeg)) => f,
+        Some(other) => {
+            return Err(Error::invalid(
+                source,
+                format!("{other:?} images are not supported; expected JPEG or PNG"),
+            ));
+        }
+        None => {
+            let head: Vec<String> = bytes.iter().take(8).map(|b| format!("{b:02x}")).collect();
+            return Err(Error::invalid(
+                source,
+                format!(
+                    "unknown image format: not a JPEG or PNG (first bytes {})",
+                    head.join(" ")
+                ),
+            ));
+        }
+    };
+    let name = format_name(format);
+
+    let mut limits = Limits::default();
+    limits.max_image_width = Some(MAX_DIMENSION);
+    limits.max_image_height = Some(MAX_DIMENSION);
+    limits.max_alloc = Some(MAX_DECODE_BYTES);
+    let mut reader = reader;
+    reader.limits(limits);
+    // Reads the header only; the dimension limits are checked here.
+    let decoder = reader
+        .into_decoder()
+        .map_err(|e| Error::invalid(source, image_problem(name, &e)))?;
+
+    let (width, height) = decoder.dimensions();
+    if width == 0 || height == 0 {
+        return Err(Error::invalid(
+            source,
+            format!("{name} header gives a zero-size image ({width} x {height})"),
+        ));
+    }
+    let pixels = u64::from(width) * u64::from(height);
+    if pixels > MAX_PIXELS {
+        return Err(Error::invalid(
+            source,
+            format!("image is {width} x {height} = {pixels} pixels; the limit is {MAX_PIXELS}"),
+        ));
+    }
+    // `ImageReader::decode` reserves this against `max_alloc`; going through
+    // `into_decoder` to read the dimensions first means doing it here.
+    let total = decoder.total_bytes();
+    if total > MAX_DECODE_BYTES {
+        return Err(Error::invalid(
+            source,
+            format!(
+                "decoding {width} x {height} pixels needs {total} bytes; \
+                 the limit is {MAX_DECODE_BYTES}"
+            ),
+        ));
+    }
+
+    // The decoders in non-strict mode pad a truncated JPEG with grey and
+    // return Ok; PIL refuses such files, so completeness is checked here.
+    let complete = match format {
+        ImageFormat::Png => png_complete(bytes),
+        _ => jpeg_complete(bytes),
+    };
+    complete.map_err(|p| Error::invalid(source, p))?;
+
+    let img = DynamicImage::from_decoder(decoder)
+        .map_err(|e| Error::invalid(source, image_problem(name, &e)))?;
+    Ok(to_rgb(&img))
+}
+
+fn format_name(format: ImageFormat) -> &'static str {
+    match format {
+        ImageFormat::Png => "PNG",
+        _ => "JPEG",
+    }
+}
+
+/// One readable line for an error of the `image` crate.
+fn image_problem(name: &str, e: &ImageError) -> String {
+    match e {
+        ImageError::Limits(l) => match l.kind() {
+            LimitErrorKind::DimensionError => format!(
+                "{name} header gives dimensions above the limit of {MAX_DIMENSION} pixels per side"
+            ),
+            LimitErrorKind::InsufficientMemory => {
+                format!("decoding this {name} needs more than {MAX_DECODE_BYTES} bytes")
+            }
+            _ => format!("{name} exceeds a decoding limit: {e}"),
+        },
+        ImageError::IoError(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => {
+            format!("truncated {name} data: {io}")
+        }
+        ImageError::Decoding(d) => format!("corrupt {name} data: {d}"),
+        ImageError::Unsupported(u) => format!("unsupported {name}: {u}"),
+        other => format!("cannot decode {name}: {other}"),
+    }
+}
+
+/// Checks that the chunk list of a PNG reaches IEND within the data.
+fn png_complete(bytes: &[u8]) -> std::result::Result<(), String> {
+    let len = bytes.len();
+    let mut pos = 8usize;
+    loop {
+        let Some(head) = bytes.get(pos..pos + 8) else {
+            return Err(format!(
+                "truncated PNG: the data ends at byte {len} before the IEND chunk"
+            ));
+        };
+        let n = u32::from_be_bytes([head[0], head[1], head[2], head[3]]) as usize;
+        let kind = &head[4..8];
+        // Length, type, data and CRC.
+        let end = pos.checked_add(12).and_then(|p| p.checked_add(n));
+        if end.is_none_or(|e| e > len) {
+            return Err(format!(
+                "truncated PNG: chunk {} at byte {pos} declares {n} data bytes \
+                 but the data ends at byte {len}",
+                String::from_utf8_lossy(kind)
+            ));
+        }
+        if kind == b"IEND" {
+            return Ok(());
+        }
+        pos = end.unwrap_or(len);
+    }
+}
+
+/// The next marker at or after `pos`: a 0xFF followed by a byte other than
+/// 0x00 (a stuffed 0xFF in entropy-coded data) and 0xFF (fill). Returns the
+/// marker code and the index after it.
+fn next_jpeg_marker(bytes: &[u8], mut pos: usize) -> Option<(u8, usize)> {
+    while pos < bytes.len() {
+        let ff = pos + bytes[pos..].iter().position(|&b| b == 0xFF)?;
+        match bytes.get(ff + 1) {
+            None => return None,
+            Some(0x00) => pos = ff + 2,
+            Some(0xFF) => pos = ff + 1,
+            Some(&m) => return Some((m, ff + 2)),
+        }
+    }
+    None
+}
+
+/// Checks that the segments of a JPEG are whole and reach the EOI marker.
+/// Segments are skipped by their lengths, so an EOI inside an embedded EXIF
+/// thumbnail does not count.
+fn jpeg_complete(bytes: &[u8]) -> std::result::Result<(), String> {
+    let len = bytes.len();
+    let mut pos = 2usize; // after SOI, which format guessing has checked
+    loop {
+        let Some((marker, after)) = next_jpeg_marker(bytes, pos) else {
+            return Err(format!(
+                "truncated JPEG: the data ends at byte {len} without an end-of-image marker"
+            ));
+        };
+        match marker {
+            0xD9 => return Ok(()),
+            // Standalone markers: restart intervals, TEM, a repeated SOI.
+            0xD0..=0xD8 | 0x01 => pos = after,
+            _ => {
+                let Some(l) = bytes.get(after..after + 2) else {
+                    return Err(format!(
+                        "truncated JPEG: the data ends inside marker FF{marker:02X} at byte {}",
+                        after - 2
+                    ));
+                };
+                let seg = usize::from(u16::from_be_bytes([l[0], l[1]]));
+                if seg < 2 {
+                    return Err(format!(
+                        "corrupt JPEG: marker FF{marker:02X} at byte {} has length {seg}",
+                        after - 2
+                    ));
+                }
+                if after + seg > len {
+                    return Err(format!(
+                        "truncated JPEG: segment FF{marker:02X} at byte {} declares {seg} bytes \
+                         but the data ends at byte {len}",
+                        after - 2
+                    ));
+                }
+                pos = after + seg;
+            }
+        }
+    }
+}
+
+/// The decoded image as RGB f32: alpha dropped, gray replicated, 16-bit
+/// values divided by 257 (65535 / 255) so that 8-bit-expanded values stay
+/// exact integers.
+fn to_rgb(img: &DynamicImage) -> Rgb {
+    let (width, height) = (img.width() as usize, img.height() as usize);
+    let mut data = Vec::with_capacity(width * height * 3);
+    let u8f = f32::from;
+    let u16f = |v: u16| f32::from(v) / 257.0;
+    match img {
+        DynamicImage::ImageRgb8(b) => push_rgb(b.as_raw(), 3, u8f, &mut data),
+        DynamicImage::ImageRgba8(b) => push_rgb(b.as_raw(), 4, u8f, &mut data),
+        DynamicImage::ImageLuma8(b) => push_rgb(b.as_raw(), 1, u8f, &mut data),
+        DynamicImage::ImageLumaA8(b) => push_rgb(b.as_raw(), 2, u8f, &mut data),
+        DynamicImage::ImageRgb16(b) => push_rgb(b.as_raw(), 3, u16f, &mut data),
+        DynamicImage::ImageRgba16(b) => push_rgb(b.as_raw(), 4, u16f, &mut data),
+        DynamicImage::ImageLuma16(b) => push_rgb(b.as_raw(), 1, u16f, &mut data),
+        DynamicImage::ImageLumaA16(b) => push_rgb(b.as_raw(), 2, u16f, &mut data),
+        // Neither decoder produces float images; kept for completeness.
+        other => data.extend(other.to_rgb32f().as_raw().iter().map(|v| v * 255.0)),
+    }
+    Rgb {
+        width,
+        height,
+        data,
+    }
+}
+
+fn push_rgb<T: Copy>(raw: &[T], channels: usize, f: impl Fn(T) -> f32, out: &mut Vec<f32>) {
+    for px in raw.chunks_exact(channels) {
+        if channels >= 3 {
+            out.extend([f(px[0]), f(px[1]), f(px[2])]);
+        } else {
+            let g = f(px[0]);
+            out.extend([g, g, g]);
+        }
+    }
+}
+
+/// New (height, width) with the shorter side `target` and the longer
+/// `floor(target * long / short)`, as torchvision's `Resize(int)` computes
+/// it (Python's `int()` of a float quotient). A square stays square.
+pub fn resize_shorter_side(img: &Rgb, target: usize) -> (usize, usize) {
+    let (h, w) = (img.height, img.width);
+    let (short, long) = if w <= h { (w, h) } else { (h, w) };
+    if short == 0 {
+        return (0, 0);
+    }
+    // Both operands are exact in f64 for any real image; the quotient is
+    // then correctly rounded, as Python's int / int true division is.
+    let new_long = (target as f64 * long as f64 / short as f64) as usize;
+    if w <= h {
+        (new_long, target)
+    } else {
+        (target, new_long)
+    }
+}
+
+/// Top and left offsets of a centred `size` x `size` crop of an `h` x `w`
+/// image: `round((h - size) / 2)` with Python's round-half-to-even, as
+/// torchvision's `center_crop`. A side shorter than `size` gives 0.
+pub fn center_crop_offsets(h: usize, w: usize, size: usize) -> (usize, usize) {
+    fn offset(len: usize, size: usize) -> usize {
+        let d = len.saturating_sub(size);
+        let half = d / 2;
+        // d odd: d / 2 = half + 0.5 rounds to the even neighbour.
+        if d % 2 == 1 && half % 2 == 1 {
+            half + 1
+        } else {
+            half
+        }
+    }
+    (offset(h, size), offset(w, size))
+}
+
+/// The taps of one axis of PyTorch's antialiased bilinear resize
+/// (`_upsample_bilinear2d_aa`, CPU, float): a triangle filter stretched by
+/// the scale when downscaling. The arithmetic mirrors ATen's mix of float
+/// and double so that tap ranges and weights match it.
+struct Axis {
+    len_in: usize,
+    scale: f32,
+    support: f32,
+    invscale: f32,
+    /// Weights stored per output index (the largest tap count of the window).
+    taps: usize,
+}
+
+impl Axis {
+    fn new(len_in: usize, len_out: usize, window: Range<usize>) -> Axis {
+        // area_pixel_compute_scale with align_corners=False and no explicit
+        // scale factor: in / out in float.
+        let scale = len_in as f32 / len_out as f32;
+        let (support, invscale) = if scale >= 1.0 {
+            (scale, 1.0 / scale)
+        } else {
+            (1.0, 1.0)
+        };
+        let mut axis = Axis {
+            len_in,
+            scale,
+            support,
+            invscale,
+            taps: 0,
+        };
+        axis.taps = window.map(|i| axis.bounds(i).1).max().unwrap_or(0);
+        axis
+    }
+
+    fn identity(&self, len_out: usize) -> bool {
+        self.len_in == len_out
+    }
+
+    fn center(&self, i: usize) -> f32 {
+        // `scalar_t center = scale * (i + 0.5)`: computed in double.
+        (f64::from(self.scale) * (i as f64 + 0.5)) as f32
+    }
+
+    /// First input index and tap count of output `i`; the `as i64` casts
+    /// truncate toward zero like C's.
+    fn bounds(&self, i: usize) -> (usize, usize) {
+        let center = self.center(i);
+        let lo = (f64::from(center - self.support) + 0.5) as i64;
+        let hi = (f64::from(center + self.support) + 0.5) as i64;
+        let xmin = (lo.max(0) as usize).min(self.len_in);
+        let xmax = hi.clamp(0, self.len_in as i64) as usize;
+        (xmin, xmax.saturating_sub(xmin))
+    }
+
+    /// Normalised weights of the outputs in `window`, `taps` per output
+    /// (unused slots zero), into `out`.
+    fn fill_weights(&self, window: Range<usize>, out: &mut [f32]) {
+        for (row, i) in out.chunks_exact_mut(self.taps).zip(window) {
+            let center = self.center(i);
+            let (xmin, xsize) = self.bounds(i);
+            let mut total = 0.0f32;
+            for (j, w) in row.iter_mut().enumerate() {
+                *w = if j < xsize {
+                    let x =
+                        (f64::from((j + xmin) as f32 - center) + 0.5) * f64::from(self.invscale);
+                    let x = (x as f32).abs();
+                    if x < 1.0 { 1.0 - x } else { 0.0 }
+                } else {
+                    0.0
+                };
+                total += *w;
+            }
+            if total != 0.0 {
+                for w in &mut row[..xsize] {
+                    *w /= total;
+                }
+            }
+        }
+    }
+}
+
+/// Resizes an HWC f32 image with PyTorch's
+/// `F.interpolate(mode="bilinear", antialias=True, align_corners=False)`:
+/// separable, horizontal pass first then vertical as ATen's CPU kernel,
+/// accumulating taps in order in f32. An axis whose size is unchanged is
+/// copied, as ATen skips it.
+///
+/// `src` holds `h * w * channels` values and `out` `out_h * out_w *
+/// channels`; all sizes must be non-zero.
+pub fn resize_bilinear_aa(
+    src: &[f32],
+    h: usize,
+    w: usize,
+    channels: usize,
+    out_h: usize,
+    out_w: usize,
+    out: &mut [f32],
+) -> Result<()> {
+    let mut problems = Problems::new();
+    for (name, v) in [
+        ("input height", h),
+        ("input width", w),
+        ("channels", channels),
+        ("output height", out_h),
+        ("output width", out_w),
+    ] {
+        if v == 0 {
+            problems.push(format!("{name} is 0"));
+        }
+    }
+    let need_src = h.checked_mul(w).and_then(|n| n.checked_mul(channels));
+    if need_src != Some(src.len()) {
+        problems.push(format!(
+            "input has {} values; {h} x {w} x {channels} needs {}",
+            src.len(),
+            show_size(need_src)
+        ));
+    }
+    let need_out = out_h
+        .checked_mul(out_w)
+        .and_then(|n| n.checked_mul(channels));
+    if need_out != Some(out.len()) {
+        problems.push(format!(
+            "output has {} values; {out_h} x {out_w} x {channels} needs {}",
+            out.len(),
+            show_size(need_out)
+        ));
+    }
+    problems.into_result("resize")?;
+    let mut work = Vec::new();
+    resize_window(
+        src,
+        (h, w, channels),
+        (out_h, out_w),
+        (0..out_h, 0..out_w),
+        |v| v,
+        out,
+        &mut work,
+    );
+    Ok(())
+}
+
+fn show_size(n: Option<usize>) -> String {
+    n.map_or_else(|| "more than usize::MAX".to_string(), |n| n.to_string())
+}
+
+/// The core of [`resize_bilinear_aa`], computing only the output rows and
+/// columns of `window` into `out` (`rows.len() * cols.len() * c`), so that
+/// preprocessing resizes only what the centre crop keeps. Each input value
+/// passes through `load` first (the /255 of preprocessing, applied where
+/// the reference applies it: before filtering). `work` holds the weights
+/// and the horizontal pass.
+///
+/// Sizes are checked by the callers: the source holds `h * w * c` values,
+/// the window lies inside the output and all sizes are non-zero.
+fn resize_window(
+    src: &[f32],
+    (h, w, c): (usize, usize, usize),
+    (out_h, out_w): (usize, usize),
+    (rows, cols): (Range<usize>, Range<usize>),
+    load: impl Fn(f32) -> f32 + Copy,
+    out: &mut [f32],
+    work: &mut Vec<f32>,
+) {
+    let ax = Axis::new(w, out_w, cols.clone());
+    let ay = Axis::new(h, out_h, rows.clone());
+    let (x_id, y_id) = (ax.identity(out_w), ay.identity(out_h));
+    let cw = cols.len();
+
+    // Input rows the vertical pass reads.
+    let needed = if y_id {
+        rows.clone()
+    } else {
+        let lo = rows.clone().map(|i| ay.bounds(i).0).min().unwrap_or(0);
+        let hi = rows
+            .clone()
+            .map(|i| {
+                let (a, n) = ay.bounds(i);
+                a + n
+            })
+            .max()
+            .unwrap_or(0);
+        lo..hi.max(lo)
+    };
+
+    let wx_len = if x_id { 0 } else { cw * ax.taps };
+    let wy_len = if y_id { 0 } else { rows.len() * ay.taps };
+    let tmp_len = if x_id || y_id {
+        0
+    } else {
+        needed.len() * cw * c
+    };
+    work.clear();
+    work.resize(wx_len + wy_len + tmp_len, 0.0);
+    let (wx, rest) = work.split_at_mut(wx_len);
+    let (wy, tmp) = rest.split_at_mut(wy_len);
+    if !x_id {
+        ax.fill_weights(cols.clone(), wx);
+    }
+    if !y_id {
+        ay.fill_weights(rows.clone(), wy);
+    }
+
+    let row_in = w * c;
+    match (x_id, y_id) {
+        (true, true) => {
+            for (o, y) in out.chunks_exact_mut(cw * c).zip(rows) {
+                let s = &src[y * row_in + cols.start * c..][..cw * c];
+                for (d, &v) in o.iter_mut().zip(s) {
+                    *d = load(v);
+                }
+            }
+        }
+        (false, true) => {
+            let src_rows = &src[rows.start * row_in..rows.end * row_in];
+            horizontal(src_rows, row_in, c, &ax, cols, wx, load, out);
+        }
+        (true, false) => {
+            let view = Rows {
+                data: src,
+                stride: row_in,
+                offset: cols.start * c,
+                first: 0,
+            };
+            vertical(view, cw * c, &ay, rows, wy, load, out);
+        }
+        (false, false) => {
+            let src_rows = &src[needed.start * row_in..needed.end * row_in];
+            horizontal(src_rows, row_in, c, &ax, cols, wx, load, tmp);
+            let view = Rows {
+                data: tmp,
+                stride: cw * c,
+                offset: 0,
+                first: needed.start,
+            };
+            vertical(view, cw * c, &ay, rows, wy, |v| v, out);
+        }
+    }
+}
+
+/// Filters every row of `src` (rows of `row_in` values) along x into the
+/// output columns `cols`, writing rows of `cols.len() * c` values to `out`.
+#[allow(clippy::too_many_arguments)]
+fn horizontal(
+    src: &[f32],
+    row_in: usize,
+    c: usize,
+    ax: &Axis,
+    cols: Range<usize>,
+    weights: &[f32],
+    load: impl Fn(f32) -> f32,
+    out: &mut [f32],
+) {
+    let cw = cols.len();
+    for (s, o) in src.chunks_exact(row_in).zip(out.chunks_exact_mut(cw * c)) {
+        for ((k, px), i) in o.chunks_exact_mut(c).enumerate().zip(cols.clone()) {
+            let (xmin, xsize) = ax.bounds(i);
+            let wts = &weights[k * ax.taps..][..xsize];
+            let taps = &s[xmin * c..(xmin + xsize) * c];
+            // ATen: output = t0 * w0, then += tj * wj in tap order.
+            let mut pairs = taps.chunks_exact(c).zip(wts);
+            match pairs.next() {
+                Some((t, &wt)) => {
+                    for (d, &v) in px.iter_mut().zip(t) {
+                        *d = load(v) * wt;
+                    }
+                }
+                None => px.fill(0.0),
+            }
+            for (t, &wt) in pairs {
+                for (d, &v) in px.iter_mut().zip(t) {
+                    *d += load(v) * wt;
+                }
+            }
+        }
+    }
+}
+
+/// A row-major view: input row `r` starts at `(r - first) * stride + offset`.
+struct Rows<'a> {
+    data: &'a [f32],
+    stride: usize,
+    offset: usize,
+    first: usize,
+}
+
+impl Rows<'_> {
+    fn row(&self, r: usize, len: usize) -> &[f32] {
+        &self.data[(r - self.first) * self.stride + self.offset..][..len]
+    }
+}
+
+/// Filters along y into the output rows `rows`, each `row_len` values.
+fn vertical(
+    input: Rows<'_>,
+    row_len: usize,
+    ay: &Axis,
+    rows: Range<usize>,
+    weights: &[f32],
+    load: impl Fn(f32) -> f32,
+    out: &mut [f32],
+) {
+    for ((k, o), i) in out.chunks_exact_mut(row_len).enumerate().zip(rows) {
+        let (ymin, ysize) = ay.bounds(i);
+        let wts = &weights[k * ay.taps..][..ysize];
+        // Same order as ATen per element, with the tap loop outside so the
+        // inner loop runs along contiguous memory.
+        match wts.first() {
+            Some(&wt) => {
+                for (d, &v) in o.iter_mut().zip(input.row(ymin, row_len)) {
+                    *d = load(v) * wt;
+                }
+            }
+            None => o.fill(0.0),
+        }
+        for (j, &wt) in wts.iter().enumerate().skip(1) {
+            for (d, &v) in o.iter_mut().zip(input.row(ymin + j, row_len)) {
+                *d += load(v) * wt;
+            }
+        }
+    }
+}
+
+impl Preprocess {
+    /// Checks the settings, listing every problem: `size` 0, `resize`
+    /// below `size` or above [`MAX_DIMENSION`], a non-finite mean, a std
+    /// that is not finite and positive.
+    pub fn validate(&self) -> Result<()> {
+        let mut p = Problems::new();
+        if self.size == 0 {
+            p.push("size is 0; the crop must be at least 1 pixel");
+        }
+        if self.resize < self.size {
+            p.push(format!(
+                "resize {} is smaller than size {}: the centre crop would not fit",
+                self.resize, self.size
+            ));
+        }
+        if self.resize > MAX_DIMENSION as usize {
+            p.push(format!(
+                "resize {} is above the limit of {MAX_DIMENSION}",
+                self.resize
+            ));
+        }
+        for (i, m) in self.mean.iter().enumerate() {
+            if !m.is_finite() {
+                p.push(format!("mean[{i}] is {m}; it must be finite"));
+            }
+        }
+        for (i, s) in self.std.iter().enumerate() {
+            if !(s.is_finite() && *s > 0.0) {
+                p.push(format!("std[{i}] is {s}; it must be finite and > 0"));
+            }
+        }
+        p.into_result("preprocess")
+    }
+
+    /// Decoded image -> NHWC f32 `[size, size, 3]`: /255, resize, centre
+    /// crop, `(x - mean) / std`. Writes into `out` (len `size * size * 3`);
+    /// uses `scratch` (resized to what it needs) so a caller can reuse
+    /// buffers.
+    ///
+    /// Only the cropped window of the resized image is computed; each of its
+    /// values is what the full resize gives, since every output of the
+    /// separable filter depends only on its own taps.
+    pub fn apply(&self, img: &Rgb, out: &mut [f32], scratch: &mut Vec<f32>) -> Result<()> {
+        self.validate()?;
+        let mut p = Problems::new();
+        if img.width == 0 || img.height == 0 {
+            p.push(format!(
+                "image is {} x {}; it must not be empty",
+                img.width, img.height
+            ));
+        }
+        let need = img
+            .width
+            .checked_mul(img.height)
+            .and_then(|n| n.checked_mul(3));
+        if need != Some(img.data.len()) {
+            p.push(format!(
+                "image data has {} values; {} x {} x 3 needs {}",
+                img.data.len(),
+                img.height,
+                img.width,
+                show_size(need)
+            ));
+        }
+        let size = self.size;
+        if out.len() != size * size * 3 {
+            p.push(format!(
+                "output has {} values; {size} x {size} x 3 needs {}",
+                out.len(),
+                size * size * 3
+            ));
+        }
+        p.into_result("preprocess")?;
+
+        // The longer side is at least the shorter, which is resize >= size,
+        // so the crop fits.
+        let (rh, rw) = resize_shorter_side(img, self.resize);
+        let (top, left) = center_crop_offsets(rh, rw, size);
+        resize_window(
+            &img.data,
+            (img.height, img.width, 3),
+            (rh, rw),
+            (top..top + size, left..left + size),
+            |v| v / 255.0,
+            out,
+            scratch,
+        );
+        for px in out.chunks_exact_mut(3) {
+            for ((v, m), s) in px.iter_mut().zip(self.mean).zip(self.std) {
+                *v = (*v - m) / s;
+            }
+        }
+        Ok(())
+    }
+
+    /// Decodes a JPEG or PNG file and preprocesses it ([`decode_file`],
+    /// then [`Preprocess::apply`]) into a new `[size, size, 3]` buffer.
+    pub fn image_file(&self, path: &Path) -> Result<Vec<f32>> {
+        self.validate()?;
+        let img = decode_file(path)?;
+        let mut out = vec![0.0; self.size * self.size * 3];
+        let mut scratch = Vec::new();
+        self.apply(&img, &mut out, &mut scratch)?;
+        Ok(out)
+    }
+}

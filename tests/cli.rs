@@ -1,0 +1,168 @@
+//! The `streetcross` binary end to end: the README's first command, the
+//! exit codes, and errors that say what is wrong.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn streetcross(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_streetcross"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("the binary runs")
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR"));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+#[test]
+fn shipped_example_matches_the_reference() {
+    let out = scratch("eth_pred.safetensors");
+    let o = streetcross(&[
+        "run",
+        "--weights",
+        "weights/example/ia_tcnn_xy_eth.safetensors",
+        "--input",
+        "weights/example/eth_scenes.io.safetensors",
+        "--output",
+        out.to_str().unwrap(),
+        "--check",
+        "weights/example/eth_scenes.io.safetensors",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        text(&o).contains("all 4 tensors within tolerance"),
+        "{}",
+        text(&o)
+    );
+    let got = streetcross::io::tensor_file::read_tensors(&out).unwrap();
+    assert_eq!(got["mean"].shape, vec![4, 64, 12, 2]);
+}
+
+#[test]
+fn check_fails_when_the_reference_disagrees() {
+    // The golden of another model is a wrong reference: shapes differ.
+    let out = scratch("mismatch.safetensors");
+    let o = streetcross(&[
+        "run",
+        "--weights",
+        "tests/golden/ia_tcnn_xy.safetensors",
+        "--input",
+        "tests/golden/ia_tcnn_xy.io.safetensors",
+        "--output",
+        out.to_str().unwrap(),
+        "--check",
+        "tests/golden/ia_drestcnn_xy.io.safetensors",
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(
+        text(&o).contains("FAIL") || text(&o).contains("shape"),
+        "{}",
+        text(&o)
+    );
+}
+
+#[test]
+fn wrong_input_shape_is_a_clear_error() {
+    let out = scratch("never.safetensors");
+    let o = streetcross(&[
+        "run",
+        "--weights",
+        "tests/golden/ia_tcnn_xy.safetensors",
+        "--input",
+        "tests/golden/ia_tcnn_pose.io.safetensors",
+        "--output",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        text(&o).contains("input window has shape [3, 4, 10, 5], the network wants [3, 5, 8, 2]"),
+        "{}",
+        text(&o)
+    );
+    assert!(!out.exists(), "no output is written on error");
+}
+
+#[test]
+fn usage_errors_exit_2_and_unknown_options_are_named() {
+    let o = streetcross(&[
+        "run",
+        "--weights",
+        "x",
+        "--input",
+        "y",
+        "--output",
+        "z",
+        "--thread",
+        "2",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o).contains("--thread"), "{}", text(&o));
+    let o = streetcross(&["frobnicate"]);
+    assert_eq!(o.status.code(), Some(2));
+    let o = streetcross(&[
+        "run",
+        "--isa",
+        "neon",
+        "--weights",
+        "a",
+        "--input",
+        "b",
+        "--output",
+        "c",
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(text(&o).contains("neon"), "{}", text(&o));
+}
+
+#[test]
+fn missing_weight_file_names_the_path() {
+    let o = streetcross(&["inspect", "no/such/file.safetensors"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        text(&o).contains("no/such/file.safetensors"),
+        "{}",
+        text(&o)
+    );
+}
+
+#[test]
+fn inspect_reports_config_tensors_and_skipped_work() {
+    let o = streetcross(&[
+        "inspect",
+        "weights/example/ia_tcnn_xy_eth.safetensors",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["network"], "ia_tcnn");
+    assert_eq!(v["config"]["n_max"], 64);
+    assert!(v["macs_per_scene"].as_u64().unwrap() < v["macs_per_scene_dense"].as_u64().unwrap());
+    assert_eq!(v["tensors"].as_array().unwrap().len(), 8);
+}
+
+#[test]
+fn every_command_has_help() {
+    for cmd in ["run", "inspect", "compare"] {
+        let o = streetcross(&[cmd, "--help"]);
+        assert!(o.status.success());
+        assert!(
+            text(&o).starts_with("Usage: streetcross"),
+            "{cmd}: {}",
+            text(&o)
+        );
+    }
+    let o = streetcross(&[]);
+    assert!(text(&o).contains("Commands:"));
+}
