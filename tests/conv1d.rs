@@ -49,6 +49,14 @@ fn activate(a: Activation, x: f32) -> f32 {
         Activation::None => x,
         Activation::Tanh => x.tanh(),
         Activation::Relu => x.max(0.0),
+        Activation::Elu => {
+            if x > 0.0 {
+                x
+            } else {
+                x.exp_m1()
+            }
+        }
+        Activation::Sigmoid => 1.0 / (1.0 + (-x).exp()),
     }
 }
 
@@ -119,7 +127,13 @@ fn run_case(isa: Isa, pool: &ThreadPool, case: &Case, rng: &mut Rng) {
 fn random_shapes_match_the_reference_on_every_path() {
     let pool1 = ThreadPool::new(1).unwrap();
     let pool2 = ThreadPool::new(2).unwrap();
-    let activations = [Activation::None, Activation::Tanh, Activation::Relu];
+    let activations = [
+        Activation::None,
+        Activation::Tanh,
+        Activation::Relu,
+        Activation::Elu,
+        Activation::Sigmoid,
+    ];
     for isa in isas_to_test() {
         let mut rng = Rng(0x5eed_c0de ^ isa as u64);
         for i in 0..300 {
@@ -141,7 +155,7 @@ fn random_shapes_match_the_reference_on_every_path() {
                     0
                 },
                 residual: rng.range(0, 1) == 1,
-                activation: activations[rng.range(0, 2)],
+                activation: activations[rng.range(0, activations.len() - 1)],
             };
             let pool = if i % 2 == 0 { &pool1 } else { &pool2 };
             run_case(isa, pool, &case, &mut rng);

@@ -23,17 +23,20 @@ use std::ops::Range;
 use crate::error::{Error, Result};
 use crate::kernels::isa::Isa;
 use crate::kernels::parallel::{SendPtr, ThreadPool};
-#[cfg(target_arch = "x86_64")]
-use crate::kernels::simd::{Avx2, Avx512};
-use crate::kernels::simd::{Scalar, Simd};
-use crate::kernels::vmath;
+use crate::kernels::simd::Simd;
+pub use crate::kernels::tile::Activation;
+use crate::kernels::tile::{
+    MAX_MR, Operands, RowTiles, TiledKernel, accumulate, activate, load_partial, panel_width,
+    run_on, store_partial, tile_of, with_rows,
+};
 
 /// Zero rows in front of every sequence in a conv input buffer. At least
 /// the largest `MR - 1` of any path.
 pub const SEQ_PAD: usize = 16;
-
-/// The largest output-row tile of any path.
-const MAX_MR: usize = 8;
+const _: () = assert!(
+    SEQ_PAD + 1 >= MAX_MR,
+    "a row tile may read MR - 1 rows before step 0"
+);
 
 /// Shape of one causal conv layer.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -139,17 +142,6 @@ impl SeqLayout {
     }
 }
 
-/// Activation applied when a conv's outputs are stored.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Activation {
-    /// Identity.
-    None,
-    /// `tanh`.
-    Tanh,
-    /// `max(0, x)`.
-    Relu,
-}
-
 /// A conv layer's weights packed for one kernel path.
 #[derive(Clone, Debug)]
 pub struct PackedConv1d {
@@ -162,16 +154,6 @@ pub struct PackedConv1d {
     weights: Vec<f32>,
     /// `[panel * nr]`, zero past `c_out`.
     bias: Vec<f32>,
-}
-
-/// Register tile of each path: `MR` output rows by `NV` vectors of lanes.
-const fn tile_of(isa: Isa) -> (usize, usize, usize) {
-    // (MR, NV, LANES)
-    match isa {
-        Isa::Scalar => (4, 4, 1),
-        Isa::Avx2 => (6, 2, 8),
-        Isa::Avx512 => (8, 2, 16),
-    }
 }
 
 impl PackedConv1d {
@@ -205,8 +187,7 @@ impl PackedConv1d {
                 ),
             ));
         }
-        let (_, nv, lanes) = tile_of(isa);
-        let nr = nv * lanes;
+        let nr = panel_width(isa);
         let panels = c_out.div_ceil(nr);
         let mut packed = vec![0.0f32; panels * kernel * c_in * nr];
         for o in 0..c_out {
@@ -287,10 +268,10 @@ pub fn conv1d(pool: &ThreadPool, conv: &PackedConv1d, args: Conv1dArgs<'_>) -> R
         out_start: args.out_start,
         residual: args.residual.map(|(r, l)| (r.as_ptr(), l)),
         activation: args.activation,
-        tiles: row_tiles(args.out_layout.len, mr),
+        tiles: RowTiles::new(args.out_layout.len, mr),
     };
     let items = args.in_layout.batch * conv.panels;
-    pool.run(items, &|item| job.run_item(item));
+    pool.run(items, &|item| run_on(conv.isa, &job, item));
     Ok(())
 }
 
@@ -349,27 +330,6 @@ fn check_args(conv: &PackedConv1d, a: &Conv1dArgs<'_>) -> Result<()> {
     }
 }
 
-/// Splits `len` rows into tiles of at most `mr` rows, as even as possible
-/// (20 rows with MR 6 become 5+5+5+5, not 6+6+6+2).
-fn row_tiles(len: usize, mr: usize) -> TileIter {
-    let count = len.div_ceil(mr);
-    TileIter { len, count }
-}
-
-#[derive(Clone, Copy)]
-struct TileIter {
-    len: usize,
-    count: usize,
-}
-
-impl TileIter {
-    fn get(&self, i: usize) -> Range<usize> {
-        let start = i * self.len / self.count;
-        let end = (i + 1) * self.len / self.count;
-        start..end
-    }
-}
-
 /// Everything a parallel item needs, as raw pointers checked by `check_args`.
 struct Job<'a> {
     conv: &'a PackedConv1d,
@@ -381,69 +341,24 @@ struct Job<'a> {
     out_start: usize,
     residual: Option<(*const f32, SeqLayout)>,
     activation: Activation,
-    tiles: TileIter,
+    tiles: RowTiles,
 }
 
 // SAFETY: the pointers come from slices borrowed for the whole `conv1d`
 // call; items read shared inputs and write disjoint output regions.
 unsafe impl Sync for Job<'_> {}
 
-impl Job<'_> {
-    fn run_item(&self, item: usize) {
+impl TiledKernel for Job<'_> {
+    /// All row tiles of one (sequence, panel) pair: the panel's weights stay
+    /// in cache while the tiles run.
+    #[inline(always)]
+    fn run_item<S: Simd, const MR: usize, const NV: usize>(&self, s: S, item: usize) {
         let (b, panel) = (item / self.conv.panels, item % self.conv.panels);
-        match self.conv.isa {
-            Isa::Scalar => run_item::<Scalar, 4, 4>(Scalar, self, b, panel),
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx2 => {
-                let token = Avx2::new().expect("packed for AVX2 only after checking the CPU");
-                // SAFETY: the token proves AVX2 and FMA are available.
-                unsafe { run_item_avx2(token, self, b, panel) }
-            }
-            #[cfg(target_arch = "x86_64")]
-            Isa::Avx512 => {
-                let token = Avx512::new().expect("packed for AVX-512 only after checking the CPU");
-                // SAFETY: the token proves AVX-512F is available.
-                unsafe { run_item_avx512(token, self, b, panel) }
-            }
-            #[cfg(not(target_arch = "x86_64"))]
-            Isa::Avx2 | Isa::Avx512 => unreachable!("x86 paths are never packed on this target"),
-        }
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn run_item_avx2(token: Avx2, job: &Job<'_>, b: usize, panel: usize) {
-    run_item::<Avx2, 6, 2>(token, job, b, panel)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn run_item_avx512(token: Avx512, job: &Job<'_>, b: usize, panel: usize) {
-    run_item::<Avx512, 8, 2>(token, job, b, panel)
-}
-
-/// All row tiles of one (sequence, panel) pair: the panel's weights stay in
-/// cache while the tiles run.
-#[inline(always)]
-fn run_item<S: Simd, const MR: usize, const NV: usize>(
-    s: S,
-    job: &Job<'_>,
-    b: usize,
-    panel: usize,
-) {
-    for i in 0..job.tiles.count {
-        let rows = job.tiles.get(i);
-        match rows.len() {
-            1 => tile::<S, 1, NV>(s, job, b, panel, rows),
-            2 => tile::<S, 2, NV>(s, job, b, panel, rows),
-            3 => tile::<S, 3, NV>(s, job, b, panel, rows),
-            4 => tile::<S, 4, NV>(s, job, b, panel, rows),
-            5 if MR >= 5 => tile::<S, 5, NV>(s, job, b, panel, rows),
-            6 if MR >= 6 => tile::<S, 6, NV>(s, job, b, panel, rows),
-            7 if MR >= 7 => tile::<S, 7, NV>(s, job, b, panel, rows),
-            8 if MR >= 8 => tile::<S, 8, NV>(s, job, b, panel, rows),
-            n => unreachable!("tile of {n} rows exceeds MR {MR} (max {MAX_MR})"),
+        for i in 0..self.tiles.count {
+            let rows = self.tiles.get(i);
+            with_rows!(rows.len(), MR, |M| tile::<S, M, NV>(
+                s, self, b, panel, rows
+            ));
         }
     }
 }
@@ -466,30 +381,29 @@ fn tile<S: Simd, const M: usize, const NV: usize>(
     let in_layout = job.in_layout;
     let mut acc = [[s.splat(0.0); NV]; M];
 
-    // SAFETY: `check_args` verified the input buffer covers `in_layout`, and
-    // live taps read rows `t0 + r - shift` in [-(M-1), len): never more than
-    // `pad >= MR - 1` rows before a sequence's step 0. Packed weights hold
-    // `kernel * c_in * nr` values per panel, and `panel < panels`.
-    unsafe {
-        let seq = job.input.add(b * in_layout.batch_stride());
-        let w_panel = conv.weights.as_ptr().add(panel * shape.kernel * c_in * nr);
-        for j in taps {
-            let first_row = in_layout.pad + t0 - shape.shift(j);
-            let a = seq.add(first_row * c_in);
-            let w = w_panel.add(j * c_in * nr);
-            for c in 0..c_in {
-                let wc = w.add(c * nr);
-                let mut wv = [s.splat(0.0); NV];
-                for (v, slot) in wv.iter_mut().enumerate() {
-                    *slot = s.load(wc.add(v * S::LANES));
-                }
-                for (r, acc_row) in acc.iter_mut().enumerate() {
-                    let x = s.splat(*a.add(r * c_in + c));
-                    for v in 0..NV {
-                        acc_row[v] = s.mul_add(x, wv[v], acc_row[v]);
-                    }
-                }
-            }
+    if let Some(first) = taps.clone().next() {
+        // Segments are the live taps: tap j reads rows `t0 + r - shift(j)`,
+        // and consecutive taps are `dilation` rows apart.
+        let first_row = in_layout.pad + t0 - shape.shift(first);
+        // SAFETY: `check_args` verified the input buffer covers `in_layout`;
+        // live taps read rows `t0 + r - shift` in [-(M-1), len), never more
+        // than `pad >= MR - 1` rows before a sequence's step 0. Packed
+        // weights hold `kernel * c_in * nr` values per panel, `panel < panels`.
+        unsafe {
+            let seq = job.input.add(b * in_layout.batch_stride());
+            let op = Operands {
+                a: seq.add(first_row * c_in),
+                segment_stride: shape.dilation * c_in,
+                segments: taps.len(),
+                run: c_in,
+                row_step: c_in,
+                w: conv
+                    .weights
+                    .as_ptr()
+                    .add((panel * shape.kernel + first) * c_in * nr),
+                nr,
+            };
+            accumulate::<S, M, NV>(s, &mut acc, op);
         }
     }
 
@@ -511,52 +425,11 @@ fn tile<S: Simd, const M: usize, const NV: usize>(
                 let rv = unsafe { load_partial(s, res.add(at), width) };
                 y = s.add(y, rv);
             }
-            y = match job.activation {
-                Activation::None => y,
-                Activation::Tanh => vmath::tanh_v(s, y),
-                Activation::Relu => vmath::relu_v(s, y),
-            };
+            y = activate(s, job.activation, y);
             // SAFETY: `check_args` verified the output covers `out_layout`;
             // this item alone writes sequence `b`, columns of `panel`.
             unsafe { store_partial(s, job.output.0.add(out_row + col), y, width) };
         }
-    }
-}
-
-/// Loads `width <= LANES` values; the rest of the vector is zero.
-///
-/// # Safety
-/// `p` must point to `width` readable f32.
-#[inline(always)]
-unsafe fn load_partial<S: Simd>(s: S, p: *const f32, width: usize) -> S::V {
-    if width == S::LANES {
-        // SAFETY: `width == LANES` readable values, per the contract.
-        return unsafe { s.load(p) };
-    }
-    let mut buf = [0.0f32; 16];
-    // SAFETY: `width` readable values at `p`, `width < LANES <= 16`.
-    unsafe {
-        std::ptr::copy_nonoverlapping(p, buf.as_mut_ptr(), width);
-        s.load(buf.as_ptr())
-    }
-}
-
-/// Stores the first `width <= LANES` lanes of `v`.
-///
-/// # Safety
-/// `p` must point to `width` writable f32.
-#[inline(always)]
-unsafe fn store_partial<S: Simd>(s: S, p: *mut f32, v: S::V, width: usize) {
-    if width == S::LANES {
-        // SAFETY: `width == LANES` writable values, per the contract.
-        unsafe { s.store(p, v) };
-        return;
-    }
-    let mut buf = [0.0f32; 16];
-    // SAFETY: `buf` holds 16 >= LANES values; `width` writable values at `p`.
-    unsafe {
-        s.store(buf.as_mut_ptr(), v);
-        std::ptr::copy_nonoverlapping(buf.as_ptr(), p, width);
     }
 }
 
@@ -595,26 +468,6 @@ mod tests {
                         }
                     }
                 }
-            }
-        }
-    }
-
-    #[test]
-    fn row_tiles_are_even_and_cover_everything() {
-        let t = row_tiles(20, 6);
-        let tiles: Vec<_> = (0..t.count).map(|i| t.get(i)).collect();
-        assert_eq!(tiles, vec![0..5, 5..10, 10..15, 15..20]);
-        for len in 1..100 {
-            for mr in 1..=MAX_MR {
-                let t = row_tiles(len, mr);
-                let mut next = 0;
-                for i in 0..t.count {
-                    let r = t.get(i);
-                    assert_eq!(r.start, next);
-                    assert!(!r.is_empty() && r.len() <= mr);
-                    next = r.end;
-                }
-                assert_eq!(next, len);
             }
         }
     }

@@ -10,6 +10,7 @@ pub mod isa;
 pub mod parallel;
 pub mod reference;
 pub mod simd;
+pub mod tile;
 pub mod vmath;
 
 pub use isa::Isa;

@@ -1,0 +1,279 @@
+//! What the convolution kernels share: the register-tiled GEMM microkernel,
+//! store-time activations, ragged-edge loads and stores, and the dispatch
+//! from an [`Isa`] to a `#[target_feature]` instantiation of generic code.
+//!
+//! Both Conv1D and Conv2D reduce to the same inner loop: an `M x NR` block
+//! of outputs (M rows of the output, NR = NV vectors of output channels)
+//! accumulates, over `segments` of `run` contiguous input values each, the
+//! broadcast input times a row of packed weights. For a causal Conv1D a
+//! segment is one tap (`run = c_in`); for an NHWC Conv2D it is one kernel
+//! row (`run = kw * c_in`, contiguous in NHWC).
+
+use crate::kernels::isa::Isa;
+#[cfg(target_arch = "x86_64")]
+use crate::kernels::simd::{Avx2, Avx512};
+use crate::kernels::simd::{Scalar, Simd};
+use crate::kernels::vmath;
+
+/// Activation applied when a kernel stores its outputs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Activation {
+    /// Identity.
+    None,
+    /// `tanh`.
+    Tanh,
+    /// `max(0, x)`.
+    Relu,
+    /// `x` for `x > 0`, else `exp(x) - 1` (alpha 1).
+    Elu,
+    /// `1 / (1 + exp(-x))`.
+    Sigmoid,
+}
+
+/// Applies `act` to one vector.
+#[inline(always)]
+pub(crate) fn activate<S: Simd>(s: S, act: Activation, v: S::V) -> S::V {
+    match act {
+        Activation::None => v,
+        Activation::Tanh => vmath::tanh_v(s, v),
+        Activation::Relu => vmath::relu_v(s, v),
+        Activation::Elu => vmath::elu_v(s, v),
+        Activation::Sigmoid => vmath::sigmoid_v(s, v),
+    }
+}
+
+/// Register tile of each path: (MR output rows, NV vectors, LANES per vector).
+pub(crate) const fn tile_of(isa: Isa) -> (usize, usize, usize) {
+    match isa {
+        Isa::Scalar => (4, 4, 1),
+        Isa::Avx2 => (6, 2, 8),
+        Isa::Avx512 => (8, 2, 16),
+    }
+}
+
+/// The largest MR of any path.
+pub(crate) const MAX_MR: usize = 8;
+
+/// Output channels per packed weight panel on `isa`.
+pub(crate) const fn panel_width(isa: Isa) -> usize {
+    let (_, nv, lanes) = tile_of(isa);
+    nv * lanes
+}
+
+/// Splits `len` rows into tiles of at most `mr` rows, as even as possible
+/// (20 rows with MR 6 become 5+5+5+5, not 6+6+6+2).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct RowTiles {
+    len: usize,
+    /// Number of tiles.
+    pub count: usize,
+}
+
+impl RowTiles {
+    pub(crate) fn new(len: usize, mr: usize) -> Self {
+        RowTiles {
+            len,
+            count: len.div_ceil(mr),
+        }
+    }
+
+    /// Rows of tile `i`.
+    pub(crate) fn get(&self, i: usize) -> std::ops::Range<usize> {
+        (i * self.len / self.count)..((i + 1) * self.len / self.count)
+    }
+}
+
+/// Where the microkernel reads: `segments` runs of `run` values, segment
+/// `g` of output row `r` starting at `a + g * segment_stride + r * row_step`,
+/// against weights `w + (g * run + k) * nr`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Operands {
+    pub a: *const f32,
+    pub segment_stride: usize,
+    pub segments: usize,
+    pub run: usize,
+    pub row_step: usize,
+    pub w: *const f32,
+    pub nr: usize,
+}
+
+/// `acc[r][v] += sum_{g,k} a[g][r][k] * w[g][k][v]`.
+///
+/// # Safety
+/// Every address described by `op` for rows `0..M` must be readable, and
+/// `op.w` must hold `segments * run * nr` values with `nr >= NV * LANES`.
+#[inline(always)]
+pub(crate) unsafe fn accumulate<S: Simd, const M: usize, const NV: usize>(
+    s: S,
+    acc: &mut [[S::V; NV]; M],
+    op: Operands,
+) {
+    // SAFETY: the caller guarantees every address below is readable.
+    unsafe {
+        for g in 0..op.segments {
+            let ag = op.a.add(g * op.segment_stride);
+            let wg = op.w.add(g * op.run * op.nr);
+            for k in 0..op.run {
+                let wk = wg.add(k * op.nr);
+                let mut wv = [s.splat(0.0); NV];
+                for (v, slot) in wv.iter_mut().enumerate() {
+                    *slot = s.load(wk.add(v * S::LANES));
+                }
+                for (r, acc_row) in acc.iter_mut().enumerate() {
+                    let x = s.splat(*ag.add(r * op.row_step + k));
+                    for v in 0..NV {
+                        acc_row[v] = s.mul_add(x, wv[v], acc_row[v]);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Loads `width <= LANES` values; the rest of the vector is zero.
+///
+/// # Safety
+/// `p` must point to `width` readable f32.
+#[inline(always)]
+pub(crate) unsafe fn load_partial<S: Simd>(s: S, p: *const f32, width: usize) -> S::V {
+    if width == S::LANES {
+        // SAFETY: `width == LANES` readable values, per the contract.
+        return unsafe { s.load(p) };
+    }
+    let mut buf = [0.0f32; 16];
+    // SAFETY: `width` readable values at `p`, `width < LANES <= 16`.
+    unsafe {
+        std::ptr::copy_nonoverlapping(p, buf.as_mut_ptr(), width);
+        s.load(buf.as_ptr())
+    }
+}
+
+/// Stores the first `width <= LANES` lanes of `v`.
+///
+/// # Safety
+/// `p` must point to `width` writable f32.
+#[inline(always)]
+pub(crate) unsafe fn store_partial<S: Simd>(s: S, p: *mut f32, v: S::V, width: usize) {
+    if width == S::LANES {
+        // SAFETY: `width == LANES` writable values, per the contract.
+        unsafe { s.store(p, v) };
+        return;
+    }
+    let mut buf = [0.0f32; 16];
+    // SAFETY: `buf` holds 16 >= LANES values; `width` writable values at `p`.
+    unsafe {
+        s.store(buf.as_mut_ptr(), v);
+        std::ptr::copy_nonoverlapping(buf.as_ptr(), p, width);
+    }
+}
+
+/// A kernel whose parallel items are written once, generic over the ISA
+/// and its register tile.
+pub(crate) trait TiledKernel: Sync {
+    /// Runs item `item` with vector ops `s` and an `MR x NV` register tile.
+    fn run_item<S: Simd, const MR: usize, const NV: usize>(&self, s: S, item: usize);
+}
+
+/// Runs `item` of `kernel` on `isa`'s instantiation. `isa` must be
+/// available: kernels are packed only for available paths.
+pub(crate) fn run_on<K: TiledKernel>(isa: Isa, kernel: &K, item: usize) {
+    match isa {
+        Isa::Scalar => kernel.run_item::<Scalar, 4, 4>(Scalar, item),
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx2 => {
+            let token =
+                Avx2::new().expect("kernels are packed for AVX2 only after checking the CPU");
+            // SAFETY: the token proves AVX2 and FMA are available.
+            unsafe { run_avx2(token, kernel, item) }
+        }
+        #[cfg(target_arch = "x86_64")]
+        Isa::Avx512 => {
+            let token =
+                Avx512::new().expect("kernels are packed for AVX-512 only after checking the CPU");
+            // SAFETY: the token proves AVX-512F is available.
+            unsafe { run_avx512(token, kernel, item) }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        Isa::Avx2 | Isa::Avx512 => unreachable!("x86 paths are never packed on this target"),
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn run_avx2<K: TiledKernel>(token: Avx2, kernel: &K, item: usize) {
+    kernel.run_item::<Avx2, 6, 2>(token, item)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn run_avx512<K: TiledKernel>(token: Avx512, kernel: &K, item: usize) {
+    kernel.run_item::<Avx512, 8, 2>(token, item)
+}
+
+/// Calls `$tile::<S, M, NV>(...)` with the const `M` equal to the runtime
+/// row count `$m` (1..=MR).
+macro_rules! with_rows {
+    ($m:expr, $mr:expr, |$M:ident| $call:expr) => {
+        match $m {
+            1 => {
+                const $M: usize = 1;
+                $call
+            }
+            2 => {
+                const $M: usize = 2;
+                $call
+            }
+            3 => {
+                const $M: usize = 3;
+                $call
+            }
+            4 => {
+                const $M: usize = 4;
+                $call
+            }
+            5 if $mr >= 5 => {
+                const $M: usize = 5;
+                $call
+            }
+            6 if $mr >= 6 => {
+                const $M: usize = 6;
+                $call
+            }
+            7 if $mr >= 7 => {
+                const $M: usize = 7;
+                $call
+            }
+            8 if $mr >= 8 => {
+                const $M: usize = 8;
+                $call
+            }
+            n => unreachable!("a tile of {n} rows exceeds MR {}", $mr),
+        }
+    };
+}
+pub(crate) use with_rows;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn row_tiles_are_even_and_cover_everything() {
+        let t = RowTiles::new(20, 6);
+        let tiles: Vec<_> = (0..t.count).map(|i| t.get(i)).collect();
+        assert_eq!(tiles, vec![0..5, 5..10, 10..15, 15..20]);
+        for len in 1..100 {
+            for mr in 1..=MAX_MR {
+                let t = RowTiles::new(len, mr);
+                let mut next = 0;
+                for i in 0..t.count {
+                    let r = t.get(i);
+                    assert_eq!(r.start, next);
+                    assert!(!r.is_empty() && r.len() <= mr);
+                    next = r.end;
+                }
+                assert_eq!(next, len);
+            }
+        }
+    }
+}
