@@ -1,4 +1,4 @@
-//! After the first call, an IA-TCNN forward pass allocates nothing on the
+//! After the first call, an IA-TCNN or AtteNet forward pass allocates nothing on the
 //! heap: a counting global allocator watches every thread (the pool's
 //! workers too) while the network runs. One test in this binary, so no other
 //! test allocates at the same time.
@@ -10,6 +10,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use common::{first_of_batch, isas_to_test, read_io};
 use streetcross::kernels::ThreadPool;
+use streetcross::nets::attenet::Attenet;
 use streetcross::nets::ia_tcnn::IaTcnn;
 
 struct Counting;
@@ -72,6 +73,32 @@ fn forward_allocates_nothing_after_the_first_call() {
                     assert_eq!(
                         n, 0,
                         "{case} [{isa}, {threads} threads, B={batch}]: {n} allocations in 50 calls"
+                    );
+                }
+            }
+        }
+    }
+    for case in ["attenet_small", "attenet_deep"] {
+        let io = read_io(&format!("{case}.io.safetensors"));
+        for isa in isas_to_test() {
+            let net = Attenet::load(common::golden(&format!("{case}.safetensors")), isa).unwrap();
+            for threads in [1, 2] {
+                let pool = ThreadPool::new(threads).unwrap();
+                for batch in [1, 2] {
+                    let image = first_of_batch(&io["image"], batch);
+                    let mut ws = net.workspace(batch);
+                    net.forward(&pool, &image, &mut ws).unwrap();
+
+                    ALLOCATIONS.store(0, Ordering::Relaxed);
+                    COUNTING.store(true, Ordering::Relaxed);
+                    for _ in 0..10 {
+                        std::hint::black_box(net.forward(&pool, &image, &mut ws).unwrap());
+                    }
+                    COUNTING.store(false, Ordering::Relaxed);
+                    let n = ALLOCATIONS.load(Ordering::Relaxed);
+                    assert_eq!(
+                        n, 0,
+                        "{case} [{isa}, {threads} threads, B={batch}]: {n} allocations in 10 calls"
                     );
                 }
             }

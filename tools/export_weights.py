@@ -1,27 +1,33 @@
 #!/usr/bin/env python3
-"""Write IA-TCNN weight files and reference IO files for the Rust engine.
+"""Write weight files and reference IO files (IA-TCNN, AtteNet) for the Rust engine.
 
 Modes:
-  --golden                 the committed golden cases (tests/golden), same bytes every run
-  --config C.json --seed S seeded random-init weights for a config
+  --golden                 the committed IA-TCNN golden cases (tests/golden), same bytes every run
+  --golden-attenet         the committed AtteNet and preprocessing goldens (tests/golden), and
+                           the synthetic test images (tests/golden/images), same bytes every run
+  --config C.json --seed S seeded random-init weights for a config (any network)
   --checkpoint CKPT.pt     weights of a trained checkpoint ({"config", "state_dict"})
 
-A weight file holds the state_dict (optionally rounded to f16/bf16) and the
-full config in __metadata__["config"]. An IO file holds inputs, outputs and
-the per-block trace, computed in float64 from the weights exactly as stored
-and saved as float32.
+A weight file holds the state_dict (optionally rounded to f16/bf16; AtteNet
+without BN's num_batches_tracked) and the full config in
+__metadata__["config"]. An IO file holds inputs, outputs and the trace,
+computed in float64 from the weights exactly as stored and saved as float32.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
+
+from PIL import Image
 
 from streetcross_ref import (
     IATCNN,
@@ -33,6 +39,10 @@ from streetcross_ref import (
     write_io,
     write_weights,
 )
+from streetcross_ref.attenet import AtteNet, random_attenet
+from streetcross_ref.config import AtteNetConfig, NetworkConfig, config_from_dict
+from streetcross_ref.files import attenet_reference_outputs, write_attenet_io, write_safetensors
+from streetcross_ref.preprocess import load_image, preprocess_steps
 from streetcross_ref.scenes import random_scene
 
 GOLDEN_BATCH = 3
@@ -79,17 +89,25 @@ GOLDEN_CASES = (
 )
 
 
-def random_model(config: IATCNNConfig, seed: int) -> IATCNN:
-    """torch's default initialisation, seeded."""
+def random_model(config: NetworkConfig, seed: int) -> IATCNN | AtteNet:
+    """IA-TCNN: torch's default initialisation, seeded. AtteNet: ``randomise_`` (every BN
+    randomised, gains that keep activations O(1) through the depth), in eval mode."""
+    if isinstance(config, AtteNetConfig):
+        return random_attenet(config, seed)
     torch.manual_seed(seed)
     return IATCNN(config)
 
 
 def write_example(
-    path: Path, case: str, config: IATCNNConfig, weights: dict, weights_name: str, batch: int, seed: int
+    path: Path, case: str, config: NetworkConfig, weights: dict, weights_name: str, batch: int, seed: int
 ) -> None:
-    """An IO file for a random scene (inputs from a numpy generator seeded with ``seed``)."""
+    """An IO file for a random scene or image (inputs from a numpy generator seeded with ``seed``)."""
     rng = np.random.default_rng(seed)
+    if isinstance(config, AtteNetConfig):
+        image = torch.from_numpy(random_image(rng, batch, config))
+        outputs = attenet_reference_outputs(config, weights, image)
+        write_attenet_io(path, case, seed, weights_name, image, outputs)
+        return
     window, mask = random_scene(rng, batch, config.n_max, config.t_obs, config.profile)
     window, mask = torch.from_numpy(window), torch.from_numpy(mask)
     outputs = reference_outputs(config, weights, window, mask)
@@ -114,12 +132,202 @@ def write_golden(out_dir: Path) -> list[Path]:
     return written
 
 
+# --------------------------------------------------------------------------
+# AtteNet and preprocessing goldens (--golden-attenet)
+
+ATTENET_BATCH = 2
+ATTENET_SIZE_LIMIT = 3 * 1024 * 1024  # each AtteNet weight file
+IMAGE_SIZE_LIMIT = 150 * 1024  # each committed synthetic PNG
+REPO = Path(__file__).resolve().parent.parent
+IMAGES_DIR = "images"  # under the golden folder
+
+
+def default_data_root() -> Path:
+    """$STREETCROSS_DATA, else shared/data beside the repository (CI's layout), else /work/shared/data."""
+    if os.environ.get("STREETCROSS_DATA"):
+        return Path(os.environ["STREETCROSS_DATA"])
+    beside = REPO.parent / "shared" / "data"
+    return beside if beside.exists() else Path("/work/shared/data")
+
+
+@dataclass(frozen=True)
+class AtteNetCase:
+    """One committed AtteNet case; its seed draws the weights and the example images."""
+
+    name: str
+    seed: int
+    config: dict = field(default_factory=dict)
+    dtype: str = "f32"
+
+    def build_config(self) -> AtteNetConfig:
+        return AtteNetConfig(**{**self.config, "trained_on": f"random init, seed {self.seed}"})
+
+
+ATTENET_CASES = (
+    # Every unit a projection unit (units 1 each, the channels change at every stage).
+    AtteNetCase("attenet_small", 201, {"width": 0.125, "units": (1, 1, 1, 1), "resize": 72, "size": 64}),
+    # Identity units too; odd spatial sizes 36 -> 18 -> 18 -> 9 -> 5 -> 3; 3 classes; f16 weights.
+    AtteNetCase(
+        "attenet_deep", 202,
+        {"width": 0.25, "units": (2, 1, 2, 1), "resize": 80, "size": 72, "se_reduction": 8,
+         "classes": ("red", "green", "yellow")},
+        dtype="f16",
+    ),
+)
+
+# Preprocessing goldens: (name, root, path under that root). root "data" is the
+# data root (default_data_root()); "tests/golden/images" the committed PNGs.
+DATA = "data"
+GOLDEN_IMAGES = "tests/golden/images"
+PREPROCESS_CASES = (
+    # 19x40 -> 72x151: crop top round(43.5) = 44 (half to even rounds up here)
+    ("jpeg_red", DATA, "traffic_lights/udacity_mit/test/red/0cc018a8-fe72-4d92-94ef-4ac527f2dc36.jpg"),
+    # 59x90 -> 72x109: crop top round(22.5) = 22 (half to even rounds down here)
+    ("jpeg_green", DATA, "traffic_lights/udacity_mit/test/green/0aec12bd-ce95-4400-937b-ece1fd7c3011.jpg"),
+    # 19x43 -> 72x162: crop top 49 (exact)
+    ("jpeg_yellow", DATA, "traffic_lights/udacity_mit/test/yellow/3b9d130d-3725-440d-867a-7e8a04603a97.jpg"),
+    ("scene_rgb", GOLDEN_IMAGES, "scene_rgb.png"),  # 400x300 RGB, downscaled to 96x72
+    ("scene_gray", GOLDEN_IMAGES, "scene_gray.png"),  # 120x90 L, downscaled to 96x72
+    ("scene_rgba", GOLDEN_IMAGES, "scene_rgba.png"),  # 90x130 RGBA, downscaled to 72x104
+)
+PREPROCESS_CONFIG_CASE = "attenet_small"  # whose resize/size/mean/std the preprocessing goldens use
+
+
+def random_image(rng: np.random.Generator, batch: int, config: AtteNetConfig) -> np.ndarray:
+    """[B, size, size, 3] f32 normalised images: smooth random waves, a few sharp boxes, pixel noise."""
+    n = config.size
+    y, x = np.mgrid[0:n, 0:n] / n
+    images = np.empty((batch, n, n, 3))
+    for b in range(batch):
+        for c in range(3):
+            fx, fy, phase = rng.uniform(0.5, 4.0), rng.uniform(0.5, 4.0), rng.uniform(0, 2 * math.pi)
+            images[b, :, :, c] = 0.5 + 0.35 * np.sin(2 * math.pi * (fx * x + fy * y) + phase)
+        for _ in range(3):
+            top, left = rng.integers(0, n - 8, size=2)
+            h, w = rng.integers(4, n // 2, size=2)
+            images[b, top : top + h, left : left + w] = rng.uniform(0, 1, size=3)
+        images[b] += rng.normal(0, 0.05, size=(n, n, 3))
+    pixels = np.clip(images, 0, 1)
+    return ((pixels - np.array(config.mean)) / np.array(config.std)).astype(np.float32)
+
+
+def _u8(values: np.ndarray) -> np.ndarray:
+    return np.clip(np.round(values * 255), 0, 255).astype(np.uint8)
+
+
+def synthetic_images() -> dict[str, Image.Image]:
+    """The committed test PNGs, from formulas only (no randomness)."""
+    # scene_rgb: 400 wide x 300 high. Smooth gradients, a traffic-light housing
+    # with three discs, a 1-pixel checkerboard and 2-pixel stripes (aliasing
+    # bait for the antialiased downscale) and a sharp diagonal edge.
+    h, w = 300, 400
+    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
+    rgb = np.stack(
+        [
+            0.5 + 0.5 * np.sin(2 * math.pi * x / w * 1.5),
+            y / (h - 1),
+            0.5 + 0.5 * np.cos(2 * math.pi * np.hypot(x - 260, y - 150) / 120),
+        ],
+        axis=-1,
+    )
+    rgb[(x + 2 * y > 620) & (x + 2 * y < 640)] = (1.0, 1.0, 1.0)  # diagonal band
+    rgb[20:60, 20:60] = ((x[20:60, 20:60] + y[20:60, 20:60]) % 2)[..., None]  # 1-px checkerboard
+    rgb[20:60, 70:130] = (np.floor(x[20:60, 70:130] / 2) % 2)[..., None] * (1.0, 0.2, 0.0)  # 2-px stripes
+    rgb[40:250, 170:230] = (0.05, 0.05, 0.05)  # housing
+    for cy, colour in ((75, (1.0, 0.1, 0.1)), (145, (0.35, 0.3, 0.05)), (215, (0.05, 0.3, 0.1))):
+        disc = np.hypot(x - 200, y - cy) < 24
+        rgb[disc] = colour
+    scene_rgb = Image.fromarray(_u8(rgb), mode="RGB")
+
+    # scene_gray: 120 wide x 90 high, 8-bit grayscale.
+    h, w = 90, 120
+    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
+    gray = 0.5 + 0.4 * np.cos(np.hypot(x - 40, y - 45) / 9)
+    gray[10:40, 70:110] = ((np.floor(x[10:40, 70:110] / 3) + np.floor(y[10:40, 70:110] / 3)) % 2) * 0.9
+    gray[60:66, :] = 1.0
+    gray[:, 5] = 0.0
+    scene_gray = Image.fromarray(_u8(gray), mode="L")
+
+    # scene_rgba: 90 wide x 130 high. Alpha ramps left to right, a fully
+    # transparent block keeps bright colour (convert("RGB") must keep it, not
+    # composite it) and an opaque disc.
+    h, w = 130, 90
+    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
+    rgba = np.stack([x / (w - 1), 1 - y / (h - 1), 0.5 + 0.5 * np.sin(y / 7), x / (w - 1)], axis=-1)
+    rgba[20:50, 10:40] = (0.0, 1.0, 1.0, 0.0)
+    disc = np.hypot(x - 60, y - 95) < 18
+    rgba[disc] = (1.0, 0.85, 0.0, 1.0)
+    rgba[100:104, :, 3] = 0.5
+    scene_rgba = Image.fromarray(_u8(rgba), mode="RGBA")
+    return {"scene_rgb.png": scene_rgb, "scene_gray.png": scene_gray, "scene_rgba.png": scene_rgba}
+
+
+def write_images(images_dir: Path) -> list[Path]:
+    images_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, image in synthetic_images().items():
+        path = images_dir / name
+        image.save(path, format="PNG")
+        if path.stat().st_size >= IMAGE_SIZE_LIMIT:
+            raise SystemExit(f"{path} is {path.stat().st_size} bytes, over the {IMAGE_SIZE_LIMIT} byte limit")
+        written.append(path)
+    return written
+
+
+def preprocess_golden(pixels: np.ndarray, config: AtteNetConfig) -> dict[str, torch.Tensor]:
+    """decoded / resized / image, computed in float64 and stored as float32."""
+    steps = preprocess_steps(pixels, config, dtype=torch.float64)
+    return {name: t.float().contiguous() for name, t in steps.items()}
+
+
+def preprocess_metadata(root: str, source: str, config: AtteNetConfig) -> dict[str, str]:
+    return {
+        "source": source,
+        "root": root,
+        "resize": str(config.resize),
+        "size": str(config.size),
+        "mean": json.dumps(list(config.mean)),
+        "std": json.dumps(list(config.std)),
+    }
+
+
+def attenet_case(name: str) -> AtteNetCase:
+    return next(case for case in ATTENET_CASES if case.name == name)
+
+
+def write_golden_attenet(out_dir: Path, data_root: Path) -> list[Path]:
+    """The synthetic PNGs, every AtteNet case's weight and IO file, and the preprocessing goldens."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = write_images(out_dir / IMAGES_DIR)
+    for case in ATTENET_CASES:
+        config = case.build_config()
+        weights = stored_weights(random_model(config, case.seed), case.dtype)
+        weights_path = out_dir / f"{case.name}.safetensors"
+        io_path = out_dir / f"{case.name}.io.safetensors"
+        write_weights(weights_path, config, weights)
+        if weights_path.stat().st_size >= ATTENET_SIZE_LIMIT:
+            raise SystemExit(f"{weights_path} is {weights_path.stat().st_size} bytes, over {ATTENET_SIZE_LIMIT}")
+        write_example(io_path, case.name, config, weights, weights_path.name, ATTENET_BATCH, case.seed)
+        written += [weights_path, io_path]
+    config = attenet_case(PREPROCESS_CONFIG_CASE).build_config()
+    for name, root, source in PREPROCESS_CASES:
+        base = data_root if root == DATA else out_dir / IMAGES_DIR
+        if not (base / source).exists():
+            raise SystemExit(f"{base / source} not found (set STREETCROSS_DATA or --data-root to the data folder)")
+        path = out_dir / f"preprocess_{name}.safetensors"
+        tensors = preprocess_golden(load_image(base / source), config)
+        write_safetensors(path, tensors, preprocess_metadata(root, source, config))
+        written.append(path)
+    return written
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
-        description="Export IA-TCNN weights (safetensors) and reference IO files for the Rust engine.",
+        description="Export IA-TCNN / AtteNet weights (safetensors) and reference IO files for the Rust engine.",
         epilog=(
             "examples:\n"
             "  export_weights.py --golden [--out-dir tests/golden]\n"
+            "  export_weights.py --golden-attenet [--out-dir tests/golden] [--data-root DATA]\n"
             "  export_weights.py --config C.json --seed S --out W.safetensors [--dtype f32|f16|bf16]\n"
             "                    [--example-out IO.safetensors --batch B --example-seed S2]\n"
             "  export_weights.py --checkpoint CKPT.pt --out W.safetensors [--dtype f32|f16|bf16]\n"
@@ -128,18 +336,27 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     mode = parser.add_mutually_exclusive_group(required=True)
-    mode.add_argument("--golden", action="store_true", help="write every golden case (weights + IO)")
+    mode.add_argument("--golden", action="store_true", help="write every IA-TCNN golden case (weights + IO)")
+    mode.add_argument(
+        "--golden-attenet", action="store_true",
+        help="write the AtteNet golden cases, the synthetic images and the preprocessing goldens",
+    )
     mode.add_argument("--config", type=Path, help="JSON config of a random-init model (needs --seed)")
     mode.add_argument("--checkpoint", type=Path, help='torch checkpoint {"config": ..., "state_dict": ...}')
     parser.add_argument("--out-dir", type=Path, default=GOLDEN_DIR, help="golden output folder (default: %(default)s)")
+    parser.add_argument(
+        "--data-root", type=Path, default=None,
+        help="data folder holding traffic_lights/ (default: $STREETCROSS_DATA, else shared/data beside the repo)",
+    )
     parser.add_argument("--seed", type=int, help="torch seed of the random initialisation (with --config)")
     parser.add_argument("--out", type=Path, help="weight file to write")
     parser.add_argument("--dtype", choices=("f32", "f16", "bf16"), default="f32", help="stored weight dtype (default: f32)")
-    parser.add_argument("--example-out", type=Path, help="also write an IO file for a random scene")
+    parser.add_argument("--example-out", type=Path, help="also write an IO file for a random scene / image")
     parser.add_argument("--batch", type=int, default=GOLDEN_BATCH, help="batch size of the example (default: %(default)s)")
     parser.add_argument("--example-seed", type=int, default=0, help="seed of the example's scene (default: %(default)s)")
     args = parser.parse_args(argv)
-    if not args.golden and args.out is None:
+    golden = args.golden or args.golden_attenet
+    if not golden and args.out is None:
         parser.error("--out is required with --config or --checkpoint")
     if (args.config is None) != (args.seed is None):
         parser.error("--seed goes with --config, and --config needs it")
@@ -155,9 +372,13 @@ def main(argv: list[str] | None = None) -> int:
         for path in write_golden(args.out_dir):
             print(f"{path}  {path.stat().st_size} bytes")
         return 0
+    if args.golden_attenet:
+        for path in write_golden_attenet(args.out_dir, args.data_root or default_data_root()):
+            print(f"{path}  {path.stat().st_size} bytes")
+        return 0
     try:
         if args.config is not None:
-            config = IATCNNConfig.from_dict(json.loads(args.config.read_text()))
+            config = config_from_dict(json.loads(args.config.read_text()))
             model = random_model(config, args.seed)
         else:
             model = load_checkpoint(args.checkpoint)

@@ -19,6 +19,7 @@ pub fn inspect(mut args: Args) -> Result<()> {
     let net = Network::from_weights(&file, Isa::Scalar)?;
     let macs = match &net {
         Network::IaTcnn(n) => n.macs_per_scene(),
+        Network::Attenet(n) => (n.macs_per_image(), n.macs_per_image()),
     };
     let tensors: Vec<Value> = file
         .infos()
@@ -54,11 +55,18 @@ pub fn inspect(mut args: Args) -> Result<()> {
         file.parameter_count() as f64 / 1e6,
         file.file_bytes() as f64 / (1024.0 * 1024.0)
     );
-    println!(
-        "multiply-adds per scene: {} computed, {} for a dense causal conv ({:.1}% skipped: padding taps and empty prediction frames)",
-        macs.0,
-        macs.1,
-        100.0 * (1.0 - macs.0 as f64 / macs.1 as f64)
-    );
+    match &net {
+        Network::IaTcnn(_) => println!(
+            "multiply-adds per scene: {} computed, {} for a dense causal conv ({:.1}% skipped: padding taps and empty prediction frames)",
+            macs.0,
+            macs.1,
+            100.0 * (1.0 - macs.0 as f64 / macs.1 as f64)
+        ),
+        Network::Attenet(_) => println!(
+            "multiply-adds per image: {} ({:.2} GFLOP)",
+            macs.0,
+            2.0 * macs.0 as f64 / 1e9
+        ),
+    }
     Ok(())
 }

@@ -34,6 +34,8 @@ and writes its outputs to Y, both safetensors (SPEC section 4):
   ia_tcnn  in:  window [B, N_max, T_obs, F], mask [B, N_max, T_obs]
            out: mean, sigma [B, N_max, T_pred, 2|3], rho, p_valid [B, N_max, T_pred],
                 quat [B, N_max, T_pred, 2] (pose profile)
+  attenet  in:  image [B, size, size, 3] (NHWC, already normalised)
+           out: logits, probs [B, C], features [B, h, w, c] (the F5 map)
 Tensors of X the network does not read are ignored (so a golden IO file works as X).
 
 Options:
@@ -50,7 +52,8 @@ const INSPECT_HELP: &str = "\
 Usage: streetcross inspect W [--json]
 
 Prints the config, every tensor (name, dtype, shape), the parameter count and
-the file size of weight file W, and for IA-TCNN the multiply-adds per scene.
+the file size of weight file W, and the multiply-adds per input (for IA-TCNN
+also those a dense causal conv would need).
   --json   print one JSON object instead";
 
 const COMPARE_HELP: &str = "\

@@ -10,6 +10,7 @@ use streetcross::io::tensor_file::{read_tensors, write_tensors};
 use streetcross::io::weights::Tensor;
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::Network;
+use streetcross::nets::attenet::Attenet;
 use streetcross::nets::ia_tcnn::IaTcnn;
 use streetcross::{Error, Result};
 
@@ -32,6 +33,7 @@ pub fn run(mut args: Args) -> Result<()> {
     let started = Instant::now();
     let (batch, outputs, read) = match &net {
         Network::IaTcnn(n) => run_ia_tcnn(n, &pool, &inputs, &input)?,
+        Network::Attenet(n) => run_attenet(n, &pool, &inputs, &input)?,
     };
     let elapsed = started.elapsed();
     let ignored: Vec<&str> = inputs
@@ -150,4 +152,37 @@ fn run_ia_tcnn(
         out.push(("quat", with(2), p.quat.clone()));
     }
     Ok((batch, out, vec!["window", "mask"]))
+}
+
+fn run_attenet(
+    net: &Attenet,
+    pool: &ThreadPool,
+    inputs: &BTreeMap<String, Tensor>,
+    source: &str,
+) -> Result<(usize, Vec<Output>, Vec<&'static str>)> {
+    let size = net.config().size;
+    let batch = inputs
+        .get("image")
+        .and_then(|w| w.shape.first().copied())
+        .filter(|&b| b > 0)
+        .ok_or_else(|| {
+            Error::invalid(
+                source,
+                format!("needs image [B, {size}, {size}, 3] with B >= 1"),
+            )
+        })?;
+    let image = input(inputs, source, "image", &[batch, size, size, 3])?;
+    let mut ws = net.workspace(batch);
+    let out = net.forward(pool, &image.data, &mut ws)?;
+    let classes = out.classes.len();
+    let (h, w, c) = out.features_shape;
+    Ok((
+        batch,
+        vec![
+            ("logits", vec![batch, classes], out.logits.clone()),
+            ("probs", vec![batch, classes], out.probs.clone()),
+            ("features", vec![batch, h, w, c], out.features.clone()),
+        ],
+        vec!["image"],
+    ))
 }

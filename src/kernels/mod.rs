@@ -6,8 +6,10 @@
 //! which.
 
 pub mod conv1d;
+pub mod conv2d;
 pub mod isa;
 pub mod parallel;
+pub mod pool;
 pub mod reference;
 pub mod simd;
 pub mod tile;

@@ -15,9 +15,9 @@ pub const FORMAT_VERSION: u64 = 1;
 pub const MAX_SIZE: usize = 65_536;
 
 /// Networks this build can load.
-const SUPPORTED_NETWORKS: [&str; 1] = ["ia_tcnn"];
+const SUPPORTED_NETWORKS: [&str; 2] = ["ia_tcnn", "attenet"];
 /// Networks of the format that later builds load.
-const PLANNED_NETWORKS: [&str; 2] = ["attenet", "arcp"];
+const PLANNED_NETWORKS: [&str; 1] = ["arcp"];
 
 /// IA-TCNN architecture variant.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -294,11 +294,149 @@ impl IaTcnnConfig {
     }
 }
 
+/// The config of an AtteNet (SPEC section 2).
+#[derive(Clone, Debug, PartialEq)]
+pub struct AttenetConfig {
+    /// Width multiplier (default 1.0).
+    pub width: f32,
+    /// Bottleneck units per stage (default [3, 4, 6, 3]).
+    pub units: [usize; 4],
+    /// Squeeze-excitation reduction (default 16).
+    pub se_reduction: usize,
+    /// Shorter image side after the resize (default 256).
+    pub resize: usize,
+    /// Centre crop, the network's input size (default 224).
+    pub size: usize,
+    /// Per-channel normalisation mean, RGB (default ImageNet's).
+    pub mean: [f32; 3],
+    /// Per-channel normalisation std, RGB (default ImageNet's).
+    pub std: [f32; 3],
+    /// Batch-norm epsilon (default 1e-5).
+    pub bn_eps: f32,
+    /// Class names in logit order (default off, red, green, yellow).
+    pub classes: Vec<String>,
+    /// Free text on the training data (default empty).
+    pub trained_on: String,
+}
+
+/// Fields an AtteNet config may hold.
+const ATTENET_FIELDS: [&str; 12] = [
+    "format_version",
+    "network",
+    "width",
+    "units",
+    "se_reduction",
+    "resize",
+    "size",
+    "mean",
+    "std",
+    "bn_eps",
+    "classes",
+    "trained_on",
+];
+
+impl AttenetConfig {
+    /// Reads an AtteNet config, recording every problem in `problems`
+    /// (each naming its field); `None` if there was any.
+    pub fn from_json(obj: &Map<String, Value>, problems: &mut Problems) -> Option<AttenetConfig> {
+        let mut f = Fields {
+            obj,
+            problems,
+            failed: false,
+        };
+        f.format_version();
+        f.network("attenet");
+        f.unknown(&ATTENET_FIELDS);
+        let width = f.positive_f32("width", 1.0);
+        let units = f.sizes::<4>("units", [3, 4, 6, 3]);
+        let se_reduction = f.size("se_reduction", Some(16));
+        let resize = f.size("resize", Some(256));
+        let size = f.size("size", Some(224));
+        let mean = f.finite_f32s::<3>("mean", [0.485, 0.456, 0.406], false);
+        let std = f.finite_f32s::<3>("std", [0.229, 0.224, 0.225], true);
+        let bn_eps = f.positive_f32("bn_eps", 1e-5);
+        let classes = f.classes("classes", &["off", "red", "green", "yellow"]);
+        let trained_on = f.string("trained_on", "");
+        if let (Some(r), Some(s)) = (resize, size) {
+            if r < s {
+                f.fail(format!(
+                    "config field resize: {r} is smaller than the crop size {s}"
+                ));
+            }
+        }
+        if let Some(w) = width {
+            if (64.0 * f64::from(w)).round_ties_even() < 1.0 {
+                f.fail(format!(
+                    "config field width: {w} leaves the stem with no channels"
+                ));
+            } else if 64.0 * 8.0 * 4.0 * f64::from(w) > MAX_SIZE as f64 {
+                f.fail(format!("config field width: {w} is over the limit"));
+            }
+        }
+        if f.failed {
+            return None;
+        }
+        Some(AttenetConfig {
+            width: width?,
+            units: units?,
+            se_reduction: se_reduction?,
+            resize: resize?,
+            size: size?,
+            mean: mean?,
+            std: std?,
+            bn_eps: bn_eps?,
+            classes: classes?,
+            trained_on: trained_on?,
+        })
+    }
+
+    /// The config as JSON, every field explicit.
+    pub fn to_json(&self) -> Map<String, Value> {
+        let mut m = Map::new();
+        m.insert("format_version".into(), Value::from(FORMAT_VERSION));
+        m.insert("network".into(), Value::from("attenet"));
+        m.insert("width".into(), Value::from(f64::from(self.width)));
+        m.insert("units".into(), Value::from(self.units.to_vec()));
+        m.insert("se_reduction".into(), Value::from(self.se_reduction));
+        m.insert("resize".into(), Value::from(self.resize));
+        m.insert("size".into(), Value::from(self.size));
+        let floats = |v: &[f32]| Value::from(v.iter().map(|&x| f64::from(x)).collect::<Vec<_>>());
+        m.insert("mean".into(), floats(&self.mean));
+        m.insert("std".into(), floats(&self.std));
+        m.insert("bn_eps".into(), Value::from(f64::from(self.bn_eps)));
+        m.insert("classes".into(), Value::from(self.classes.clone()));
+        m.insert("trained_on".into(), Value::from(self.trained_on.clone()));
+        m
+    }
+
+    /// Stem channels: `round(64 * width)` (Python's rounding, ties to even).
+    pub fn stem_channels(&self) -> usize {
+        round_width(64.0 * f64::from(self.width))
+    }
+
+    /// Planes of stage `s` (0-based): `round(64 * 2^s * width)`; units of
+    /// the stage output `4 * planes`.
+    pub fn planes(&self, stage: usize) -> usize {
+        round_width(64.0 * f64::from(1u32 << stage) * f64::from(self.width))
+    }
+
+    /// Hidden width of a squeeze-excitation block on `channels`.
+    pub fn se_hidden(&self, channels: usize) -> usize {
+        (channels / self.se_reduction).max(1)
+    }
+}
+
+fn round_width(x: f64) -> usize {
+    x.round_ties_even().max(1.0) as usize
+}
+
 /// The config of any network this build loads.
 #[derive(Clone, Debug, PartialEq)]
 pub enum NetworkConfig {
     /// IA-TCNN, IA-LinConv or IA-DResTCNN.
     IaTcnn(IaTcnnConfig),
+    /// AtteNet, the traffic-light classifier.
+    Attenet(AttenetConfig),
 }
 
 impl NetworkConfig {
@@ -308,6 +446,9 @@ impl NetworkConfig {
         match obj.get("network") {
             Some(Value::String(s)) if s == "ia_tcnn" => {
                 IaTcnnConfig::from_json(obj, problems).map(NetworkConfig::IaTcnn)
+            }
+            Some(Value::String(s)) if s == "attenet" => {
+                AttenetConfig::from_json(obj, problems).map(NetworkConfig::Attenet)
             }
             _ => {
                 let mut f = Fields {
@@ -322,10 +463,11 @@ impl NetworkConfig {
         }
     }
 
-    /// The `network` name of the config: `"ia_tcnn"`.
+    /// The `network` name of the config.
     pub fn network_name(&self) -> &'static str {
         match self {
             NetworkConfig::IaTcnn(_) => "ia_tcnn",
+            NetworkConfig::Attenet(_) => "attenet",
         }
     }
 
@@ -333,6 +475,7 @@ impl NetworkConfig {
     pub fn to_json(&self) -> Map<String, Value> {
         match self {
             NetworkConfig::IaTcnn(c) => c.to_json(),
+            NetworkConfig::Attenet(c) => c.to_json(),
         }
     }
 }
@@ -495,6 +638,91 @@ impl Fields<'_> {
             "config field {key}: expected a finite number > 0 (as f32), got {shown}"
         ));
         None
+    }
+
+    /// An array of exactly `N` sizes, each in `1..=MAX_SIZE`.
+    fn sizes<const N: usize>(&mut self, key: &str, default: [usize; N]) -> Option<[usize; N]> {
+        let Some(v) = self.value(key, false) else {
+            return Some(default);
+        };
+        let parsed: Option<Vec<usize>> = v.as_array().filter(|a| a.len() == N).and_then(|a| {
+            a.iter()
+                .map(|x| {
+                    x.as_u64()
+                        .and_then(|n| usize::try_from(n).ok())
+                        .filter(|n| (1..=MAX_SIZE).contains(n))
+                })
+                .collect()
+        });
+        match parsed.and_then(|p| <[usize; N]>::try_from(p).ok()) {
+            Some(a) => Some(a),
+            None => {
+                let shown = shown(v);
+                self.fail(format!(
+                    "config field {key}: expected {N} positive integers (at most {MAX_SIZE}), got {shown}"
+                ));
+                None
+            }
+        }
+    }
+
+    /// An array of exactly `N` finite numbers (each > 0 when `positive`).
+    fn finite_f32s<const N: usize>(
+        &mut self,
+        key: &str,
+        default: [f32; N],
+        positive: bool,
+    ) -> Option<[f32; N]> {
+        let Some(v) = self.value(key, false) else {
+            return Some(default);
+        };
+        let parsed: Option<Vec<f32>> = v.as_array().filter(|a| a.len() == N).and_then(|a| {
+            a.iter()
+                .map(|x| {
+                    x.as_f64()
+                        .map(|x| x as f32)
+                        .filter(|x| x.is_finite() && (!positive || *x > 0.0))
+                })
+                .collect()
+        });
+        match parsed.and_then(|p| <[f32; N]>::try_from(p).ok()) {
+            Some(a) => Some(a),
+            None => {
+                let shown = shown(v);
+                let what = if positive {
+                    "finite numbers > 0"
+                } else {
+                    "finite numbers"
+                };
+                self.fail(format!(
+                    "config field {key}: expected {N} {what}, got {shown}"
+                ));
+                None
+            }
+        }
+    }
+
+    /// Class names: 2 to 16 distinct, non-empty strings.
+    fn classes(&mut self, key: &str, default: &[&str]) -> Option<Vec<String>> {
+        let Some(v) = self.value(key, false) else {
+            return Some(default.iter().map(|s| s.to_string()).collect());
+        };
+        let parsed: Option<Vec<String>> = v.as_array().and_then(|a| {
+            a.iter()
+                .map(|x| x.as_str().filter(|s| !s.is_empty()).map(String::from))
+                .collect()
+        });
+        let distinct = |c: &Vec<String>| c.iter().enumerate().all(|(i, x)| !c[..i].contains(x));
+        match parsed.filter(|c| (2..=16).contains(&c.len()) && distinct(c)) {
+            Some(c) => Some(c),
+            None => {
+                let shown = shown(v);
+                self.fail(format!(
+                    "config field {key}: expected 2 to 16 distinct non-empty names, got {shown}"
+                ));
+                None
+            }
+        }
     }
 
     /// One of `options` by name; required when `default` is None.

@@ -1,6 +1,7 @@
-//! Networks wired from kernels: configs, IA-TCNN, the window builder.
+//! Networks wired from kernels: configs, IA-TCNN, AtteNet, the window builder.
 #![forbid(unsafe_code)]
 
+pub mod attenet;
 pub mod config;
 pub mod ia_tcnn;
 pub mod window;
@@ -10,6 +11,7 @@ use std::path::Path;
 use crate::error::Result;
 use crate::io::weights::WeightFile;
 use crate::kernels::Isa;
+use crate::nets::attenet::Attenet;
 use crate::nets::config::NetworkConfig;
 use crate::nets::ia_tcnn::IaTcnn;
 
@@ -18,6 +20,8 @@ use crate::nets::ia_tcnn::IaTcnn;
 pub enum Network {
     /// IA-TCNN, IA-LinConv or IA-DResTCNN.
     IaTcnn(IaTcnn),
+    /// AtteNet, the traffic-light classifier.
+    Attenet(Attenet),
 }
 
 impl Network {
@@ -30,6 +34,7 @@ impl Network {
     pub fn from_weights(file: &WeightFile, isa: Isa) -> Result<Network> {
         match file.config().get("network").and_then(|v| v.as_str()) {
             Some("ia_tcnn") => Ok(Network::IaTcnn(IaTcnn::from_weights(file, isa)?)),
+            Some("attenet") => Ok(Network::Attenet(Attenet::from_weights(file, isa)?)),
             _ => {
                 // Let the config parser say what is wrong, with every problem.
                 let mut problems = crate::error::Problems::new();
@@ -50,6 +55,7 @@ impl Network {
     pub fn name(&self) -> &'static str {
         match self {
             Network::IaTcnn(_) => "ia_tcnn",
+            Network::Attenet(_) => "attenet",
         }
     }
 }

@@ -17,8 +17,11 @@ import torch
 from safetensors import safe_open
 from torch import Tensor
 
-from .config import IATCNNConfig
+from .attenet import AtteNet
+from .config import AtteNetConfig, IATCNNConfig, NetworkConfig, config_from_dict, config_from_json
 from .ia_tcnn import IATCNN
+
+Model = IATCNN | AtteNet
 
 DTYPES = {"f32": torch.float32, "f16": torch.float16, "bf16": torch.bfloat16}
 _DTYPE_TAGS = {torch.float32: "F32", torch.float16: "F16", torch.bfloat16: "BF16"}
@@ -50,33 +53,51 @@ def read_safetensors(path: Path) -> tuple[dict[str, Tensor], dict[str, str]]:
         return {name: f.get_tensor(name) for name in f.keys()}, f.metadata() or {}
 
 
-def stored_weights(model: IATCNN, dtype: str) -> dict[str, Tensor]:
-    """The state_dict rounded to the file's dtype: exactly what a weight file holds."""
-    return {name: t.detach().to(DTYPES[dtype]).contiguous() for name, t in model.state_dict().items()}
+def stored_weights(model: Model, dtype: str) -> dict[str, Tensor]:
+    """The weights rounded to the file's dtype: exactly what a weight file holds.
+
+    IA-TCNN: the state_dict. AtteNet: the state_dict without BN's ``num_batches_tracked``.
+    """
+    tensors = model.weights() if isinstance(model, AtteNet) else model.state_dict()
+    return {name: t.detach().to(DTYPES[dtype]).contiguous() for name, t in tensors.items()}
 
 
-def write_weights(path: Path, config: IATCNNConfig, weights: dict[str, Tensor]) -> None:
+def write_weights(path: Path, config: NetworkConfig, weights: dict[str, Tensor]) -> None:
     write_safetensors(path, weights, {"config": config.to_json()})
 
 
-def load_weights(path: Path, dtype: torch.dtype = torch.float32) -> IATCNN:
-    """A model from a weight file, its parameters converted to ``dtype``."""
-    tensors, metadata = read_safetensors(path)
-    model = IATCNN(IATCNNConfig.from_json(metadata["config"])).to(dtype)
-    model.load_state_dict({name: t.to(dtype) for name, t in tensors.items()})
+def build_model(config: NetworkConfig) -> Model:
+    """The module of a config (AtteNet in eval mode: inference-mode batch norm)."""
+    if isinstance(config, AtteNetConfig):
+        return AtteNet(config).eval()
+    return IATCNN(config)
+
+
+def load_state(model: Model, tensors: dict[str, Tensor]) -> Model:
+    """Strict load of weight-file tensors (AtteNet: ``num_batches_tracked`` optional)."""
+    if isinstance(model, AtteNet):
+        model.load_weights(tensors)
+    else:
+        model.load_state_dict(tensors)
     return model
 
 
-def save_checkpoint(model: IATCNN, path: Path) -> None:
+def load_weights(path: Path, dtype: torch.dtype = torch.float32) -> Model:
+    """A model from a weight file (any network), its parameters converted to ``dtype``."""
+    tensors, metadata = read_safetensors(path)
+    model = build_model(config_from_json(metadata["config"])).to(dtype)
+    return load_state(model, {name: t.to(dtype) for name, t in tensors.items()})
+
+
+def save_checkpoint(model: Model, path: Path) -> None:
     """A trainer checkpoint: ``{"config": {...}, "state_dict": {...}}``."""
     torch.save({"config": model.config.to_dict(), "state_dict": model.state_dict()}, path)
 
 
-def load_checkpoint(path: Path) -> IATCNN:
+def load_checkpoint(path: Path) -> Model:
     checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    model = IATCNN(IATCNNConfig.from_dict(checkpoint["config"]))
-    model.load_state_dict(checkpoint["state_dict"])
-    return model
+    model = build_model(config_from_dict(checkpoint["config"]))
+    return load_state(model, checkpoint["state_dict"])
 
 
 def reference_outputs(
@@ -100,5 +121,23 @@ def write_io(
     outputs: dict[str, Tensor],
 ) -> None:
     tensors = {"window": window.float(), "mask": mask.float(), **outputs}
+    metadata = {"case": case, "seed": str(seed), "weights": weights_name}
+    write_safetensors(path, tensors, metadata)
+
+
+def attenet_reference_outputs(config: AtteNetConfig, weights: dict[str, Tensor], image: Tensor) -> dict[str, Tensor]:
+    """AtteNet's outputs and trace for ``image [B, size, size, 3]``, computed in float64 from
+    the stored weights (inference mode), returned as float32."""
+    model = AtteNet(config).double().eval()
+    model.load_weights({name: t.double() for name, t in weights.items()})
+    with torch.no_grad():
+        out = model(image.double(), trace=True)
+    return {name: t.float().contiguous() for name, t in out.items()}
+
+
+def write_attenet_io(
+    path: Path, case: str, seed: int, weights_name: str, image: Tensor, outputs: dict[str, Tensor]
+) -> None:
+    tensors = {"image": image.float(), **outputs}
     metadata = {"case": case, "seed": str(seed), "weights": weights_name}
     write_safetensors(path, tensors, metadata)

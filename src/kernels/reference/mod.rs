@@ -3,3 +3,4 @@
 
 pub mod activation;
 pub mod conv1d;
+pub mod conv2d;

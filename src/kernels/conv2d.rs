@@ -1,0 +1,475 @@
+//! NHWC Conv2D as an implicit GEMM: 1x1 (any stride), 3x3 and the 7x7 stem.
+//!
+//! An output tile is `M` neighbouring pixels of one output row by `NR`
+//! output channels. In NHWC the `kw * c_in` inputs one kernel row of one
+//! output pixel needs are contiguous, so a tile accumulates over `kh`
+//! segments of `kw * c_in` values with no im2col buffer, the pixels of the
+//! tile `stride * c_in` apart. Weights are packed at load time into panels
+//! `[panel][ky][kx][c_in][NR]`.
+//!
+//! Inputs carry a zero border of at least the conv's padding
+//! ([`ImageLayout::border`]), written once at allocation and never touched,
+//! so the inner loop has no bounds branches. Bias (folded batch norm) and the
+//! activation are applied at store time, and a kernel can also return the
+//! per-row channel sums of its output, which squeeze-excitation pools.
+
+use std::ops::Range;
+
+use crate::error::{Error, Result};
+use crate::kernels::isa::Isa;
+use crate::kernels::parallel::{SendPtr, ThreadPool};
+use crate::kernels::simd::Simd;
+use crate::kernels::tile::{
+    Activation, Operands, RowTiles, TiledKernel, accumulate, activate, panel_width, run_on,
+    store_partial, tile_of, with_rows,
+};
+
+/// Shape of one NHWC convolution.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv2dShape {
+    /// Input channels.
+    pub c_in: usize,
+    /// Output channels.
+    pub c_out: usize,
+    /// Kernel height.
+    pub kh: usize,
+    /// Kernel width.
+    pub kw: usize,
+    /// Stride, both axes.
+    pub stride: usize,
+    /// Zero padding, both axes.
+    pub pad: usize,
+}
+
+impl Conv2dShape {
+    /// A square `k x k` conv.
+    pub fn square(c_in: usize, c_out: usize, k: usize, stride: usize, pad: usize) -> Self {
+        Conv2dShape {
+            c_in,
+            c_out,
+            kh: k,
+            kw: k,
+            stride,
+            pad,
+        }
+    }
+
+    /// Output size for an `h x w` input: `(h + 2 pad - kh) / stride + 1`,
+    /// `None` when the kernel does not fit. The one formula every caller uses.
+    pub fn out_size(&self, h: usize, w: usize) -> Option<(usize, usize)> {
+        let axis = |n: usize, k: usize| {
+            (n + 2 * self.pad)
+                .checked_sub(k)
+                .map(|span| span / self.stride + 1)
+        };
+        Some((axis(h, self.kh)?, axis(w, self.kw)?))
+    }
+
+    /// Multiply-adds for one `h x w` input image.
+    pub fn macs(&self, h: usize, w: usize) -> u64 {
+        let (oh, ow) = self.out_size(h, w).unwrap_or((0, 0));
+        (oh * ow * self.c_out * self.kh * self.kw * self.c_in) as u64
+    }
+}
+
+/// Where a batch of NHWC images lives in one buffer: each image is
+/// `(h + 2 border) x (w + 2 border)` pixels of `c` channels, the border zero.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ImageLayout {
+    /// Images.
+    pub batch: usize,
+    /// Height without the border.
+    pub h: usize,
+    /// Width without the border.
+    pub w: usize,
+    /// Channels.
+    pub c: usize,
+    /// Zero pixels around each image.
+    pub border: usize,
+}
+
+impl ImageLayout {
+    /// A dense layout (no border).
+    pub fn dense(batch: usize, h: usize, w: usize, c: usize) -> Self {
+        ImageLayout {
+            batch,
+            h,
+            w,
+            c,
+            border: 0,
+        }
+    }
+
+    /// A layout with a zero border of `border` pixels.
+    pub fn bordered(batch: usize, h: usize, w: usize, c: usize, border: usize) -> Self {
+        ImageLayout {
+            batch,
+            h,
+            w,
+            c,
+            border,
+        }
+    }
+
+    /// Elements from one pixel row to the next.
+    pub fn row_stride(&self) -> usize {
+        (self.w + 2 * self.border) * self.c
+    }
+
+    /// Elements from one image to the next.
+    pub fn image_stride(&self) -> usize {
+        (self.h + 2 * self.border) * self.row_stride()
+    }
+
+    /// Elements the whole buffer needs.
+    pub fn buffer_len(&self) -> usize {
+        self.batch * self.image_stride()
+    }
+
+    /// Index of channel `ch` of pixel `(y, x)` of image `b` (border excluded).
+    pub fn index(&self, b: usize, y: usize, x: usize, ch: usize) -> usize {
+        b * self.image_stride()
+            + (y + self.border) * self.row_stride()
+            + (x + self.border) * self.c
+            + ch
+    }
+
+    /// Range of pixel `(y, x)`'s channels.
+    pub fn pixel(&self, b: usize, y: usize, x: usize) -> Range<usize> {
+        let start = self.index(b, y, x, 0);
+        start..start + self.c
+    }
+}
+
+/// A conv's weights packed for one kernel path.
+#[derive(Clone, Debug)]
+pub struct PackedConv2d {
+    shape: Conv2dShape,
+    isa: Isa,
+    nr: usize,
+    panels: usize,
+    /// `[panel][ky][kx][c_in][nr]`, zero past `c_out`.
+    weights: Vec<f32>,
+    /// `[panels * nr]`, zero past `c_out`.
+    bias: Vec<f32>,
+}
+
+impl PackedConv2d {
+    /// Packs PyTorch Conv2d weights `[c_out, c_in, kh, kw]` and an optional
+    /// `bias [c_out]` for `isa` (which must be available on this CPU).
+    pub fn pack(
+        isa: Isa,
+        shape: Conv2dShape,
+        weight: &[f32],
+        bias: Option<&[f32]>,
+    ) -> Result<Self> {
+        let isa = isa.require()?;
+        let Conv2dShape {
+            c_in,
+            c_out,
+            kh,
+            kw,
+            stride,
+            ..
+        } = shape;
+        if c_in == 0 || c_out == 0 || kh == 0 || kw == 0 || stride == 0 {
+            return Err(Error::invalid(
+                "conv2d",
+                format!("degenerate shape {shape:?}"),
+            ));
+        }
+        let want = [c_out, c_in, kh, kw]
+            .iter()
+            .try_fold(1usize, |n, &d| n.checked_mul(d))
+            .ok_or_else(|| Error::invalid("conv2d", format!("shape {shape:?} overflows")))?;
+        if weight.len() != want || bias.is_some_and(|b| b.len() != c_out) {
+            return Err(Error::invalid(
+                "conv2d",
+                format!(
+                    "weight has {} values and bias {:?}, shape {shape:?} needs {want} and {c_out}",
+                    weight.len(),
+                    bias.map(<[f32]>::len)
+                ),
+            ));
+        }
+        let nr = panel_width(isa);
+        let panels = c_out.div_ceil(nr);
+        let per_panel = kh * kw * c_in * nr;
+        let mut packed = vec![0.0f32; panels * per_panel];
+        for o in 0..c_out {
+            let (p, n) = (o / nr, o % nr);
+            for i in 0..c_in {
+                for ky in 0..kh {
+                    for kx in 0..kw {
+                        let k = (ky * kw + kx) * c_in + i;
+                        packed[p * per_panel + k * nr + n] =
+                            weight[((o * c_in + i) * kh + ky) * kw + kx];
+                    }
+                }
+            }
+        }
+        let mut padded_bias = vec![0.0f32; panels * nr];
+        if let Some(b) = bias {
+            padded_bias[..c_out].copy_from_slice(b);
+        }
+        Ok(PackedConv2d {
+            shape,
+            isa,
+            nr,
+            panels,
+            weights: packed,
+            bias: padded_bias,
+        })
+    }
+
+    /// The conv's shape.
+    pub fn shape(&self) -> Conv2dShape {
+        self.shape
+    }
+
+    /// The path the weights were packed for.
+    pub fn isa(&self) -> Isa {
+        self.isa
+    }
+}
+
+/// One call of [`conv2d`].
+pub struct Conv2dArgs<'a> {
+    /// Input images (`c == c_in`, `border >= pad`).
+    pub input: &'a [f32],
+    /// Layout of `input`.
+    pub in_layout: ImageLayout,
+    /// Output images (`c == c_out`, size from [`Conv2dShape::out_size`]).
+    pub output: &'a mut [f32],
+    /// Layout of `output` (any border; only the interior is written).
+    pub out_layout: ImageLayout,
+    /// Applied at store time, after the bias.
+    pub activation: Activation,
+    /// If given, `[batch][out_h][c_out]`: the sum over each output row of
+    /// the stored values, per channel (squeeze-excitation pools these).
+    pub row_sums: Option<&'a mut [f32]>,
+}
+
+/// Runs `conv` on `args`, spread over `pool`. Each parallel item is one
+/// (image, output row, panel) triple, so results do not depend on the
+/// thread count.
+pub fn conv2d(pool: &ThreadPool, conv: &PackedConv2d, args: Conv2dArgs<'_>) -> Result<()> {
+    check_args(conv, &args)?;
+    let (mr, _, _) = tile_of(conv.isa);
+    let out = args.out_layout;
+    let job = Job {
+        conv,
+        input: args.input.as_ptr(),
+        in_layout: args.in_layout,
+        output: SendPtr(args.output.as_mut_ptr()),
+        out_layout: out,
+        activation: args.activation,
+        row_sums: args.row_sums.map(|s| SendPtr(s.as_mut_ptr())),
+        tiles: RowTiles::new(out.w, mr),
+    };
+    let items = out.batch * out.h * conv.panels;
+    pool.run(items, &|item| run_on(conv.isa, &job, item));
+    Ok(())
+}
+
+fn check_args(conv: &PackedConv2d, a: &Conv2dArgs<'_>) -> Result<()> {
+    let s = conv.shape;
+    let (i, o) = (a.in_layout, a.out_layout);
+    let mut bad = Vec::new();
+    if i.c != s.c_in {
+        bad.push(format!("input has {} channels, conv wants {}", i.c, s.c_in));
+    }
+    if o.c != s.c_out {
+        bad.push(format!(
+            "output has {} channels, conv makes {}",
+            o.c, s.c_out
+        ));
+    }
+    if i.batch != o.batch {
+        bad.push("input and output batch differ".into());
+    }
+    match s.out_size(i.h, i.w) {
+        Some(size) if size == (o.h, o.w) => {}
+        got => bad.push(format!(
+            "output is {}x{}, a {}x{} input gives {got:?}",
+            o.h, o.w, i.h, i.w
+        )),
+    }
+    if i.border < s.pad {
+        bad.push(format!(
+            "input border {} is less than the padding {}",
+            i.border, s.pad
+        ));
+    }
+    if a.input.len() < i.buffer_len() {
+        bad.push("input buffer shorter than its layout".into());
+    }
+    if a.output.len() < o.buffer_len() {
+        bad.push("output buffer shorter than its layout".into());
+    }
+    if let Some(sums) = &a.row_sums {
+        if sums.len() < o.batch * o.h * s.c_out {
+            bad.push("row_sums shorter than [batch][out_h][c_out]".into());
+        }
+    }
+    if bad.is_empty() {
+        Ok(())
+    } else {
+        Err(Error::Invalid {
+            what: "conv2d call".into(),
+            problems: bad,
+        })
+    }
+}
+
+/// Everything a parallel item needs, as raw pointers checked by `check_args`.
+struct Job<'a> {
+    conv: &'a PackedConv2d,
+    input: *const f32,
+    in_layout: ImageLayout,
+    output: SendPtr,
+    out_layout: ImageLayout,
+    activation: Activation,
+    row_sums: Option<SendPtr>,
+    tiles: RowTiles,
+}
+
+// SAFETY: the pointers come from slices borrowed for the whole `conv2d`
+// call; items read shared inputs and write disjoint output regions.
+unsafe impl Sync for Job<'_> {}
+
+impl TiledKernel for Job<'_> {
+    /// One output row of one panel: the panel's weights stay in cache while
+    /// the row's tiles run.
+    #[inline(always)]
+    fn run_item<S: Simd, const MR: usize, const NV: usize>(&self, s: S, item: usize) {
+        let panels = self.conv.panels;
+        let (b, oy, panel) = (
+            item / (self.out_layout.h * panels),
+            (item / panels) % self.out_layout.h,
+            item % panels,
+        );
+        let mut sums = [s.splat(0.0); NV];
+        for i in 0..self.tiles.count {
+            let cols = self.tiles.get(i);
+            with_rows!(cols.len(), MR, |M| tile::<S, M, NV>(
+                s, self, b, oy, panel, cols, &mut sums
+            ));
+        }
+        if let Some(row_sums) = self.row_sums {
+            let c_out = self.conv.shape.c_out;
+            let base = (b * self.out_layout.h + oy) * c_out;
+            for (v, &sum) in sums.iter().enumerate() {
+                let col = panel * self.conv.nr + v * S::LANES;
+                if col >= c_out {
+                    break;
+                }
+                let width = (c_out - col).min(S::LANES);
+                // SAFETY: `check_args` verified `row_sums` holds
+                // `[batch][out_h][c_out]`; this item alone writes this row's
+                // columns of `panel`.
+                unsafe { store_partial(s, row_sums.0.add(base + col), sum, width) };
+            }
+        }
+    }
+}
+
+/// `M` output pixels `cols` of row `oy` by one panel of channels.
+#[inline(always)]
+fn tile<S: Simd, const M: usize, const NV: usize>(
+    s: S,
+    job: &Job<'_>,
+    b: usize,
+    oy: usize,
+    panel: usize,
+    cols: Range<usize>,
+    sums: &mut [S::V; NV],
+) {
+    let conv = job.conv;
+    let sh = conv.shape;
+    let (il, ol) = (job.in_layout, job.out_layout);
+    let nr = conv.nr;
+    // Top-left input pixel of the tile's first output, in bordered
+    // coordinates (>= 0 because border >= pad).
+    let iy = oy * sh.stride + il.border - sh.pad;
+    let ix = cols.start * sh.stride + il.border - sh.pad;
+    let mut acc = [[s.splat(0.0); NV]; M];
+    // SAFETY: `check_args` verified the input covers `in_layout` and that
+    // the output size matches, so every tap of every pixel of the tile lies
+    // inside the bordered image; the panel holds `kh * kw * c_in * nr` values.
+    unsafe {
+        let image = job.input.add(b * il.image_stride());
+        let op = Operands {
+            a: image.add(iy * il.row_stride() + ix * il.c),
+            segment_stride: il.row_stride(),
+            segments: sh.kh,
+            run: sh.kw * sh.c_in,
+            row_step: sh.stride * sh.c_in,
+            w: conv
+                .weights
+                .as_ptr()
+                .add(panel * sh.kh * sh.kw * sh.c_in * nr),
+            nr,
+        };
+        accumulate::<S, M, NV>(s, &mut acc, op);
+    }
+    for (r, acc_row) in acc.iter().enumerate() {
+        let out = ol.index(b, oy, cols.start + r, 0);
+        for (v, &sum) in acc_row.iter().enumerate() {
+            let col = panel * nr + v * S::LANES;
+            if col >= sh.c_out {
+                break;
+            }
+            let width = (sh.c_out - col).min(S::LANES);
+            // SAFETY: `bias` holds `panels * nr` values and `col < panels * nr`.
+            let y = activate(
+                s,
+                job.activation,
+                s.add(sum, unsafe { s.load(conv.bias.as_ptr().add(col)) }),
+            );
+            // Lanes past `c_out` are zero weights and zero bias, but an
+            // activation may map 0 to non-zero (sigmoid): mask them out of
+            // the sums by storing only `width` lanes and summing what is kept.
+            sums[v] = s.add(
+                sums[v],
+                if width == S::LANES {
+                    y
+                } else {
+                    keep_first(s, y, width)
+                },
+            );
+            // SAFETY: `check_args` verified the output covers `out_layout`;
+            // this item alone writes row `oy`'s columns of `panel`.
+            unsafe { store_partial(s, job.output.0.add(out + col), y, width) };
+        }
+    }
+}
+
+/// `v` with the lanes from `width` on set to zero.
+#[inline(always)]
+fn keep_first<S: Simd>(s: S, v: S::V, width: usize) -> S::V {
+    let mut buf = [0.0f32; 16];
+    // SAFETY: `buf` holds 16 >= LANES values.
+    unsafe { s.store(buf.as_mut_ptr(), v) };
+    buf[width..].fill(0.0);
+    // SAFETY: as above.
+    unsafe { s.load(buf.as_ptr()) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn out_size_matches_pytorch() {
+        let stem = Conv2dShape::square(3, 64, 7, 2, 3);
+        assert_eq!(stem.out_size(224, 224), Some((112, 112)));
+        assert_eq!(stem.out_size(72, 72), Some((36, 36)));
+        let down = Conv2dShape::square(64, 64, 3, 2, 1);
+        assert_eq!(down.out_size(9, 9), Some((5, 5)));
+        assert_eq!(down.out_size(56, 56), Some((28, 28)));
+        let proj = Conv2dShape::square(256, 512, 1, 2, 0);
+        assert_eq!(proj.out_size(9, 9), Some((5, 5)));
+        assert_eq!(Conv2dShape::square(1, 1, 5, 1, 0).out_size(3, 3), None);
+    }
+}
