@@ -284,8 +284,16 @@ fn corrupt_bytes_never_panic() {
             }
             let case = format!("<{name} corrupt {k}>");
             let r = decode_no_panic(&bad, &case);
-            // Every PNG chunk is CRC-protected, so any change is an error.
-            if name == "png" {
+            // Every PNG chunk is CRC-checked up to the image data, so a
+            // change there is an error. The CRC of IEND (the last 4 bytes)
+            // is checked neither by the png crate nor by PIL, which stop
+            // reading at the end of the image data.
+            let changed_before_iend_crc = bad
+                .iter()
+                .zip(file.iter())
+                .take(file.len() - 4)
+                .any(|(a, b)| a != b);
+            if name == "png" && changed_before_iend_crc {
                 expect_invalid(r, &case, &[]);
             }
         }
@@ -871,14 +879,14 @@ fn golden_preprocessing() {
 
         // (2) Our decoder against PIL's pixels, then the whole pipeline.
         let source = meta_str(&m, "source", file);
-        let synthetic = dir.join("images").join(source);
-        let path = if synthetic.is_file() {
-            synthetic
-        } else if data.is_dir() {
-            data.join(source)
-        } else {
-            eprintln!("skipping {name}: ../shared/data not present");
-            continue;
+        let path = match meta_str(&m, "root", file) {
+            "tests/golden/images" => dir.join("images").join(source),
+            "data" if data.is_dir() => data.join(source),
+            "data" => {
+                eprintln!("skipping {name}: ../shared/data not present");
+                continue;
+            }
+            other => panic!("{name}: unknown root {other:?}"),
         };
         let img = decode_file(&path).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!((img.height, img.width), (h, w), "{name}: decoded size");

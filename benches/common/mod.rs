@@ -1,6 +1,7 @@
 //! Shared by the bench targets: the IA-TCNN configs the robot runs, a
 //! random-weight network built in memory, realistic random inputs, and the
-//! criterion settings that keep a full `cargo bench` to a few minutes.
+//! criterion settings that keep a full `cargo bench` to a few minutes; the
+//! same for AtteNet (random weights scaled so activations stay O(1)).
 
 #![allow(dead_code, reason = "each bench target uses a different part")]
 
@@ -13,7 +14,8 @@ use safetensors::tensor::TensorView;
 use streetcross::io::weights::WeightFile;
 use streetcross::kernels::conv1d::{Conv1dShape, PackedConv1d};
 use streetcross::kernels::isa::Isa;
-use streetcross::nets::config::{IaTcnnConfig, Origin, Profile, Variant};
+use streetcross::nets::attenet::Attenet;
+use streetcross::nets::config::{AttenetConfig, IaTcnnConfig, Origin, Profile, Variant};
 use streetcross::nets::ia_tcnn::IaTcnn;
 
 /// Criterion settings for every bench: few samples, short runs.
@@ -304,4 +306,143 @@ pub fn random_inputs(
         }
     }
     (window, mask)
+}
+
+/// An AtteNet config with SPEC defaults other than the architecture fields.
+fn attenet_config(width: f32, units: [usize; 4], resize: usize, size: usize) -> AttenetConfig {
+    AttenetConfig {
+        width,
+        units,
+        se_reduction: 16,
+        resize,
+        size,
+        mean: [0.485, 0.456, 0.406],
+        std: [0.229, 0.224, 0.225],
+        bn_eps: 1e-5,
+        classes: ["off", "red", "green", "yellow"].map(String::from).to_vec(),
+        trained_on: String::new(),
+    }
+}
+
+/// AtteNet-50 as the robot runs it: width 1, units [3, 4, 6, 3], 224x224
+/// crops, 4 classes.
+pub fn attenet50_config() -> AttenetConfig {
+    attenet_config(1.0, [3, 4, 6, 3], 256, 224)
+}
+
+/// A small AtteNet for quick checks: width 0.25, one unit per stage, 64x64.
+pub fn small_attenet_config() -> AttenetConfig {
+    attenet_config(0.25, [1, 1, 1, 1], 73, 64)
+}
+
+/// Random AtteNet tensors in PyTorch layout: `(name, shape, values)`.
+struct RandomTensors {
+    rng: SplitMix64,
+    tensors: Vec<(String, Vec<usize>, Vec<f32>)>,
+}
+
+impl RandomTensors {
+    /// Conv or linear weight `[c_out, fan_in...]`, ~U(-1, 1) * sqrt(3 / fan_in) / 2
+    /// (variance 1 / (4 fan_in): each layer shrinks its input, so the
+    /// residual stream stays O(1) over 16 units), plus `{name}.bias` ~U(-0.05, 0.05)
+    /// if `bias`.
+    fn weight(&mut self, name: &str, shape: &[usize], bias: bool) {
+        let fan_in: usize = shape[1..].iter().product();
+        let bound = 0.5 * (3.0 / fan_in as f32).sqrt();
+        let w = self.rng.vec(shape.iter().product(), bound);
+        self.tensors.push((format!("{name}.weight"), shape.to_vec(), w));
+        if bias {
+            let b = self.rng.vec(shape[0], 0.05);
+            self.tensors.push((format!("{name}.bias"), vec![shape[0]], b));
+        }
+    }
+
+    /// Batch norm `{prefix}.weight|bias|running_mean|running_var` over `c`:
+    /// weight and running_var ~U(0.5, 1.5), bias and running_mean ~U(-0.1, 0.1).
+    fn batch_norm(&mut self, prefix: &str, c: usize) {
+        for (field, lo, hi) in [
+            ("weight", 0.5, 1.5),
+            ("bias", -0.1, 0.1),
+            ("running_mean", -0.1, 0.1),
+            ("running_var", 0.5, 1.5),
+        ] {
+            let v = (0..c).map(|_| self.rng.uniform(lo, hi)).collect();
+            self.tensors.push((format!("{prefix}.{field}"), vec![c], v));
+        }
+    }
+}
+
+/// A safetensors file in memory: `tensors` with `config` in the metadata.
+fn safetensors_bytes(
+    tensors: &[(String, Vec<usize>, Vec<f32>)],
+    config: serde_json::Map<String, serde_json::Value>,
+) -> Vec<u8> {
+    let bytes: Vec<Vec<u8>> = tensors
+        .iter()
+        .map(|(_, _, v)| v.iter().flat_map(|x| x.to_le_bytes()).collect())
+        .collect();
+    let views = tensors
+        .iter()
+        .zip(&bytes)
+        .map(|((name, shape, _), data)| {
+            let view =
+                TensorView::new(Dtype::F32, shape.clone(), data).expect("shape matches the data");
+            (name.as_str(), view)
+        })
+        .collect::<Vec<_>>();
+    let config_json = serde_json::Value::Object(config).to_string();
+    let metadata = HashMap::from([("config".to_string(), config_json)]);
+    safetensors::serialize(views.iter().map(|(n, v)| (*n, v)), Some(metadata))
+        .expect("serialising in memory cannot fail")
+}
+
+/// A safetensors file in memory holding a random-weight AtteNet of
+/// `config` (SPEC section 4 names), with the config in its metadata.
+pub fn random_attenet_bytes(config: &AttenetConfig, seed: u64) -> Vec<u8> {
+    let mut t = RandomTensors {
+        rng: SplitMix64::new(seed),
+        tensors: Vec::new(),
+    };
+    let stem_c = config.stem_channels();
+    t.weight("stem.conv", &[stem_c, 3, 7, 7], false);
+    t.batch_norm("stem.bn", stem_c);
+    let mut c_in = stem_c;
+    for (s, &count) in config.units.iter().enumerate() {
+        let p = config.planes(s);
+        let c_out = 4 * p;
+        let h = config.se_hidden(c_out);
+        for u in 0..count {
+            let stride = if u == 0 && s > 0 { 2 } else { 1 };
+            let name = format!("stages.{s}.{u}");
+            t.batch_norm(&format!("{name}.bn1"), c_in);
+            t.weight(&format!("{name}.conv1"), &[p, c_in, 1, 1], false);
+            t.batch_norm(&format!("{name}.bn2"), p);
+            t.weight(&format!("{name}.conv2"), &[p, p, 3, 3], false);
+            t.batch_norm(&format!("{name}.bn3"), p);
+            t.weight(&format!("{name}.conv3"), &[c_out, p, 1, 1], false);
+            t.weight(&format!("{name}.se.fc1"), &[h, c_out, 1, 1], true);
+            t.weight(&format!("{name}.se.fc2"), &[c_out, h, 1, 1], true);
+            if c_in != c_out || stride != 1 {
+                t.weight(&format!("{name}.shortcut"), &[c_out, c_in, 1, 1], false);
+            }
+            c_in = c_out;
+        }
+    }
+    t.batch_norm("bn_final", c_in);
+    t.weight("fc", &[config.classes.len(), c_in], true);
+    safetensors_bytes(&t.tensors, config.to_json())
+}
+
+/// A random-weight AtteNet of `config`, loaded through the weight file
+/// path the robot uses and packed for `isa`.
+pub fn random_attenet(config: &AttenetConfig, isa: Isa, seed: u64) -> Attenet {
+    let bytes = random_attenet_bytes(config, seed);
+    let file = WeightFile::from_bytes(&bytes, "<random weights>").expect("valid weight bytes");
+    Attenet::from_weights(&file, isa).expect("random weights load")
+}
+
+/// `image [B, size, size, 3]` NHWC, already normalised: ~U(-1.5, 1.5), about
+/// the range of an ImageNet-normalised photo.
+pub fn random_image(config: &AttenetConfig, batch: usize, seed: u64) -> Vec<f32> {
+    SplitMix64::new(seed).vec(batch * config.size * config.size * 3, 1.5)
 }

@@ -1,6 +1,7 @@
 //! Subcommands of the `streetcross` binary.
 
 mod args;
+mod classify;
 mod compare;
 mod inspect;
 mod run;
@@ -17,6 +18,7 @@ Usage: streetcross <command> [options]
 
 Commands:
   run       run a network on named tensors from a safetensors file
+  classify  traffic-light state of camera images (AtteNet)
   inspect   show a weight file's config, tensors and size
   compare   compare two tensor files within the golden tolerance
   help      show help for a command
@@ -56,6 +58,15 @@ the file size of weight file W, and the multiply-adds per input (for IA-TCNN
 also those a dense causal conv would need).
   --json   print one JSON object instead";
 
+const CLASSIFY_HELP: &str = "\
+Usage: streetcross classify --weights W IMAGE... [--json] [--threads N] [--isa NAME]
+
+Reads each JPEG or PNG (any size; RGB, RGBA or gray), resizes the shorter side,
+centre-crops and normalises it as the AtteNet config W says, and prints the
+traffic-light state with every class probability. An image that cannot be
+read is reported and the others still run; the exit code is then 1.
+  --json   print one JSON document: {\"weights\", \"classes\", \"results\": [{\"image\", \"state\", \"probs\"} | {\"image\", \"error\"}]}";
+
 const COMPARE_HELP: &str = "\
 Usage: streetcross compare GOT WANT [--tol T]
 
@@ -91,6 +102,7 @@ fn dispatch(raw: &[String]) -> Result<()> {
             "run" => Some(RUN_HELP),
             "inspect" => Some(INSPECT_HELP),
             "compare" => Some(COMPARE_HELP),
+            "classify" => Some(CLASSIFY_HELP),
             _ => None,
         }
     };
@@ -102,6 +114,7 @@ fn dispatch(raw: &[String]) -> Result<()> {
         "run" => run::run(Args::parse(rest, &[])?),
         "inspect" => inspect::inspect(Args::parse(rest, &["json"])?),
         "compare" => compare::compare(Args::parse(rest, &[])?),
+        "classify" => classify::classify(Args::parse(rest, &["json"])?),
         "help" | "--help" | "-h" => {
             let text = rest.first().and_then(|c| help_for(c)).unwrap_or(USAGE);
             println!("{text}");

@@ -91,7 +91,7 @@ pub fn decode_bytes(bytes: &[u8], source: &str) -> Result<Rgb> {
     if bytes.is_empty() {
         return Err(Error::invalid(source, "empty input: no image data"));
     }
-    let reader = ImageReader::new(Cursor::new(bytes))
+    let mut reader = ImageReader::new(Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| Error::invalid(source, format!("cannot read image data: {e}")))?;
     let format = match reader.format() {
@@ -115,11 +115,19 @@ pub fn decode_bytes(bytes: &[u8], source: &str) -> Result<Rgb> {
     };
     let name = format_name(format);
 
+    // The JPEG decoder in non-strict mode pads a truncated file with grey
+    // and returns Ok; PIL refuses such files, so completeness is checked
+    // here, first: it reads no pixels and names the truncation precisely.
+    let complete = match format {
+        ImageFormat::Png => png_complete(bytes),
+        _ => jpeg_complete(bytes),
+    };
+    complete.map_err(|p| Error::invalid(source, p))?;
+
     let mut limits = Limits::default();
     limits.max_image_width = Some(MAX_DIMENSION);
     limits.max_image_height = Some(MAX_DIMENSION);
     limits.max_alloc = Some(MAX_DECODE_BYTES);
-    let mut reader = reader;
     reader.limits(limits);
     // Reads the header only; the dimension limits are checked here.
     let decoder = reader
@@ -152,14 +160,6 @@ pub fn decode_bytes(bytes: &[u8], source: &str) -> Result<Rgb> {
             ),
         ));
     }
-
-    // The decoders in non-strict mode pad a truncated JPEG with grey and
-    // return Ok; PIL refuses such files, so completeness is checked here.
-    let complete = match format {
-        ImageFormat::Png => png_complete(bytes),
-        _ => jpeg_complete(bytes),
-    };
-    complete.map_err(|p| Error::invalid(source, p))?;
 
     let img = DynamicImage::from_decoder(decoder)
         .map_err(|e| Error::invalid(source, image_problem(name, &e)))?;
@@ -356,14 +356,22 @@ pub fn center_crop_offsets(h: usize, w: usize, size: usize) -> (usize, usize) {
 }
 
 /// The taps of one axis of PyTorch's antialiased bilinear resize
-/// (`_upsample_bilinear2d_aa`, CPU, float): a triangle filter stretched by
-/// the scale when downscaling. The arithmetic mirrors ATen's mix of float
-/// and double so that tap ranges and weights match it.
+/// (`_upsample_bilinear2d_aa`, CPU): a triangle filter stretched by the
+/// scale when downscaling.
+///
+/// Tap ranges follow ATen's float kernel exactly (its mix of float and
+/// double, C's truncating casts), so the same input pixels are used. The
+/// weights are computed in f64 and rounded once to f32: they then agree
+/// with the float64 reference to f32 rounding, where float weights (ATen's
+/// f32 kernel) are off by up to ~4e-6 on a 4x downscale, from the rounding
+/// of the centre. Either is within the golden tolerance.
 struct Axis {
     len_in: usize,
+    len_out: usize,
+    /// `in / out` in float, for the tap ranges.
     scale: f32,
+    /// `max(scale, 1)` in float, for the tap ranges.
     support: f32,
-    invscale: f32,
     /// Weights stored per output index (the largest tap count of the window).
     taps: usize,
 }
@@ -371,37 +379,29 @@ struct Axis {
 impl Axis {
     fn new(len_in: usize, len_out: usize, window: Range<usize>) -> Axis {
         // area_pixel_compute_scale with align_corners=False and no explicit
-        // scale factor: in / out in float.
+        // scale factor: in / out in float; support = interp_size / 2 * scale.
         let scale = len_in as f32 / len_out as f32;
-        let (support, invscale) = if scale >= 1.0 {
-            (scale, 1.0 / scale)
-        } else {
-            (1.0, 1.0)
-        };
         let mut axis = Axis {
             len_in,
+            len_out,
             scale,
-            support,
-            invscale,
+            support: scale.max(1.0),
             taps: 0,
         };
         axis.taps = window.map(|i| axis.bounds(i).1).max().unwrap_or(0);
         axis
     }
 
-    fn identity(&self, len_out: usize) -> bool {
-        self.len_in == len_out
+    fn identity(&self) -> bool {
+        self.len_in == self.len_out
     }
 
-    fn center(&self, i: usize) -> f32 {
-        // `scalar_t center = scale * (i + 0.5)`: computed in double.
-        (f64::from(self.scale) * (i as f64 + 0.5)) as f32
-    }
-
-    /// First input index and tap count of output `i`; the `as i64` casts
-    /// truncate toward zero like C's.
+    /// First input index and tap count of output `i`, as ATen computes
+    /// them: `center = scale * (i + 0.5)` rounded to float, then
+    /// `(int64_t)(center -+ support + 0.5)`; the `as i64` casts truncate
+    /// toward zero like C's.
     fn bounds(&self, i: usize) -> (usize, usize) {
-        let center = self.center(i);
+        let center = (f64::from(self.scale) * (i as f64 + 0.5)) as f32;
         let lo = (f64::from(center - self.support) + 0.5) as i64;
         let hi = (f64::from(center + self.support) + 0.5) as i64;
         let xmin = (lo.max(0) as usize).min(self.len_in);
@@ -410,27 +410,23 @@ impl Axis {
     }
 
     /// Normalised weights of the outputs in `window`, `taps` per output
-    /// (unused slots zero), into `out`.
+    /// (unused slots zero), into `out`: `w_j = max(0, 1 - |(xmin + j -
+    /// center + 0.5) / support|)` over the sum of the taps (left
+    /// unnormalised if that sum is 0, as ATen does).
     fn fill_weights(&self, window: Range<usize>, out: &mut [f32]) {
+        let scale = self.len_in as f64 / self.len_out as f64;
+        let support = scale.max(1.0);
         for (row, i) in out.chunks_exact_mut(self.taps).zip(window) {
-            let center = self.center(i);
+            let center = scale * (i as f64 + 0.5);
             let (xmin, xsize) = self.bounds(i);
-            let mut total = 0.0f32;
-            for (j, w) in row.iter_mut().enumerate() {
-                *w = if j < xsize {
-                    let x =
-                        (f64::from((j + xmin) as f32 - center) + 0.5) * f64::from(self.invscale);
-                    let x = (x as f32).abs();
-                    if x < 1.0 { 1.0 - x } else { 0.0 }
-                } else {
-                    0.0
-                };
-                total += *w;
-            }
-            if total != 0.0 {
-                for w in &mut row[..xsize] {
-                    *w /= total;
-                }
+            let w = |j: usize| {
+                let x = (((xmin + j) as f64 - center + 0.5) / support).abs();
+                if x < 1.0 { 1.0 - x } else { 0.0 }
+            };
+            let total: f64 = (0..xsize).map(w).sum();
+            let norm = if total != 0.0 { total } else { 1.0 };
+            for (j, slot) in row.iter_mut().enumerate() {
+                *slot = if j < xsize { (w(j) / norm) as f32 } else { 0.0 };
             }
         }
     }
@@ -521,7 +517,7 @@ fn resize_window(
 ) {
     let ax = Axis::new(w, out_w, cols.clone());
     let ay = Axis::new(h, out_h, rows.clone());
-    let (x_id, y_id) = (ax.identity(out_w), ay.identity(out_h));
+    let (x_id, y_id) = (ax.identity(), ay.identity());
     let cw = cols.len();
 
     // Input rows the vertical pass reads.
