@@ -8,15 +8,24 @@
 //! (no suffix: the fastest path, printed at start-up); `/all_valid` marks
 //! scenes with every slot seen in every frame instead of a street mix (the
 //! work is the same; it shows that the mask does not change the speed).
+//!
+//! AtteNet forward passes with random weights on the fastest kernel path, at
+//! 1 and 2 threads: AtteNet-50 (width 1, units [3, 4, 6, 3], 224x224) at
+//! batch 1, the robot's config, and a small net (width 0.25, one unit per
+//! stage, 64x64) at batch 1 and 8 for quick checks. Throughput is in
+//! elements = images. Ids: `attenet/{r50_224|w025_64}/b{B}/t{threads}`. Each
+//! case prints its multiply-adds per image and, after measuring, the median
+//! time per batch and the GFLOP/s it implies (2 flops per multiply-add).
 
 mod common;
 
 use std::hint::black_box;
+use std::time::{Duration, Instant};
 
 use criterion::{Criterion, SamplingMode, Throughput, criterion_group, criterion_main};
 use streetcross::kernels::ThreadPool;
 use streetcross::kernels::isa::Isa;
-use streetcross::nets::config::IaTcnnConfig;
+use streetcross::nets::config::{AttenetConfig, IaTcnnConfig};
 
 use common::Occupancy;
 
@@ -119,9 +128,128 @@ fn bench_ia_tcnn(c: &mut Criterion) {
     group.finish();
 }
 
+/// One AtteNet config, benched at each of `batches`.
+struct AttenetCase {
+    name: &'static str,
+    config: AttenetConfig,
+    batches: &'static [usize],
+    /// A forward pass takes ~100 ms: 10 samples of equal iteration counts
+    /// over 5 s instead of the shared settings.
+    long: bool,
+}
+
+fn attenet_cases() -> Vec<AttenetCase> {
+    vec![
+        AttenetCase {
+            name: "r50_224",
+            config: common::attenet50_config(),
+            batches: &[1],
+            long: true,
+        },
+        AttenetCase {
+            name: "w025_64",
+            config: common::small_attenet_config(),
+            batches: &[1, 8],
+            long: false,
+        },
+    ]
+}
+
+/// Criterion's median: the median per-iteration time of the last
+/// `samples` calls of the routine (the measurement follows the warm-up).
+fn median_of_last(per_iter: &[f64], samples: usize) -> Option<f64> {
+    let start = per_iter.len().checked_sub(samples)?;
+    let mut last = per_iter[start..].to_vec();
+    last.sort_by(f64::total_cmp);
+    let n = last.len();
+    (n > 0).then(|| (last[(n - 1) / 2] + last[n / 2]) / 2.0)
+}
+
+fn bench_attenet(c: &mut Criterion) {
+    let isa = Isa::detect();
+    eprintln!("attenet kernel path: {isa}");
+    let pools: Vec<ThreadPool> = [1, 2]
+        .into_iter()
+        .map(|t| ThreadPool::new(t).expect("thread pool"))
+        .collect();
+    let mut group = c.benchmark_group("attenet");
+    for case in attenet_cases() {
+        let net = common::random_attenet(&case.config, isa, 2);
+        let macs = net.macs_per_image();
+        eprintln!(
+            "attenet/{}: {macs} multiply-adds per image ({:.3} GFLOP)",
+            case.name,
+            2.0 * macs as f64 / 1e9
+        );
+        let samples = if case.long { 10 } else { 20 };
+        group.sample_size(samples);
+        if case.long {
+            group
+                .measurement_time(Duration::from_secs(5))
+                .sampling_mode(SamplingMode::Flat);
+        } else {
+            group
+                .measurement_time(Duration::from_secs(3))
+                .sampling_mode(SamplingMode::Auto);
+        }
+        for &batch in case.batches {
+            let image = common::random_image(&case.config, batch, 2000 + batch as u64);
+            let mut ws = net.workspace(batch);
+            let out = net
+                .forward(&pools[0], &image, &mut ws)
+                .expect("valid inputs");
+            assert!(
+                out.probs
+                    .iter()
+                    .chain(&out.logits)
+                    .chain(&out.features)
+                    .all(|v| v.is_finite()),
+                "attenet/{}/b{batch}: non-finite output",
+                case.name
+            );
+            let max_abs = |v: &[f32]| v.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+            eprintln!(
+                "attenet/{}/b{batch}: max |logit| {:.3}, max |F5| {:.3}, probs[0] {:?}",
+                case.name,
+                max_abs(&out.logits),
+                max_abs(&out.features),
+                &out.probs[..out.classes.len()]
+            );
+            group.throughput(Throughput::Elements(batch as u64));
+            for pool in &pools {
+                let id = format!("{}/b{batch}/t{}", case.name, pool.threads());
+                let mut per_iter: Vec<f64> = Vec::new();
+                group.bench_function(&id, |bench| {
+                    bench.iter_custom(|iters| {
+                        let start = Instant::now();
+                        for _ in 0..iters {
+                            let out = net
+                                .forward(pool, black_box(&image), &mut ws)
+                                .expect("valid inputs");
+                            black_box(out);
+                        }
+                        let elapsed = start.elapsed();
+                        per_iter.push(elapsed.as_secs_f64() / iters as f64);
+                        elapsed
+                    })
+                });
+                // Nothing measured when the filter skips this id.
+                if let Some(median) = median_of_last(&per_iter, samples) {
+                    let gflops = 2.0 * (macs * batch as u64) as f64 / median / 1e9;
+                    eprintln!(
+                        "attenet/{id}: median {:.3} ms per batch, {gflops:.1} GFLOP/s",
+                        median * 1e3
+                    );
+                }
+            }
+        }
+    }
+    group.finish();
+}
+
 criterion_group! {
     name = nets;
     config = common::criterion();
-    targets = bench_ia_tcnn
+    targets = bench_ia_tcnn, bench_attenet
 }
 criterion_main!(nets);

@@ -255,9 +255,12 @@ fn truncated_jpeg_fails_at_every_length() {
             let case = format!("<{w}x{h} jpeg cut at {n} of {}>", jpg.len());
             expect_invalid(decode_no_panic(&jpg[..n], &case), &case, &[]);
         }
-        // A cut inside the entropy-coded data: the decoder alone would pad
-        // the missing blocks and succeed.
-        let cut = jpg.len() * 3 / 4;
+        // A cut inside the entropy-coded data, which the `image` crate's
+        // own JPEG decoder accepts (it pads the missing blocks).
+        let sos = (0..jpg.len() - 1)
+            .find(|&i| jpg[i] == 0xFF && jpg[i + 1] == 0xDA)
+            .expect("SOS");
+        let cut = (sos + jpg.len()) / 2;
         let msg = expect_invalid(
             decode_no_panic(&jpg[..cut], "<cut>"),
             "<cut>",

@@ -350,10 +350,12 @@ impl RandomTensors {
         let fan_in: usize = shape[1..].iter().product();
         let bound = 0.5 * (3.0 / fan_in as f32).sqrt();
         let w = self.rng.vec(shape.iter().product(), bound);
-        self.tensors.push((format!("{name}.weight"), shape.to_vec(), w));
+        self.tensors
+            .push((format!("{name}.weight"), shape.to_vec(), w));
         if bias {
             let b = self.rng.vec(shape[0], 0.05);
-            self.tensors.push((format!("{name}.bias"), vec![shape[0]], b));
+            self.tensors
+                .push((format!("{name}.bias"), vec![shape[0]], b));
         }
     }
 

@@ -2,6 +2,7 @@
 #![forbid(unsafe_code)]
 
 pub mod attenet;
+pub mod baselines;
 pub mod config;
 pub mod ia_tcnn;
 pub mod window;

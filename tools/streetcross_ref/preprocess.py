@@ -73,7 +73,7 @@ def preprocess_steps(pixels: np.ndarray, config: PreprocessConfig, dtype: torch.
     """``decoded [H, W, 3]`` (the uint8 values), ``resized [H', W', 3]`` in [0, 1] and ``image [size, size, 3]``, NHWC."""
     if pixels.dtype != np.uint8 or pixels.ndim != 3 or pixels.shape[2] != 3:
         raise ValueError(f"expected uint8 [H, W, 3] pixels, got {pixels.dtype} {list(pixels.shape)}")
-    decoded = torch.from_numpy(np.ascontiguousarray(pixels)).to(dtype)
+    decoded = torch.from_numpy(np.array(pixels, dtype=np.uint8, copy=True)).to(dtype)
     height, width = pixels.shape[:2]
     new_h, new_w = resized_size(height, width, config.resize)
     resized = resize_torch(decoded / 255, new_h, new_w)
