@@ -806,15 +806,20 @@ fn max_rel_diff(a: &[f32], b: &[f32]) -> f32 {
         .fold(0.0, f32::max)
 }
 
-/// Largest JPEG decode difference to PIL accepted, in 0..=255 units.
+/// Largest JPEG decode difference to PIL accepted, in 0..=255 units, and
+/// the largest mean absolute difference.
 ///
-/// `image` decodes JPEG with zune-jpeg, PIL with libjpeg-turbo: both
-/// follow the standard, but their IDCT rounding and fancy chroma
-/// upsampling differ, so a few values differ by small amounts. Measured on
-/// the golden photos: see `golden_preprocessing` output. The bound leaves
-/// headroom over the measured maximum without admitting a wrong colour
-/// conversion or chroma siting (those are off by tens).
+/// `image` decodes JPEG with zune-jpeg, PIL with libjpeg-turbo: both follow
+/// the standard, but their IDCT rounding and chroma upsampling differ in
+/// detail. Measured (image 0.25 / zune-jpeg 0.5 against Pillow 13): the
+/// three golden photos differ by at most 3/255; over all 1,484 photos of
+/// `traffic_lights/udacity_mit` the largest difference is 8/255 (one file;
+/// 1,042 files at 3, 78 at 4, 22 at 5 to 8), 13 % of the values differ at
+/// all and the mean |diff| is 0.17/255. The bounds are that data-set
+/// maximum and about three times that mean: a wrong colour conversion or
+/// chroma siting is off by tens and moves the mean by far more.
 const JPEG_DECODE_TOL: f32 = 8.0;
+const JPEG_DECODE_MEAN_TOL: f32 = 0.5;
 
 #[test]
 fn golden_preprocessing() {
@@ -894,13 +899,29 @@ fn golden_preprocessing() {
         let img = decode_file(&path).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!((img.height, img.width), (h, w), "{name}: decoded size");
         let d_decode = max_abs_diff(&img.data, &pil.data);
+        let mean_decode = img
+            .data
+            .iter()
+            .zip(&pil.data)
+            .map(|(a, b)| (a - b).abs())
+            .sum::<f32>()
+            / img.data.len() as f32;
         let is_png = path
             .extension()
             .is_some_and(|e| e.eq_ignore_ascii_case("png"));
-        let tol = if is_png { 0.0 } else { JPEG_DECODE_TOL };
+        // PNG is lossless: PIL and `image` must agree exactly.
+        let (tol, mean_tol) = if is_png {
+            (0.0, 0.0)
+        } else {
+            (JPEG_DECODE_TOL, JPEG_DECODE_MEAN_TOL)
+        };
         assert!(
             d_decode <= tol,
             "{name}: decode differs from PIL by {d_decode} (limit {tol})"
+        );
+        assert!(
+            mean_decode <= mean_tol,
+            "{name}: mean decode difference {mean_decode} (limit {mean_tol})"
         );
         let full = p.image_file(&path).unwrap();
         // A decode difference of d/255 survives resizing (a convex
@@ -912,7 +933,7 @@ fn golden_preprocessing() {
             "{name}: pipeline differs by {d_full} (limit {tol_full})"
         );
         eprintln!(
-            "{name}: {w}x{h} {}: decode max |diff| {d_decode} / 255, resize {d_resize:.2e}, \
+            "{name}: {w}x{h} {}: decode max |diff| {d_decode} / 255 (mean {mean_decode:.3}), resize {d_resize:.2e}, \
              crop {d_crop:.2e}, apply {d_apply:.2e}, pipeline {d_full:.2e}",
             if is_png { "PNG" } else { "JPEG" }
         );

@@ -649,14 +649,20 @@ fn exported_golden_files_load() {
             continue;
         }
         seen += 1;
-        if name.ends_with(".io.safetensors") {
+        // IO and preprocessing files hold tensors only; weight files
+        // also a config naming their network.
+        if name.ends_with(".io.safetensors") || name.starts_with("preprocess_") {
             read_tensors(&path).unwrap_or_else(|e| panic!("{e}"));
         } else {
             let w = WeightFile::open(&path).unwrap_or_else(|e| panic!("{e}"));
             let mut problems = Problems::new();
             let c = NetworkConfig::from_json(w.config(), &mut problems);
             problems.into_result(&name).unwrap();
-            assert_eq!(c.unwrap().network_name(), "ia_tcnn", "{name}");
+            let network = c.unwrap().network_name();
+            assert!(
+                name.starts_with(network.split('_').next().unwrap()),
+                "{name} holds {network}"
+            );
         }
     }
     assert!(seen > 0, "no golden safetensors files in {}", dir.display());

@@ -1,10 +1,11 @@
 #!/usr/bin/env python3
-"""Write weight files and reference IO files (IA-TCNN, AtteNet) for the Rust engine.
+"""Write weight files and reference IO files (IA-TCNN, AtteNet, ARCP) for the Rust engine.
 
 Modes:
   --golden                 the committed IA-TCNN golden cases (tests/golden), same bytes every run
   --golden-attenet         the committed AtteNet and preprocessing goldens (tests/golden), and
                            the synthetic test images (tests/golden/images), same bytes every run
+  --golden-arcp            the committed ARCP golden cases (tests/golden/arcp_*), same bytes every run
   --config C.json --seed S seeded random-init weights for a config (any network)
   --checkpoint CKPT.pt     weights of a trained checkpoint ({"config", "state_dict"})
 
@@ -39,9 +40,16 @@ from streetcross_ref import (
     write_io,
     write_weights,
 )
+from streetcross_ref.arcp import ARCP, random_arcp
 from streetcross_ref.attenet import AtteNet, random_attenet
-from streetcross_ref.config import AtteNetConfig, NetworkConfig, config_from_dict
-from streetcross_ref.files import attenet_reference_outputs, write_attenet_io, write_safetensors
+from streetcross_ref.config import ARCPConfig, AtteNetConfig, NetworkConfig, config_from_dict
+from streetcross_ref.files import (
+    arcp_reference_outputs,
+    attenet_reference_outputs,
+    write_arcp_io,
+    write_attenet_io,
+    write_safetensors,
+)
 from streetcross_ref.preprocess import load_image, preprocess_steps
 from streetcross_ref.scenes import random_scene
 
@@ -89,11 +97,14 @@ GOLDEN_CASES = (
 )
 
 
-def random_model(config: NetworkConfig, seed: int) -> IATCNN | AtteNet:
+def random_model(config: NetworkConfig, seed: int) -> IATCNN | AtteNet | ARCP:
     """IA-TCNN: torch's default initialisation, seeded. AtteNet: ``randomise_`` (every BN
-    randomised, gains that keep activations O(1) through the depth), in eval mode."""
+    randomised, gains that keep activations O(1) through the depth), in eval mode.
+    ARCP: ``random_arcp`` (its tcnn as IA-TCNN, its attenet as AtteNet, seeded fusion), in eval mode."""
     if isinstance(config, AtteNetConfig):
         return random_attenet(config, seed)
+    if isinstance(config, ARCPConfig):
+        return random_arcp(config, seed)
     torch.manual_seed(seed)
     return IATCNN(config)
 
@@ -103,6 +114,11 @@ def write_example(
 ) -> None:
     """An IO file for a random scene or image (inputs from a numpy generator seeded with ``seed``)."""
     rng = np.random.default_rng(seed)
+    if isinstance(config, ARCPConfig):
+        inputs = arcp_inputs(rng, batch, config)
+        outputs = arcp_reference_outputs(config, weights, inputs)
+        write_arcp_io(path, case, seed, weights_name, inputs, outputs)
+        return
     if isinstance(config, AtteNetConfig):
         image = torch.from_numpy(random_image(rng, batch, config))
         outputs = attenet_reference_outputs(config, weights, image)
@@ -321,13 +337,93 @@ def write_golden_attenet(out_dir: Path, data_root: Path) -> list[Path]:
     return written
 
 
+# --------------------------------------------------------------------------
+# ARCP goldens (--golden-arcp)
+
+ARCP_BATCH = 2
+ARCP_SIZE_LIMIT = 3 * 1024 * 1024  # each ARCP weight file
+ARCP_SMALL_TCNN = {"filters": 32, "kernel": 30, "t_obs": 8, "t_pred": 6}
+ARCP_SMALL_ATTENET = {"width": 0.125, "units": (1, 1, 1, 1), "resize": 72, "size": 64}  # F5: 2 x 2 x 256
+
+
+@dataclass(frozen=True)
+class ARCPCase:
+    """One committed ARCP case; its seed draws the weights, the scene and the image.
+
+    ``tcnn`` is the IA-TCNN config over ARCP_SMALL_TCNN (None: no "motion");
+    the small AtteNet is used exactly when "image" is a modality.
+    """
+
+    name: str
+    seed: int
+    modalities: tuple[str, ...]
+    tcnn: dict | None = None
+    config: dict = field(default_factory=dict)
+    dtype: str = "f32"
+
+    def build_config(self) -> ARCPConfig:
+        trained_on = f"random init, seed {self.seed}"
+        tcnn = None if self.tcnn is None else IATCNNConfig(**{**ARCP_SMALL_TCNN, **self.tcnn, "trained_on": trained_on})
+        attenet = AtteNetConfig(**ARCP_SMALL_ATTENET, trained_on=trained_on) if "image" in self.modalities else None
+        return ARCPConfig(
+            tcnn=tcnn, attenet=attenet, modalities=self.modalities, motion_channels=8,
+            **self.config, trained_on=trained_on,
+        )
+
+
+# Seeds chosen so that each batch holds one Cross and one Don't cross (p_cross on both sides of
+# the case's threshold, neither saturated); see tests/golden/README.md for the values.
+ARCP_CASES = (
+    # Centroid origin and input_scale 0.5: G (normalised frame) differs from the caller-frame outputs.
+    ARCPCase("arcp_avg", 601, ("image", "motion"),
+             {"profile": "pose", "n_max": 4, "origin": "centroid", "input_scale": 0.5}, {"fusion_pool": "avg"}),
+    # f16 weights (in f32, fc1 alone, 512 x 1056 for 2 x 2 x (256 + 8) inputs, would be 2.2 MB).
+    ARCPCase("arcp_flatten", 702, ("image", "motion"),
+             {"profile": "xy", "n_max": 5, "input_scale": 0.25}, {"fusion_pool": "flatten"}, dtype="f16"),
+    ARCPCase("arcp_image_only", 1203, ("image",), None, {"fusion_pool": "flatten"}),
+    ARCPCase("arcp_motion_only", 404, ("motion",),
+             {"profile": "xy", "n_max": 3, "origin": "centroid"},
+             {"motion_h": 3, "motion_w": 2, "fusion_pool": "avg", "threshold": 0.6}),
+)
+
+
+def arcp_inputs(rng: np.random.Generator, batch: int, config: ARCPConfig) -> dict[str, torch.Tensor]:
+    """window and mask (the IA-TCNN scene generator, with "motion"), then image (with "image"), from one rng."""
+    inputs = {}
+    if config.uses_motion:
+        tc = config.tcnn
+        window, mask = random_scene(rng, batch, tc.n_max, tc.t_obs, tc.profile)
+        inputs["window"], inputs["mask"] = torch.from_numpy(window), torch.from_numpy(mask)
+    if config.uses_image:
+        inputs["image"] = torch.from_numpy(random_image(rng, batch, config.attenet))
+    return inputs
+
+
+def write_golden_arcp(out_dir: Path) -> list[Path]:
+    """Every ARCP case's weight and IO file, in case order."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    for case in ARCP_CASES:
+        config = case.build_config()
+        weights = stored_weights(random_model(config, case.seed), case.dtype)
+        weights_path = out_dir / f"{case.name}.safetensors"
+        io_path = out_dir / f"{case.name}.io.safetensors"
+        write_weights(weights_path, config, weights)
+        if weights_path.stat().st_size >= ARCP_SIZE_LIMIT:
+            raise SystemExit(f"{weights_path} is {weights_path.stat().st_size} bytes, over {ARCP_SIZE_LIMIT}")
+        write_example(io_path, case.name, config, weights, weights_path.name, ARCP_BATCH, case.seed)
+        written += [weights_path, io_path]
+    return written
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
-        description="Export IA-TCNN / AtteNet weights (safetensors) and reference IO files for the Rust engine.",
+        description="Export IA-TCNN / AtteNet / ARCP weights (safetensors) and reference IO files for the Rust engine.",
         epilog=(
             "examples:\n"
             "  export_weights.py --golden [--out-dir tests/golden]\n"
             "  export_weights.py --golden-attenet [--out-dir tests/golden] [--data-root DATA]\n"
+            "  export_weights.py --golden-arcp [--out-dir tests/golden]\n"
             "  export_weights.py --config C.json --seed S --out W.safetensors [--dtype f32|f16|bf16]\n"
             "                    [--example-out IO.safetensors --batch B --example-seed S2]\n"
             "  export_weights.py --checkpoint CKPT.pt --out W.safetensors [--dtype f32|f16|bf16]\n"
@@ -341,6 +437,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--golden-attenet", action="store_true",
         help="write the AtteNet golden cases, the synthetic images and the preprocessing goldens",
     )
+    mode.add_argument("--golden-arcp", action="store_true", help="write every ARCP golden case (weights + IO)")
     mode.add_argument("--config", type=Path, help="JSON config of a random-init model (needs --seed)")
     mode.add_argument("--checkpoint", type=Path, help='torch checkpoint {"config": ..., "state_dict": ...}')
     parser.add_argument("--out-dir", type=Path, default=GOLDEN_DIR, help="golden output folder (default: %(default)s)")
@@ -355,7 +452,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--batch", type=int, default=GOLDEN_BATCH, help="batch size of the example (default: %(default)s)")
     parser.add_argument("--example-seed", type=int, default=0, help="seed of the example's scene (default: %(default)s)")
     args = parser.parse_args(argv)
-    golden = args.golden or args.golden_attenet
+    golden = args.golden or args.golden_attenet or args.golden_arcp
     if not golden and args.out is None:
         parser.error("--out is required with --config or --checkpoint")
     if (args.config is None) != (args.seed is None):
@@ -374,6 +471,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.golden_attenet:
         for path in write_golden_attenet(args.out_dir, args.data_root or default_data_root()):
+            print(f"{path}  {path.stat().st_size} bytes")
+        return 0
+    if args.golden_arcp:
+        for path in write_golden_arcp(args.out_dir):
             print(f"{path}  {path.stat().st_size} bytes")
         return 0
     try:

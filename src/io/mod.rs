@@ -4,4 +4,5 @@
 pub mod dtype;
 pub mod image;
 pub mod tensor_file;
+pub mod tracks;
 pub mod weights;

@@ -138,6 +138,7 @@ impl WeightFile {
             file: self,
             requested: BTreeSet::new(),
             problems,
+            prefix: String::new(),
         }
     }
 }
@@ -149,12 +150,29 @@ pub struct TensorTaker<'a> {
     file: &'a WeightFile,
     requested: BTreeSet<String>,
     problems: Problems,
+    /// Prepended to every requested name (a sub-network's scope).
+    prefix: String,
 }
 
 impl<'a> TensorTaker<'a> {
-    /// The tensor `name` with exactly `shape`; records "missing tensor X" or
-    /// "tensor X: shape [..], expected [..]" and returns None on a problem.
+    /// Sets the scope for the following requests: `get("head.weight")`
+    /// then asks for `{prefix}head.weight` (ARCP keeps its sub-networks
+    /// under `tcnn.` and `attenet.`). Returns the previous prefix.
+    pub fn set_prefix(&mut self, prefix: &str) -> String {
+        std::mem::replace(&mut self.prefix, prefix.to_string())
+    }
+
+    /// The tensor `name` (in the current scope) with exactly `shape`;
+    /// records "missing tensor X" or "tensor X: shape [..], expected [..]"
+    /// and returns None on a problem.
     pub fn get(&mut self, name: &str, shape: &[usize]) -> Option<&'a [f32]> {
+        let scoped;
+        let name = if self.prefix.is_empty() {
+            name
+        } else {
+            scoped = format!("{}{name}", self.prefix);
+            scoped.as_str()
+        };
         self.requested.insert(name.to_string());
         let file: &'a WeightFile = self.file;
         match file.tensors.get(name) {

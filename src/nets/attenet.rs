@@ -233,17 +233,31 @@ impl Attenet {
             None => return Err(file.taker_with(problems).abandon()),
         };
         let mut take = file.taker_with(Problems::new());
+        let net = Attenet::build(config, isa, &mut take);
+        take.finish()?;
+        net.ok_or_else(|| Error::invalid(file.source(), "a layer could not be built"))
+    }
+
+    /// Builds the network for `config` from the tensors `take` hands out
+    /// (in its current scope), recording every problem there; `None` if any
+    /// layer could not be built.
+    pub(crate) fn build(
+        config: AttenetConfig,
+        isa: Isa,
+        take: &mut TensorTaker<'_>,
+    ) -> Option<Attenet> {
         let eps = config.bn_eps;
         let stem_c = config.stem_channels();
         let stem_shape = Conv2dShape::square(3, stem_c, 7, 2, 3);
         let Some(stem_hw) = stem_shape.out_size(config.size, config.size) else {
-            return Err(Error::invalid(
-                file.source(),
-                "image size too small for the stem",
+            take.problem(format!(
+                "image size {} is too small for the stem",
+                config.size
             ));
+            return None;
         };
-        let stem_bn = Affine::take(&mut take, "stem.bn", stem_c, eps);
-        let stem = take_conv(&mut take, isa, "stem.conv", stem_shape, stem_bn.as_ref());
+        let stem_bn = Affine::take(take, "stem.bn", stem_c, eps);
+        let stem = take_conv(take, isa, "stem.conv", stem_shape, stem_bn.as_ref());
 
         let mut units = Vec::new();
         let mut hw = max_pool_out(stem_hw.0, stem_hw.1);
@@ -259,51 +273,37 @@ impl Attenet {
                 if out_hw.0 == 0 || out_hw.1 == 0 {
                     take.problem(format!("{name}: image size {} too small", config.size));
                 }
-                let bn1 = Affine::take(&mut take, &format!("{name}.bn1"), c_in, eps);
-                let bn2 = Affine::take(&mut take, &format!("{name}.bn2"), planes, eps);
-                let bn3 = Affine::take(&mut take, &format!("{name}.bn3"), planes, eps);
+                let bn1 = Affine::take(take, &format!("{name}.bn1"), c_in, eps);
+                let bn2 = Affine::take(take, &format!("{name}.bn2"), planes, eps);
+                let bn3 = Affine::take(take, &format!("{name}.bn3"), planes, eps);
                 let conv1 = take_conv(
-                    &mut take,
+                    take,
                     isa,
                     &format!("{name}.conv1"),
                     Conv2dShape::square(c_in, planes, 1, 1, 0),
                     bn2.as_ref(),
                 );
                 let conv2 = take_conv(
-                    &mut take,
+                    take,
                     isa,
                     &format!("{name}.conv2"),
                     conv2_shape,
                     bn3.as_ref(),
                 );
                 let conv3 = take_conv(
-                    &mut take,
+                    take,
                     isa,
                     &format!("{name}.conv3"),
                     Conv2dShape::square(planes, c_out, 1, 1, 0),
                     None,
                 );
                 let hidden = config.se_hidden(c_out);
-                let se_fc1 = take_linear(
-                    &mut take,
-                    isa,
-                    &format!("{name}.se.fc1"),
-                    c_out,
-                    hidden,
-                    true,
-                );
-                let se_fc2 = take_linear(
-                    &mut take,
-                    isa,
-                    &format!("{name}.se.fc2"),
-                    hidden,
-                    c_out,
-                    true,
-                );
+                let se_fc1 = take_linear(take, isa, &format!("{name}.se.fc1"), c_out, hidden, true);
+                let se_fc2 = take_linear(take, isa, &format!("{name}.se.fc2"), hidden, c_out, true);
                 let projection = c_in != c_out || stride != 1;
                 let shortcut = if projection {
                     take_conv(
-                        &mut take,
+                        take,
                         isa,
                         &format!("{name}.shortcut"),
                         Conv2dShape::square(c_in, c_out, 1, stride, 0),
@@ -342,14 +342,16 @@ impl Attenet {
                 c_in = c_out;
             }
         }
-        let bn_final = Affine::take(&mut take, "bn_final", c_in, eps);
-        let fc = take_linear(&mut take, isa, "fc", c_in, config.classes.len(), false);
-        take.finish()?;
-        let missing = || Error::invalid(file.source(), "a layer could not be built");
-        Ok(Attenet {
-            stem: stem.ok_or_else(missing)?,
-            bn_final: bn_final.ok_or_else(missing)?,
-            fc: fc.ok_or_else(missing)?,
+        let bn_final = Affine::take(take, "bn_final", c_in, eps);
+        let fc = take_linear(take, isa, "fc", c_in, config.classes.len(), false);
+        let expected: usize = config.units.iter().sum();
+        if units.len() != expected {
+            return None;
+        }
+        Some(Attenet {
+            stem: stem?,
+            bn_final: bn_final?,
+            fc: fc?,
             units,
             config,
             isa,

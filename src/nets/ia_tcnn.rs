@@ -12,7 +12,7 @@
 //! ```
 
 use crate::error::{Error, Problems, Result};
-use crate::io::weights::WeightFile;
+use crate::io::weights::{TensorTaker, WeightFile};
 use crate::kernels::ThreadPool;
 use crate::kernels::conv1d::{
     Activation, Conv1dArgs, Conv1dShape, PackedConv1d, SeqLayout, conv1d,
@@ -127,10 +127,6 @@ impl IaTcnn {
     pub fn from_weights(file: &WeightFile, isa: Isa) -> Result<IaTcnn> {
         let isa = isa.require()?;
         let mut problems = Problems::new();
-        #[allow(
-            unreachable_patterns,
-            reason = "AtteNet and ARCP configs join NetworkConfig later"
-        )]
         let config = match NetworkConfig::from_json(file.config(), &mut problems) {
             Some(NetworkConfig::IaTcnn(c)) => c,
             Some(other) => {
@@ -145,6 +141,19 @@ impl IaTcnn {
             }
         };
         let mut take = file.taker_with(problems);
+        let net = IaTcnn::build(config, isa, &mut take);
+        take.finish()?;
+        net.ok_or_else(|| Error::invalid(file.source(), "a layer could not be built"))
+    }
+
+    /// Builds the network for `config` from the tensors `take` hands out
+    /// (in its current scope), recording every problem there; `None` if any
+    /// layer could not be built.
+    pub(crate) fn build(
+        config: IaTcnnConfig,
+        isa: Isa,
+        take: &mut TensorTaker<'_>,
+    ) -> Option<IaTcnn> {
         let dilations = config.dilations();
         let filters = config.filters;
         let mut convs = Vec::with_capacity(dilations.len());
@@ -212,17 +221,15 @@ impl IaTcnn {
             },
             _ => None,
         };
-        take.finish()?;
-        let head = head.ok_or_else(|| Error::invalid(file.source(), "head could not be packed"))?;
-        let blocks: [Block; 3] = blocks
-            .try_into()
-            .map_err(|_| Error::invalid(file.source(), "expected three blocks"))?;
-        Ok(IaTcnn {
+        if convs.len() != dilations.len() {
+            return None;
+        }
+        Some(IaTcnn {
             config,
             isa,
             convs,
-            blocks,
-            head,
+            blocks: blocks.try_into().ok()?,
+            head: head?,
         })
     }
 

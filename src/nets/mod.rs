@@ -5,6 +5,7 @@ pub mod attenet;
 pub mod baselines;
 pub mod config;
 pub mod ia_tcnn;
+pub mod tracker;
 pub mod window;
 
 use std::path::Path;

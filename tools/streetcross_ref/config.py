@@ -1,4 +1,4 @@
-"""Network configurations (IA-TCNN, AtteNet): the JSON objects of SPEC section 4, validated.
+"""Network configurations (IA-TCNN, AtteNet, ARCP): the JSON objects of SPEC section 4, validated.
 
 The same object travels in every weight file's ``__metadata__["config"]``, so
 parsing is strict (unknown fields are an error) exactly like the engine's.
@@ -348,8 +348,204 @@ def _show(value: Any) -> str:
     return repr(list(value)) if isinstance(value, tuple) else repr(value)
 
 
-NetworkConfig = IATCNNConfig | AtteNetConfig
-_CONFIG_CLASSES = {NETWORK: IATCNNConfig, ATTENET: AtteNetConfig}
+# --------------------------------------------------------------------------
+# ARCP (SPEC sections 3 and 4)
+
+ARCP = "arcp"
+IMAGE = "image"
+MOTION = "motion"
+MODALITIES = (IMAGE, MOTION)
+FUSION_POOLS = ("avg", "flatten")
+FC1_UNITS = 512  # fusion.fc1 outputs (SPEC section 3)
+DECISIONS = ("cross", "dont_cross")  # softmax index 0 = Cross, 1 = Don't cross
+# Values of G per slot and predicted step: pose (mu_x, mu_y, mu_v, sigma_x, sigma_y, sigma_v, rho), xy (mu_x, mu_y, sigma_x, sigma_y, rho).
+G_VALUES = {"xy": 5, "pose": 7}
+# The sub-config of each modality, by its JSON key.
+_SUB_CONFIGS = {MOTION: ("tcnn", IATCNNConfig), IMAGE: ("attenet", AtteNetConfig)}
+
+
+@dataclass(frozen=True)
+class ARCPConfig:
+    """The fused crossing decision; field names are the JSON keys.
+
+    ``tcnn`` (an IA-TCNN config) is present exactly when "motion" is a
+    modality, ``attenet`` exactly when "image" is. ``motion_h`` and
+    ``motion_w`` are the grid of m only without "image" (with it, the grid is
+    F5's); they are validated and written either way. The order of
+    ``modalities`` has no effect (F5's channels always come first in f).
+    """
+
+    tcnn: IATCNNConfig | None = None
+    attenet: AtteNetConfig | None = None
+    modalities: tuple[str, ...] = MODALITIES
+    motion_channels: int = 32
+    motion_h: int = 7
+    motion_w: int = 7
+    fusion_pool: str = "avg"
+    threshold: float = 0.5
+    trained_on: str = ""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.modalities, list):  # accept lists from Python callers
+            object.__setattr__(self, "modalities", tuple(self.modalities))
+        if _is_int(self.threshold):
+            object.__setattr__(self, "threshold", float(self.threshold))
+        problems = _arcp_problems({name: getattr(self, name) for name in _ARCP_ORDER})
+        for key, cls in _SUB_CONFIGS.values():
+            value = getattr(self, key)
+            if value is not None and not isinstance(value, cls):
+                problems.append(f"{key} must be an {cls.__name__}, got {type(value).__name__}")
+        problems += _presence_problems(self.modalities, {key for key, _ in _SUB_CONFIGS.values() if getattr(self, key) is not None})
+        if problems:
+            raise ConfigError("invalid arcp config: " + "; ".join(problems))
+
+    @property
+    def uses_image(self) -> bool:
+        return IMAGE in self.modalities
+
+    @property
+    def uses_motion(self) -> bool:
+        return MOTION in self.modalities
+
+    @property
+    def grid(self) -> tuple[int, int]:
+        """(H, W) of m and f: F5's spatial size with "image", else (motion_h, motion_w)."""
+        if self.uses_image:
+            side = self.attenet.feature_size()
+            return side, side
+        return self.motion_h, self.motion_w
+
+    @property
+    def g_values(self) -> int:
+        """Values of G per slot and step: 7 (pose) or 5 (xy)."""
+        return G_VALUES[self.tcnn.profile]
+
+    @property
+    def g_len(self) -> int:
+        """len(G) = N_max * T_pred * (7|5): the fusion.motion inputs."""
+        return self.tcnn.n_max * self.tcnn.t_pred * self.g_values
+
+    @property
+    def motion_outputs(self) -> int:
+        """D = H * W * C_m: the fusion.motion outputs, (h, w, c) order."""
+        h, w = self.grid
+        return h * w * self.motion_channels
+
+    @property
+    def f5_channels(self) -> int:
+        return self.attenet.out_channels if self.uses_image else 0
+
+    @property
+    def fusion_channels(self) -> int:
+        """C of f: F5's channels (with "image") then C_m (with "motion")."""
+        return self.f5_channels + (self.motion_channels if self.uses_motion else 0)
+
+    @property
+    def fc1_in(self) -> int:
+        """fusion.fc1 inputs: C ("avg") or H * W * C ("flatten")."""
+        h, w = self.grid
+        return self.fusion_channels * (1 if self.fusion_pool == "avg" else h * w)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Every field explicitly, defaults included, in SPEC order; an unused sub-config is absent."""
+        data: dict[str, Any] = {"format_version": FORMAT_VERSION, "network": ARCP}
+        for key in ("tcnn", "attenet"):
+            if getattr(self, key) is not None:
+                data[key] = getattr(self, key).to_dict()
+        values = {name: getattr(self, name) for name in _ARCP_ORDER}
+        values["modalities"] = list(values["modalities"])
+        return {**data, **values}
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, data: Any) -> ARCPConfig:
+        if not isinstance(data, dict):
+            raise ConfigError("arcp config must be a JSON object")
+        problems = []
+        keys = {"format_version", "network", "tcnn", "attenet", *_ARCP_ORDER}
+        unknown = sorted(set(data) - keys)
+        if unknown:
+            problems.append(f"unknown fields {unknown}")
+        version = data.get("format_version")
+        if isinstance(version, bool) or version != FORMAT_VERSION:
+            problems.append(f"format_version must be {FORMAT_VERSION}, got {version!r}")
+        if data.get("network") != ARCP:
+            problems.append(f"network must be {ARCP!r}, got {data.get('network')!r}")
+        values: dict[str, Any] = {name: data[name] for name in _ARCP_ORDER if name in data}
+        if isinstance(values.get("modalities"), list):
+            values["modalities"] = tuple(values["modalities"])
+        if _is_int(values.get("threshold")):
+            values["threshold"] = float(values["threshold"])  # some encoders write 1.0 as 1
+        problems += _arcp_problems({**_ARCP_DEFAULTS, **values})
+        modalities = values.get("modalities", _ARCP_DEFAULTS["modalities"])
+        problems += _presence_problems(modalities, {key for key, _ in _SUB_CONFIGS.values() if key in data})
+        for key, sub_cls in _SUB_CONFIGS.values():
+            if key in data:
+                try:
+                    values[key] = sub_cls.from_dict(data[key])
+                except ConfigError as error:
+                    problems.append(f"{key}: {error}")
+        if problems:
+            raise ConfigError("invalid arcp config: " + "; ".join(problems))
+        return cls(**values)
+
+    @classmethod
+    def from_json(cls, text: str) -> ARCPConfig:
+        return cls.from_dict(json.loads(text))
+
+
+_ARCP_ORDER = ("modalities", "motion_channels", "motion_h", "motion_w", "fusion_pool", "threshold", "trained_on")
+_ARCP_DEFAULTS = {f.name: f.default for f in fields(ARCPConfig) if f.name in _ARCP_ORDER}
+assert set(_ARCP_ORDER) | {"tcnn", "attenet"} == {f.name for f in fields(ARCPConfig)}
+
+
+def _valid_modalities(modalities: Any) -> bool:
+    return (
+        isinstance(modalities, tuple)
+        and len(modalities) >= 1
+        and all(isinstance(m, str) and m in MODALITIES for m in modalities)
+        and len(set(modalities)) == len(modalities)
+    )
+
+
+def _arcp_problems(config: dict[str, Any]) -> list[str]:
+    """Type and range checks of ARCP's own fields (not the sub-configs)."""
+    problems = []
+    if not _valid_modalities(config["modalities"]):
+        problems.append(
+            f"modalities must be a non-empty list of distinct values from {list(MODALITIES)}, "
+            f"got {_show(config['modalities'])}"
+        )
+    for name in ("motion_channels", "motion_h", "motion_w"):
+        if not _is_int(config[name]) or config[name] < 1:
+            problems.append(f"{name} must be an integer >= 1, got {config[name]!r}")
+    if config["fusion_pool"] not in FUSION_POOLS:
+        problems.append(f"fusion_pool must be one of {list(FUSION_POOLS)}, got {config['fusion_pool']!r}")
+    threshold = config["threshold"]
+    if not _is_finite_float(threshold) or not 0.0 <= threshold <= 1.0:
+        problems.append(f"threshold must be a number in [0, 1], got {threshold!r}")
+    if not isinstance(config["trained_on"], str):
+        problems.append(f"trained_on must be a string, got {config['trained_on']!r}")
+    return problems
+
+
+def _presence_problems(modalities: Any, present: set[str]) -> list[str]:
+    """A sub-config must be present exactly when its modality is used (unchecked if modalities are invalid)."""
+    if not _valid_modalities(modalities):
+        return []
+    problems = []
+    for modality, (key, _) in _SUB_CONFIGS.items():
+        if modality in modalities and key not in present:
+            problems.append(f"missing field {key!r} (modality {modality!r} uses it)")
+        elif modality not in modalities and key in present:
+            problems.append(f"unexpected field {key!r}: modality {modality!r} is not used")
+    return problems
+
+
+NetworkConfig = IATCNNConfig | AtteNetConfig | ARCPConfig
+_CONFIG_CLASSES = {NETWORK: IATCNNConfig, ATTENET: AtteNetConfig, ARCP: ARCPConfig}
 
 
 def config_from_dict(data: Any) -> NetworkConfig:

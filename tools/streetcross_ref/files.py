@@ -17,11 +17,12 @@ import torch
 from safetensors import safe_open
 from torch import Tensor
 
+from .arcp import ARCP
 from .attenet import AtteNet
-from .config import AtteNetConfig, IATCNNConfig, NetworkConfig, config_from_dict, config_from_json
+from .config import ARCPConfig, AtteNetConfig, IATCNNConfig, NetworkConfig, config_from_dict, config_from_json
 from .ia_tcnn import IATCNN
 
-Model = IATCNN | AtteNet
+Model = IATCNN | AtteNet | ARCP
 
 DTYPES = {"f32": torch.float32, "f16": torch.float16, "bf16": torch.bfloat16}
 _DTYPE_TAGS = {torch.float32: "F32", torch.float16: "F16", torch.bfloat16: "BF16"}
@@ -56,9 +57,9 @@ def read_safetensors(path: Path) -> tuple[dict[str, Tensor], dict[str, str]]:
 def stored_weights(model: Model, dtype: str) -> dict[str, Tensor]:
     """The weights rounded to the file's dtype: exactly what a weight file holds.
 
-    IA-TCNN: the state_dict. AtteNet: the state_dict without BN's ``num_batches_tracked``.
+    IA-TCNN: the state_dict. AtteNet, ARCP: the state_dict without BN's ``num_batches_tracked``.
     """
-    tensors = model.weights() if isinstance(model, AtteNet) else model.state_dict()
+    tensors = model.weights() if isinstance(model, (AtteNet, ARCP)) else model.state_dict()
     return {name: t.detach().to(DTYPES[dtype]).contiguous() for name, t in tensors.items()}
 
 
@@ -67,15 +68,17 @@ def write_weights(path: Path, config: NetworkConfig, weights: dict[str, Tensor])
 
 
 def build_model(config: NetworkConfig) -> Model:
-    """The module of a config (AtteNet in eval mode: inference-mode batch norm)."""
+    """The module of a config (AtteNet and ARCP in eval mode: inference-mode batch norm, no dropout)."""
     if isinstance(config, AtteNetConfig):
         return AtteNet(config).eval()
+    if isinstance(config, ARCPConfig):
+        return ARCP(config).eval()
     return IATCNN(config)
 
 
 def load_state(model: Model, tensors: dict[str, Tensor]) -> Model:
-    """Strict load of weight-file tensors (AtteNet: ``num_batches_tracked`` optional)."""
-    if isinstance(model, AtteNet):
+    """Strict load of weight-file tensors (AtteNet, ARCP: ``num_batches_tracked`` optional)."""
+    if isinstance(model, (AtteNet, ARCP)):
         model.load_weights(tensors)
     else:
         model.load_state_dict(tensors)
@@ -139,5 +142,25 @@ def write_attenet_io(
     path: Path, case: str, seed: int, weights_name: str, image: Tensor, outputs: dict[str, Tensor]
 ) -> None:
     tensors = {"image": image.float(), **outputs}
+    metadata = {"case": case, "seed": str(seed), "weights": weights_name}
+    write_safetensors(path, tensors, metadata)
+
+
+def arcp_reference_outputs(
+    config: ARCPConfig, weights: dict[str, Tensor], inputs: dict[str, Tensor]
+) -> dict[str, Tensor]:
+    """ARCP's outputs and trace for ``inputs`` (``window``, ``mask`` and/or ``image``, as the
+    modalities need), computed in float64 from the stored weights (inference mode), returned as float32."""
+    model = ARCP(config).double().eval()
+    model.load_weights({name: t.double() for name, t in weights.items()})
+    with torch.no_grad():
+        out = model(**{name: t.double() for name, t in inputs.items()}, trace=True)
+    return {name: t.float().contiguous() for name, t in out.items()}
+
+
+def write_arcp_io(
+    path: Path, case: str, seed: int, weights_name: str, inputs: dict[str, Tensor], outputs: dict[str, Tensor]
+) -> None:
+    tensors = {**{name: t.float() for name, t in inputs.items()}, **outputs}
     metadata = {"case": case, "seed": str(seed), "weights": weights_name}
     write_safetensors(path, tensors, metadata)
