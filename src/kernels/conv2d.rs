@@ -307,10 +307,11 @@ fn check_args(conv: &PackedConv2d, a: &Conv2dArgs<'_>) -> Result<()> {
     if a.output.len() < o.buffer_len() {
         bad.push("output buffer shorter than its layout".into());
     }
-    if let Some(sums) = &a.row_sums {
-        if sums.len() < o.batch * o.h * s.c_out {
-            bad.push("row_sums shorter than [batch][out_h][c_out]".into());
-        }
+    if a.row_sums
+        .as_ref()
+        .is_some_and(|sums| sums.len() < o.batch * o.h * s.c_out)
+    {
+        bad.push("row_sums shorter than [batch][out_h][c_out]".into());
     }
     if bad.is_empty() {
         Ok(())

@@ -357,12 +357,12 @@ impl AttenetConfig {
         let bn_eps = f.positive_f32("bn_eps", 1e-5);
         let classes = f.classes("classes", &["off", "red", "green", "yellow"]);
         let trained_on = f.string("trained_on", "");
-        if let (Some(r), Some(s)) = (resize, size) {
-            if r < s {
-                f.fail(format!(
-                    "config field resize: {r} is smaller than the crop size {s}"
-                ));
-            }
+        if let (Some(r), Some(s)) = (resize, size)
+            && r < s
+        {
+            f.fail(format!(
+                "config field resize: {r} is smaller than the crop size {s}"
+            ));
         }
         if let Some(w) = width {
             if (64.0 * f64::from(w)).round_ties_even() < 1.0 {
