@@ -15,7 +15,9 @@
 //! stage, 64x64) at batch 1 and 8 for quick checks. Throughput is in
 //! elements = images. Ids: `attenet/{r50_224|w025_64}/b{B}/t{threads}`. Each
 //! case prints its multiply-adds per image and, after measuring, the median
-//! time per batch and the GFLOP/s it implies (2 flops per multiply-add).
+//! time per batch and the GFLOP/s it implies (2 flops per multiply-add),
+//! with the process CPU time per batch (all threads): on a shared machine
+//! the wall time also counts time other processes held the CPU.
 
 mod common;
 
@@ -155,14 +157,38 @@ fn attenet_cases() -> Vec<AttenetCase> {
     ]
 }
 
-/// Criterion's median: the median per-iteration time of the last
-/// `samples` calls of the routine (the measurement follows the warm-up).
-fn median_of_last(per_iter: &[f64], samples: usize) -> Option<f64> {
-    let start = per_iter.len().checked_sub(samples)?;
-    let mut last = per_iter[start..].to_vec();
-    last.sort_by(f64::total_cmp);
-    let n = last.len();
-    (n > 0).then(|| (last[(n - 1) / 2] + last[n / 2]) / 2.0)
+/// One sample of the routine: wall seconds per iteration, and the process
+/// CPU seconds (every thread) and iterations of the whole sample.
+struct Sample {
+    wall_per_iter: f64,
+    cpu: Option<f64>,
+    iters: u64,
+}
+
+/// CPU time of this process so far (user + system, all threads) from
+/// `/proc/self/stat`, in 10 ms ticks; `None` off Linux.
+fn process_cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are the
+    // 14th and 15th fields of the line, the 12th and 13th after it.
+    let mut rest = stat.get(stat.rfind(')')? + 2..)?.split(' ');
+    let utime: f64 = rest.nth(11)?.parse().ok()?;
+    let stime: f64 = rest.next()?.parse().ok()?;
+    Some((utime + stime) / 100.0)
+}
+
+/// Criterion's median over the last `samples` samples (the measurement
+/// follows the warm-up), and the mean process CPU seconds per iteration
+/// over them.
+fn measured(all: &[Sample], samples: usize) -> Option<(f64, Option<f64>)> {
+    let last = all.get(all.len().checked_sub(samples)?..)?;
+    let mut wall: Vec<f64> = last.iter().map(|s| s.wall_per_iter).collect();
+    wall.sort_by(f64::total_cmp);
+    let n = wall.len();
+    let median = (n > 0).then(|| (wall[(n - 1) / 2] + wall[n / 2]) / 2.0)?;
+    let cpu: Option<f64> = last.iter().map(|s| s.cpu).sum();
+    let iters: u64 = last.iter().map(|s| s.iters).sum();
+    Some((median, cpu.map(|c| c / iters as f64)))
 }
 
 fn bench_attenet(c: &mut Criterion) {
@@ -218,9 +244,10 @@ fn bench_attenet(c: &mut Criterion) {
             group.throughput(Throughput::Elements(batch as u64));
             for pool in &pools {
                 let id = format!("{}/b{batch}/t{}", case.name, pool.threads());
-                let mut per_iter: Vec<f64> = Vec::new();
+                let mut all: Vec<Sample> = Vec::new();
                 group.bench_function(&id, |bench| {
                     bench.iter_custom(|iters| {
+                        let cpu = process_cpu_seconds();
                         let start = Instant::now();
                         for _ in 0..iters {
                             let out = net
@@ -229,16 +256,28 @@ fn bench_attenet(c: &mut Criterion) {
                             black_box(out);
                         }
                         let elapsed = start.elapsed();
-                        per_iter.push(elapsed.as_secs_f64() / iters as f64);
+                        all.push(Sample {
+                            wall_per_iter: elapsed.as_secs_f64() / iters as f64,
+                            cpu: process_cpu_seconds().zip(cpu).map(|(b, a)| b - a),
+                            iters,
+                        });
                         elapsed
                     })
                 });
                 // Nothing measured when the filter skips this id.
-                if let Some(median) = median_of_last(&per_iter, samples) {
-                    let gflops = 2.0 * (macs * batch as u64) as f64 / median / 1e9;
+                if let Some((median, cpu)) = measured(&all, samples) {
+                    let flops = 2.0 * (macs * batch as u64) as f64;
+                    let cpu = cpu.map_or(String::new(), |c| {
+                        format!(
+                            "; process CPU {:.3} ms per batch, {:.1} GFLOP per CPU-second",
+                            c * 1e3,
+                            flops / c / 1e9
+                        )
+                    });
                     eprintln!(
-                        "attenet/{id}: median {:.3} ms per batch, {gflops:.1} GFLOP/s",
-                        median * 1e3
+                        "attenet/{id}: median {:.3} ms per batch, {:.1} GFLOP/s{cpu}",
+                        median * 1e3,
+                        flops / median / 1e9
                     );
                 }
             }

@@ -678,20 +678,10 @@ fn bad_pool_calls_are_errors_not_panics() {
     assert!(err.to_string().contains("input buffer shorter"), "{err}");
     let err = max_pool_3x3_s2(&pool, isa, &input, il, &mut out[1..], ol).unwrap_err();
     assert!(err.to_string().contains("output buffer shorter"), "{err}");
-    let empty = ImageLayout::dense(1, 0, 0, 4);
-    let err = max_pool_3x3_s2(
-        &pool,
-        isa,
-        &[],
-        empty,
-        &mut out,
-        ImageLayout::dense(1, 0, 0, 4),
-    )
-    .unwrap_err();
-    assert!(err.to_string().contains("does not match input"), "{err}");
 
     let err = global_avg_pool(&pool, isa, &input, il, &mut [0.0; 3]).unwrap_err();
     assert!(err.to_string().contains("output shorter"), "{err}");
+    let empty = ImageLayout::dense(1, 0, 0, 4);
     let err = global_avg_pool(&pool, isa, &[], empty, &mut [0.0; 4]).unwrap_err();
     assert!(err.to_string().contains("empty image"), "{err}");
 
@@ -716,5 +706,19 @@ fn bad_pool_calls_are_errors_not_panics() {
     .to_string();
     for needle in ["shortcut layout", "a buffer shorter", "z, scale or shift"] {
         assert!(err.contains(needle), "expected {needle:?} in: {err}");
+    }
+}
+
+#[test]
+fn max_pool_of_an_empty_image_is_an_error() {
+    // `max_pool_3x3_s2` rejects `in_layout.h == 0`, but only after calling
+    // `max_pool_out(0, _)`, whose `h + 2 - 3` must not underflow first.
+    let pool = ThreadPool::new(1).unwrap();
+    for (h, w) in [(0, 0), (0, 5), (5, 0)] {
+        let empty = ImageLayout::dense(1, h, w, 4);
+        let out = ImageLayout::dense(1, 1, 1, 4);
+        let err = max_pool_3x3_s2(&pool, Isa::Scalar, &[], empty, &mut [0.0; 4], out)
+            .expect_err("an empty image has no max-pool");
+        assert!(err.to_string().contains("does not match input"), "{err}");
     }
 }

@@ -379,7 +379,9 @@ fn file_errors_name_the_path() {
     std::fs::create_dir_all(&dir).unwrap();
     let bad = dir.join("bad.jpg");
     std::fs::write(&bad, b"\xFF\xD8\xFF\xE0 truncated").unwrap();
-    let e = decode_file(&bad).err().expect("bad file must fail");
+    let Err(e) = decode_file(&bad) else {
+        panic!("bad file must fail")
+    };
     assert!(e.to_string().starts_with(&bad.display().to_string()), "{e}");
     let good = dir.join("good.png");
     std::fs::write(
@@ -815,9 +817,10 @@ fn max_rel_diff(a: &[f32], b: &[f32]) -> f32 {
 /// three golden photos differ by at most 3/255; over all 1,484 photos of
 /// `traffic_lights/udacity_mit` the largest difference is 8/255 (one file;
 /// 1,042 files at 3, 78 at 4, 22 at 5 to 8), 13 % of the values differ at
-/// all and the mean |diff| is 0.17/255. The bounds are that data-set
-/// maximum and about three times that mean: a wrong colour conversion or
-/// chroma siting is off by tens and moves the mean by far more.
+/// all, and the mean |diff| is 0.17/255 overall and at most 0.41/255 in
+/// any one file (0.14 to 0.26 for the golden photos). The bounds are those
+/// data-set maxima, rounded up: a wrong colour conversion or chroma siting
+/// is off by tens and moves the mean by far more.
 const JPEG_DECODE_TOL: f32 = 8.0;
 const JPEG_DECODE_MEAN_TOL: f32 = 0.5;
 

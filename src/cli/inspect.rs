@@ -20,6 +20,11 @@ pub fn inspect(mut args: Args) -> Result<()> {
     let macs = match &net {
         Network::IaTcnn(n) => n.macs_per_scene(),
         Network::Attenet(n) => (n.macs_per_image(), n.macs_per_image()),
+        Network::Arcp(n) => {
+            let t = n.tcnn().map_or((0, 0), |t| t.macs_per_scene());
+            let a = n.attenet().map_or(0, |a| a.macs_per_image());
+            (t.0 + a, t.1 + a)
+        }
     };
     let tensors: Vec<Value> = file
         .infos()
@@ -62,8 +67,8 @@ pub fn inspect(mut args: Args) -> Result<()> {
             macs.1,
             100.0 * (1.0 - macs.0 as f64 / macs.1 as f64)
         ),
-        Network::Attenet(_) => println!(
-            "multiply-adds per image: {} ({:.2} GFLOP)",
+        Network::Attenet(_) | Network::Arcp(_) => println!(
+            "multiply-adds per input: {} ({:.2} GFLOP; ARCP's fusion layers not counted)",
             macs.0,
             2.0 * macs.0 as f64 / 1e9
         ),

@@ -38,6 +38,9 @@ and writes its outputs to Y, both safetensors (SPEC section 4):
                 quat [B, N_max, T_pred, 2] (pose profile)
   attenet  in:  image [B, size, size, 3] (NHWC, already normalised)
            out: logits, probs [B, C], features [B, h, w, c] (the F5 map)
+  arcp     in:  window, mask and/or image, as its modalities need
+           out: p_cross [B], logits, probs [B, 2] (Cross, Don't cross),
+                and the streams' outputs as tcnn.* and attenet.*
 Tensors of X the network does not read are ignored (so a golden IO file works as X).
 
 Options:

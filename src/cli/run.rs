@@ -10,12 +10,16 @@ use streetcross::io::tensor_file::{read_tensors, write_tensors};
 use streetcross::io::weights::Tensor;
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::Network;
-use streetcross::nets::attenet::Attenet;
-use streetcross::nets::ia_tcnn::IaTcnn;
+use streetcross::nets::arcp::{Arcp, ArcpInputs};
+use streetcross::nets::attenet::{Attenet, LightState};
+use streetcross::nets::ia_tcnn::{IaTcnn, Prediction};
 use streetcross::{Error, Result};
 
 /// An output tensor: name, shape, values.
-type Output = (&'static str, Vec<usize>, Vec<f32>);
+type Output = (String, Vec<usize>, Vec<f32>);
+
+/// What a network run gives: batch size, outputs, the inputs it read.
+type Ran = (usize, Vec<Output>, Vec<&'static str>);
 
 pub fn run(mut args: Args) -> Result<()> {
     let weights = args.req("weights")?;
@@ -34,6 +38,7 @@ pub fn run(mut args: Args) -> Result<()> {
     let (batch, outputs, read) = match &net {
         Network::IaTcnn(n) => run_ia_tcnn(n, &pool, &inputs, &input)?,
         Network::Attenet(n) => run_attenet(n, &pool, &inputs, &input)?,
+        Network::Arcp(n) => run_arcp(n, &pool, &inputs, &input)?,
     };
     let elapsed = started.elapsed();
     let ignored: Vec<&str> = inputs
@@ -50,7 +55,7 @@ pub fn run(mut args: Args) -> Result<()> {
 
     let list: Vec<(&str, &[usize], &[f32])> = outputs
         .iter()
-        .map(|(n, s, d)| (*n, s.as_slice(), d.as_slice()))
+        .map(|(n, s, d)| (n.as_str(), s.as_slice(), d.as_slice()))
         .collect();
     let metadata = HashMap::from([
         ("network".to_string(), net.name().to_string()),
@@ -75,7 +80,7 @@ pub fn run(mut args: Args) -> Result<()> {
         let want = read_tensors(Path::new(&reference))?;
         let got: BTreeMap<String, Tensor> = outputs
             .into_iter()
-            .map(|(n, shape, data)| (n.to_string(), Tensor { shape, data }))
+            .map(|(n, shape, data)| (n, Tensor { shape, data }))
             .collect();
         let names: Vec<&str> = got.keys().map(String::as_str).collect();
         compare::check(&got, &want, &names, tol, &reference)?;
@@ -105,28 +110,28 @@ fn input<'a>(
     Ok(t)
 }
 
-fn run_ia_tcnn(
-    net: &IaTcnn,
-    pool: &ThreadPool,
+/// The batch size: the first dimension of input `name`.
+fn batch_of(
     inputs: &BTreeMap<String, Tensor>,
     source: &str,
-) -> Result<(usize, Vec<Output>, Vec<&'static str>)> {
-    let c = net.config();
-    let batch = inputs
-        .get("window")
-        .and_then(|w| w.shape.first().copied())
+    name: &str,
+    rest: &[usize],
+) -> Result<usize> {
+    inputs
+        .get(name)
+        .and_then(|t| t.shape.first().copied())
         .filter(|&b| b > 0)
-        .ok_or_else(|| {
-            Error::invalid(
-                source,
-                format!(
-                    "needs window [B, {}, {}, {}] with B >= 1",
-                    c.n_max,
-                    c.t_obs,
-                    c.features()
-                ),
-            )
-        })?;
+        .ok_or_else(|| Error::invalid(source, format!("needs {name} [B, {rest:?}] with B >= 1")))
+}
+
+/// The motion stream's input tensors, `window` and `mask`.
+fn motion_inputs<'a>(
+    net: &IaTcnn,
+    inputs: &'a BTreeMap<String, Tensor>,
+    source: &str,
+    batch: usize,
+) -> Result<(&'a Tensor, &'a Tensor)> {
+    let c = net.config();
     let window = input(
         inputs,
         source,
@@ -134,24 +139,64 @@ fn run_ia_tcnn(
         &[batch, c.n_max, c.t_obs, c.features()],
     )?;
     let mask = input(inputs, source, "mask", &[batch, c.n_max, c.t_obs])?;
-    let mut ws = net.workspace(batch);
-    let p = net.forward(pool, &window.data, &mask.data, &mut ws)?;
-    let per_step = vec![batch, c.n_max, c.t_pred];
-    let with = |last: usize| {
-        let mut s = per_step.clone();
-        s.push(last);
-        s
-    };
+    Ok((window, mask))
+}
+
+/// IA-TCNN's outputs as named tensors, names prefixed with `prefix`.
+fn prediction_outputs(p: &Prediction, prefix: &str) -> Vec<Output> {
+    let per_step = vec![p.batch, p.n_max, p.t_pred];
+    let with = |last: usize| [per_step.as_slice(), &[last]].concat();
     let mut out = vec![
-        ("mean", with(p.mean_dims), p.mean.clone()),
-        ("sigma", with(p.mean_dims), p.sigma.clone()),
-        ("rho", per_step.clone(), p.rho.clone()),
-        ("p_valid", per_step.clone(), p.p_valid.clone()),
+        (format!("{prefix}mean"), with(p.mean_dims), p.mean.clone()),
+        (format!("{prefix}sigma"), with(p.mean_dims), p.sigma.clone()),
+        (format!("{prefix}rho"), per_step.clone(), p.rho.clone()),
+        (
+            format!("{prefix}p_valid"),
+            per_step.clone(),
+            p.p_valid.clone(),
+        ),
     ];
     if !p.quat.is_empty() {
-        out.push(("quat", with(2), p.quat.clone()));
+        out.push((format!("{prefix}quat"), with(2), p.quat.clone()));
     }
-    Ok((batch, out, vec!["window", "mask"]))
+    out
+}
+
+/// AtteNet's outputs as named tensors, names prefixed with `prefix`.
+fn light_outputs(l: &LightState, prefix: &str) -> Vec<Output> {
+    let classes = l.classes.len();
+    let (h, w, c) = l.features_shape;
+    vec![
+        (
+            format!("{prefix}logits"),
+            vec![l.batch, classes],
+            l.logits.clone(),
+        ),
+        (
+            format!("{prefix}probs"),
+            vec![l.batch, classes],
+            l.probs.clone(),
+        ),
+        (
+            format!("{prefix}features"),
+            vec![l.batch, h, w, c],
+            l.features.clone(),
+        ),
+    ]
+}
+
+fn run_ia_tcnn(
+    net: &IaTcnn,
+    pool: &ThreadPool,
+    inputs: &BTreeMap<String, Tensor>,
+    source: &str,
+) -> Result<Ran> {
+    let c = net.config();
+    let batch = batch_of(inputs, source, "window", &[c.n_max, c.t_obs, c.features()])?;
+    let (window, mask) = motion_inputs(net, inputs, source, batch)?;
+    let mut ws = net.workspace(batch);
+    let p = net.forward(pool, &window.data, &mask.data, &mut ws)?;
+    Ok((batch, prediction_outputs(p, ""), vec!["window", "mask"]))
 }
 
 fn run_attenet(
@@ -159,30 +204,59 @@ fn run_attenet(
     pool: &ThreadPool,
     inputs: &BTreeMap<String, Tensor>,
     source: &str,
-) -> Result<(usize, Vec<Output>, Vec<&'static str>)> {
+) -> Result<Ran> {
     let size = net.config().size;
-    let batch = inputs
-        .get("image")
-        .and_then(|w| w.shape.first().copied())
-        .filter(|&b| b > 0)
-        .ok_or_else(|| {
-            Error::invalid(
-                source,
-                format!("needs image [B, {size}, {size}, 3] with B >= 1"),
-            )
-        })?;
+    let batch = batch_of(inputs, source, "image", &[size, size, 3])?;
     let image = input(inputs, source, "image", &[batch, size, size, 3])?;
     let mut ws = net.workspace(batch);
     let out = net.forward(pool, &image.data, &mut ws)?;
-    let classes = out.classes.len();
-    let (h, w, c) = out.features_shape;
-    Ok((
-        batch,
-        vec![
-            ("logits", vec![batch, classes], out.logits.clone()),
-            ("probs", vec![batch, classes], out.probs.clone()),
-            ("features", vec![batch, h, w, c], out.features.clone()),
-        ],
-        vec!["image"],
-    ))
+    Ok((batch, light_outputs(out, ""), vec!["image"]))
+}
+
+fn run_arcp(
+    net: &Arcp,
+    pool: &ThreadPool,
+    inputs: &BTreeMap<String, Tensor>,
+    source: &str,
+) -> Result<Ran> {
+    let batch = match (net.tcnn(), net.attenet()) {
+        (Some(t), _) => {
+            let c = t.config();
+            batch_of(inputs, source, "window", &[c.n_max, c.t_obs, c.features()])?
+        }
+        (None, Some(a)) => batch_of(
+            inputs,
+            source,
+            "image",
+            &[a.config().size, a.config().size, 3],
+        )?,
+        (None, None) => return Err(Error::invalid(source, "arcp without streams")),
+    };
+    let mut read = Vec::new();
+    let mut args = ArcpInputs::default();
+    if let Some(t) = net.tcnn() {
+        let (window, mask) = motion_inputs(t, inputs, source, batch)?;
+        args.window = Some(&window.data);
+        args.mask = Some(&mask.data);
+        read.extend(["window", "mask"]);
+    }
+    if let Some(a) = net.attenet() {
+        let size = a.config().size;
+        args.image = Some(&input(inputs, source, "image", &[batch, size, size, 3])?.data);
+        read.push("image");
+    }
+    let mut ws = net.workspace(batch);
+    let out = net.forward(pool, args, &mut ws)?;
+    let mut tensors = vec![
+        ("p_cross".to_string(), vec![batch], out.p_cross.to_vec()),
+        ("logits".to_string(), vec![batch, 2], out.logits.to_vec()),
+        ("probs".to_string(), vec![batch, 2], out.probs.to_vec()),
+    ];
+    if let Some(p) = out.trajectories {
+        tensors.extend(prediction_outputs(p, "tcnn."));
+    }
+    if let Some(l) = out.light {
+        tensors.extend(light_outputs(l, "attenet."));
+    }
+    Ok((batch, tensors, read))
 }

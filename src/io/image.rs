@@ -361,10 +361,11 @@ pub fn center_crop_offsets(h: usize, w: usize, size: usize) -> (usize, usize) {
 ///
 /// Tap ranges follow ATen's float kernel exactly (its mix of float and
 /// double, C's truncating casts), so the same input pixels are used. The
-/// weights are computed in f64 and rounded once to f32: they then agree
-/// with the float64 reference to f32 rounding, where float weights (ATen's
-/// f32 kernel) are off by up to ~4e-6 on a 4x downscale, from the rounding
-/// of the centre. Either is within the golden tolerance.
+/// weights are computed in f64 and rounded once to f32: outputs then agree
+/// with the float64 reference to f32 rounding (~2e-7 on the goldens),
+/// where weights computed in float as ATen's f32 kernel does put them up to
+/// ~4e-6 away on a 4x downscale (the float centre is off by ~1e-5 pixels).
+/// Either is within the golden tolerance of 1e-5.
 struct Axis {
     len_in: usize,
     len_out: usize,
@@ -416,7 +417,8 @@ impl Axis {
     fn fill_weights(&self, window: Range<usize>, out: &mut [f32]) {
         let scale = self.len_in as f64 / self.len_out as f64;
         let support = scale.max(1.0);
-        for (row, i) in out.chunks_exact_mut(self.taps).zip(window) {
+        // `max(1)`: an empty window has no taps and `out` is then empty.
+        for (row, i) in out.chunks_exact_mut(self.taps.max(1)).zip(window) {
             let center = scale * (i as f64 + 0.5);
             let (xmin, xsize) = self.bounds(i);
             let w = |j: usize| {

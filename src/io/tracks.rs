@@ -729,7 +729,7 @@ impl Report {
         if v32.is_finite() {
             Some(v32)
         } else {
-            self.line(n, format!("{name} is not finite as f32: {v}"));
+            self.line(n, format!("{name} is not finite as f32: {v:e}"));
             None
         }
     }

@@ -209,6 +209,17 @@ impl AttenetWorkspace {
     pub fn batch(&self) -> usize {
         self.batch
     }
+
+    /// The result of the last forward.
+    pub fn last(&self) -> &LightState {
+        &self.out
+    }
+
+    /// `[B, c]` the global average of F5 from the last forward (the
+    /// classifier's input; ARCP's "avg" fusion reuses it).
+    pub fn pooled_features(&self) -> &[f32] {
+        &self.pooled
+    }
 }
 
 impl Attenet {

@@ -15,9 +15,9 @@ pub const FORMAT_VERSION: u64 = 1;
 pub const MAX_SIZE: usize = 65_536;
 
 /// Networks this build can load.
-const SUPPORTED_NETWORKS: [&str; 2] = ["ia_tcnn", "attenet"];
+const SUPPORTED_NETWORKS: [&str; 3] = ["ia_tcnn", "attenet", "arcp"];
 /// Networks of the format that later builds load.
-const PLANNED_NETWORKS: [&str; 1] = ["arcp"];
+const PLANNED_NETWORKS: [&str; 0] = [];
 
 /// IA-TCNN architecture variant.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -365,7 +365,7 @@ impl AttenetConfig {
             ));
         }
         if let Some(w) = width {
-            if (64.0 * f64::from(w)).round_ties_even() < 1.0 {
+            if (64.0 * f64::from(w)).round() < 1.0 {
                 f.fail(format!(
                     "config field width: {w} leaves the stem with no channels"
                 ));
@@ -409,7 +409,8 @@ impl AttenetConfig {
         m
     }
 
-    /// Stem channels: `round(64 * width)` (Python's rounding, ties to even).
+    /// Stem channels: `round(64 * width)`, halves rounded away from zero as
+    /// the reference trainer does.
     pub fn stem_channels(&self) -> usize {
         round_width(64.0 * f64::from(self.width))
     }
@@ -427,7 +428,157 @@ impl AttenetConfig {
 }
 
 fn round_width(x: f64) -> usize {
-    x.round_ties_even().max(1.0) as usize
+    x.round().max(1.0) as usize
+}
+
+/// How ARCP reduces the fused map before its classifier.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FusionPool {
+    /// Global average over the map: `C_F5 + C_m` values.
+    Avg,
+    /// The whole map, NHWC order (the paper's choice).
+    Flatten,
+}
+
+impl FusionPool {
+    /// Every pooling mode.
+    pub const ALL: [FusionPool; 2] = [FusionPool::Avg, FusionPool::Flatten];
+
+    /// The config's name for it.
+    pub fn name(self) -> &'static str {
+        match self {
+            FusionPool::Avg => "avg",
+            FusionPool::Flatten => "flatten",
+        }
+    }
+}
+
+/// Which streams ARCP fuses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Modalities {
+    /// AtteNet's F5 map.
+    pub image: bool,
+    /// IA-TCNN's Gaussians.
+    pub motion: bool,
+}
+
+/// The config of an ARCP (SPEC section 3).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ArcpConfig {
+    /// The motion stream, present exactly when `modalities.motion`.
+    pub tcnn: Option<IaTcnnConfig>,
+    /// The image stream, present exactly when `modalities.image`.
+    pub attenet: Option<AttenetConfig>,
+    /// The fused streams (default both).
+    pub modalities: Modalities,
+    /// Channels C_m of the motion map (default 32).
+    pub motion_channels: usize,
+    /// Motion map height when there is no image stream (default 7).
+    pub motion_h: usize,
+    /// Motion map width when there is no image stream (default 7).
+    pub motion_w: usize,
+    /// Reduction before the classifier (default avg).
+    pub fusion_pool: FusionPool,
+    /// Cross iff P(cross) >= threshold (default 0.5).
+    pub threshold: f32,
+    /// Free text on the training data (default empty).
+    pub trained_on: String,
+}
+
+/// Fields an ARCP config may hold.
+const ARCP_FIELDS: [&str; 11] = [
+    "format_version",
+    "network",
+    "tcnn",
+    "attenet",
+    "modalities",
+    "motion_channels",
+    "motion_h",
+    "motion_w",
+    "fusion_pool",
+    "threshold",
+    "trained_on",
+];
+
+impl ArcpConfig {
+    /// Reads an ARCP config and its sub-networks' configs, recording every
+    /// problem (sub-config problems prefixed with `tcnn:` / `attenet:`).
+    pub fn from_json(obj: &Map<String, Value>, problems: &mut Problems) -> Option<ArcpConfig> {
+        let mut f = Fields {
+            obj,
+            problems,
+            failed: false,
+        };
+        f.format_version();
+        f.network("arcp");
+        f.unknown(&ARCP_FIELDS);
+        let modalities = f.modalities("modalities");
+        let motion_channels = f.size("motion_channels", Some(32));
+        let motion_h = f.size("motion_h", Some(7));
+        let motion_w = f.size("motion_w", Some(7));
+        let fusion_pool = f.choice(
+            "fusion_pool",
+            Some(FusionPool::Avg),
+            &FusionPool::ALL,
+            FusionPool::name,
+        );
+        let threshold = f.unit_f32("threshold", 0.5);
+        let trained_on = f.string("trained_on", "");
+        let tcnn = f.sub_config(
+            "tcnn",
+            modalities.map(|m| m.motion),
+            "motion",
+            IaTcnnConfig::from_json,
+        );
+        let attenet = f.sub_config(
+            "attenet",
+            modalities.map(|m| m.image),
+            "image",
+            AttenetConfig::from_json,
+        );
+        if f.failed {
+            return None;
+        }
+        Some(ArcpConfig {
+            tcnn: tcnn?,
+            attenet: attenet?,
+            modalities: modalities?,
+            motion_channels: motion_channels?,
+            motion_h: motion_h?,
+            motion_w: motion_w?,
+            fusion_pool: fusion_pool?,
+            threshold: threshold?,
+            trained_on: trained_on?,
+        })
+    }
+
+    /// The config as JSON, every field explicit.
+    pub fn to_json(&self) -> Map<String, Value> {
+        let mut m = Map::new();
+        m.insert("format_version".into(), Value::from(FORMAT_VERSION));
+        m.insert("network".into(), Value::from("arcp"));
+        if let Some(t) = &self.tcnn {
+            m.insert("tcnn".into(), Value::Object(t.to_json()));
+        }
+        if let Some(a) = &self.attenet {
+            m.insert("attenet".into(), Value::Object(a.to_json()));
+        }
+        let mut mods = Vec::new();
+        if self.modalities.image {
+            mods.push("image");
+        }
+        if self.modalities.motion {
+            mods.push("motion");
+        }
+        m.insert("modalities".into(), Value::from(mods));
+        m.insert("motion_channels".into(), Value::from(self.motion_channels));
+        m.insert("motion_h".into(), Value::from(self.motion_h));
+        m.insert("motion_w".into(), Value::from(self.motion_w));
+        m.insert("fusion_pool".into(), Value::from(self.fusion_pool.name()));
+        m.insert("threshold".into(), Value::from(f64::from(self.threshold)));
+        m.insert("trained_on".into(), Value::from(self.trained_on.clone()));
+        m
+    }
 }
 
 /// The config of any network this build loads.
@@ -437,6 +588,8 @@ pub enum NetworkConfig {
     IaTcnn(IaTcnnConfig),
     /// AtteNet, the traffic-light classifier.
     Attenet(AttenetConfig),
+    /// ARCP, the crossing decision.
+    Arcp(ArcpConfig),
 }
 
 impl NetworkConfig {
@@ -449,6 +602,9 @@ impl NetworkConfig {
             }
             Some(Value::String(s)) if s == "attenet" => {
                 AttenetConfig::from_json(obj, problems).map(NetworkConfig::Attenet)
+            }
+            Some(Value::String(s)) if s == "arcp" => {
+                ArcpConfig::from_json(obj, problems).map(NetworkConfig::Arcp)
             }
             _ => {
                 let mut f = Fields {
@@ -468,6 +624,7 @@ impl NetworkConfig {
         match self {
             NetworkConfig::IaTcnn(_) => "ia_tcnn",
             NetworkConfig::Attenet(_) => "attenet",
+            NetworkConfig::Arcp(_) => "arcp",
         }
     }
 
@@ -476,6 +633,7 @@ impl NetworkConfig {
         match self {
             NetworkConfig::IaTcnn(c) => c.to_json(),
             NetworkConfig::Attenet(c) => c.to_json(),
+            NetworkConfig::Arcp(c) => c.to_json(),
         }
     }
 }
@@ -725,6 +883,98 @@ impl Fields<'_> {
         }
     }
 
+    /// `["image", "motion"]` or a non-empty subset, no repeats.
+    fn modalities(&mut self, key: &str) -> Option<Modalities> {
+        let Some(v) = self.value(key, false) else {
+            return Some(Modalities {
+                image: true,
+                motion: true,
+            });
+        };
+        let names: Option<Vec<&str>> = v
+            .as_array()
+            .and_then(|a| a.iter().map(Value::as_str).collect());
+        let parsed = names.and_then(|n| {
+            let known = n.iter().all(|x| *x == "image" || *x == "motion");
+            let unique = n.iter().enumerate().all(|(i, x)| !n[..i].contains(x));
+            (known && unique && !n.is_empty()).then(|| Modalities {
+                image: n.contains(&"image"),
+                motion: n.contains(&"motion"),
+            })
+        });
+        if parsed.is_none() {
+            let shown = shown(v);
+            self.fail(format!(
+                "config field {key}: expected a non-empty list of distinct \"image\", \"motion\", got {shown}"
+            ));
+        }
+        parsed
+    }
+
+    /// A number in [0, 1].
+    fn unit_f32(&mut self, key: &str, default: f32) -> Option<f32> {
+        let Some(v) = self.value(key, false) else {
+            return Some(default);
+        };
+        if let Some(x) = v
+            .as_f64()
+            .map(|x| x as f32)
+            .filter(|x| (0.0..=1.0).contains(x))
+        {
+            return Some(x);
+        }
+        let shown = shown(v);
+        self.fail(format!(
+            "config field {key}: expected a number in [0, 1], got {shown}"
+        ));
+        None
+    }
+
+    /// A nested network config, required exactly when `wanted` (by the
+    /// modality `modality`); its problems are prefixed with `key`.
+    /// `Some(None)` when correctly absent.
+    fn sub_config<T>(
+        &mut self,
+        key: &str,
+        wanted: Option<bool>,
+        modality: &str,
+        parse: fn(&Map<String, Value>, &mut Problems) -> Option<T>,
+    ) -> Option<Option<T>> {
+        let present = self.obj.get(key);
+        match (wanted?, present) {
+            (false, None) => Some(None),
+            (false, Some(_)) => {
+                self.fail(format!(
+                    "config field {key}: present, but modalities has no \"{modality}\""
+                ));
+                None
+            }
+            (true, None) => {
+                self.fail(format!(
+                    "missing config field {key} (modalities has \"{modality}\")"
+                ));
+                None
+            }
+            (true, Some(Value::Object(sub))) => {
+                let mut inner = Problems::new();
+                let parsed = parse(sub, &mut inner);
+                if let Err(e) = inner.into_result(key) {
+                    for p in e.problems() {
+                        self.fail(format!("{key}: {p}"));
+                    }
+                }
+                parsed.map(Some)
+            }
+            (true, Some(v)) => {
+                let kind = json_kind(v);
+                self.fail(format!(
+                    "config field {key}: expected an object, got {kind}"
+                ));
+                None
+            }
+        }
+    }
+
     /// One of `options` by name; required when `default` is None.
     fn choice<T: Copy>(
         &mut self,
@@ -881,13 +1131,36 @@ mod tests {
     #[test]
     fn networks() {
         assert_eq!(
-            problems_of(json!({"format_version": 1, "network": "attenet", "width": 1.0})),
-            ["network attenet is not supported by this build yet"]
+            problems_of(
+                json!({"format_version": 1, "network": "attenet", "width": 0.0, "size": 300})
+            ),
+            [
+                "config field width: expected a finite number > 0 (as f32), got 0.0",
+                "config field resize: 256 is smaller than the crop size 300"
+            ]
         );
         assert_eq!(
-            problems_of(json!({"format_version": 1, "network": "arcp"})),
-            ["network arcp is not supported by this build yet"]
+            problems_of(
+                json!({"format_version": 1, "network": "arcp", "modalities": ["motion"], "attenet": {}})
+            ),
+            [
+                "missing config field tcnn (modalities has \"motion\")",
+                "config field attenet: present, but modalities has no \"image\""
+            ]
         );
+        let mut p = Problems::new();
+        let arcp = NetworkConfig::from_json(
+            &obj(
+                json!({"format_version": 1, "network": "arcp", "modalities": ["motion"], "tcnn": minimal()}),
+            ),
+            &mut p,
+        );
+        assert!(matches!(arcp, Some(NetworkConfig::Arcp(_))), "{p:?}");
+        let nested = problems_of(
+            json!({"format_version": 1, "network": "arcp", "modalities": ["motion"],
+                                        "tcnn": {"format_version": 1, "network": "ia_tcnn"}}),
+        );
+        assert!(nested.iter().all(|p| p.starts_with("tcnn: ")), "{nested:?}");
         assert_eq!(
             problems_of(json!({"format_version": 1, "network": "resnet"})),
             ["config field network: unknown network \"resnet\" (known: ia_tcnn, attenet, arcp)"]

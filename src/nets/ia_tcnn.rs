@@ -87,6 +87,9 @@ pub struct IaTcnnWorkspace {
     origin: Vec<f32>,
     /// `[B][N][2]` last observed normalised position (residual offset).
     last_pos: Vec<f32>,
+    /// `[B][N][T_pred][5|7]` the Gaussians in the normalised frame, times
+    /// `p_valid`: ARCP's motion input G.
+    fusion_input: Vec<f32>,
     prediction: Prediction,
 }
 
@@ -94,6 +97,19 @@ impl IaTcnnWorkspace {
     /// The batch size this workspace serves.
     pub fn batch(&self) -> usize {
         self.batch
+    }
+
+    /// The prediction of the last forward.
+    pub fn prediction(&self) -> &Prediction {
+        &self.prediction
+    }
+
+    /// G of the last forward, ARCP's motion input: per scene, slot-major,
+    /// then step, then (mu_x, mu_y[, mu_v], sigma_x, sigma_y[, sigma_v],
+    /// rho), each times `p_valid`, in the network's normalised frame
+    /// (after the residual add, before mapping back). `[B, N*T_pred*(5|7)]`.
+    pub fn fusion_input(&self) -> &[f32] {
+        &self.fusion_input
     }
 }
 
@@ -291,6 +307,7 @@ impl IaTcnn {
             raw_layout,
             origin: vec![0.0; batch * 2],
             last_pos: vec![0.0; batch * c.n_max * 2],
+            fusion_input: vec![0.0; per_step * gaussian_values(c.profile)],
             prediction: Prediction {
                 batch,
                 n_max: c.n_max,
@@ -637,6 +654,7 @@ impl IaTcnn {
         let pose = c.profile == Profile::Pose;
         let dims = c.profile.mean_dims();
         let pred = &mut ws.prediction;
+        let gv = gaussian_values(c.profile);
         for b in 0..ws.batch {
             let origin = [ws.origin[b * 2], ws.origin[b * 2 + 1]];
             for slot in 0..n {
@@ -656,25 +674,45 @@ impl IaTcnn {
                     let sigma = &mut pred.sigma[o * dims..(o + 1) * dims];
                     mean[0] = (raw[0] + offset[0]) * inv_scale + origin[0];
                     mean[1] = (raw[1] + offset[1]) * inv_scale + origin[1];
+                    let g = &mut ws.fusion_input[o * gv..(o + 1) * gv];
+                    g[0] = raw[0] + offset[0];
+                    g[1] = raw[1] + offset[1];
                     if pose {
                         mean[2] = raw[2] * inv_scale;
-                        sigma[0] = raw[3].exp() * inv_scale;
-                        sigma[1] = raw[4].exp() * inv_scale;
-                        sigma[2] = raw[5].exp() * inv_scale;
+                        let s = [raw[3].exp(), raw[4].exp(), raw[5].exp()];
+                        sigma[0] = s[0] * inv_scale;
+                        sigma[1] = s[1] * inv_scale;
+                        sigma[2] = s[2] * inv_scale;
                         pred.rho[o] = raw[6].tanh();
                         let norm = (raw[7] * raw[7] + raw[8] * raw[8]).sqrt().max(1e-12);
                         pred.quat[o * 2] = raw[7] / norm;
                         pred.quat[o * 2 + 1] = raw[8] / norm;
                         pred.p_valid[o] = sigmoid(raw[9]);
+                        g[2] = raw[2];
+                        g[3..6].copy_from_slice(&s);
+                        g[6] = pred.rho[o];
                     } else {
-                        sigma[0] = raw[2].exp() * inv_scale;
-                        sigma[1] = raw[3].exp() * inv_scale;
+                        let s = [raw[2].exp(), raw[3].exp()];
+                        sigma[0] = s[0] * inv_scale;
+                        sigma[1] = s[1] * inv_scale;
                         pred.rho[o] = raw[4].tanh();
                         pred.p_valid[o] = sigmoid(raw[5]);
+                        g[2..4].copy_from_slice(&s);
+                        g[4] = pred.rho[o];
                     }
+                    let p_valid = pred.p_valid[o];
+                    g.iter_mut().for_each(|v| *v *= p_valid);
                 }
             }
         }
+    }
+}
+
+/// Values per step in G: (mu, sigma, rho) of the profile.
+fn gaussian_values(profile: Profile) -> usize {
+    match profile {
+        Profile::Xy => 5,
+        Profile::Pose => 7,
     }
 }
 

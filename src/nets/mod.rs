@@ -1,6 +1,7 @@
 //! Networks wired from kernels: configs, IA-TCNN, AtteNet, the window builder.
 #![forbid(unsafe_code)]
 
+pub mod arcp;
 pub mod attenet;
 pub mod baselines;
 pub mod config;
@@ -13,6 +14,7 @@ use std::path::Path;
 use crate::error::Result;
 use crate::io::weights::WeightFile;
 use crate::kernels::Isa;
+use crate::nets::arcp::Arcp;
 use crate::nets::attenet::Attenet;
 use crate::nets::config::NetworkConfig;
 use crate::nets::ia_tcnn::IaTcnn;
@@ -24,6 +26,8 @@ pub enum Network {
     IaTcnn(IaTcnn),
     /// AtteNet, the traffic-light classifier.
     Attenet(Attenet),
+    /// ARCP, the crossing decision.
+    Arcp(Arcp),
 }
 
 impl Network {
@@ -37,6 +41,7 @@ impl Network {
         match file.config().get("network").and_then(|v| v.as_str()) {
             Some("ia_tcnn") => Ok(Network::IaTcnn(IaTcnn::from_weights(file, isa)?)),
             Some("attenet") => Ok(Network::Attenet(Attenet::from_weights(file, isa)?)),
+            Some("arcp") => Ok(Network::Arcp(Arcp::from_weights(file, isa)?)),
             _ => {
                 // Let the config parser say what is wrong, with every problem.
                 let mut problems = crate::error::Problems::new();
@@ -58,6 +63,7 @@ impl Network {
         match self {
             Network::IaTcnn(_) => "ia_tcnn",
             Network::Attenet(_) => "attenet",
+            Network::Arcp(_) => "arcp",
         }
     }
 }

@@ -130,7 +130,8 @@ def weight_matrix(in_size: int, out_size: int) -> np.ndarray:
 
 
 def resize_formula(image_hwc: np.ndarray, new_h: int, new_w: int) -> np.ndarray:
-    """The same resize as ``resize_torch`` from the formulas, in float64: rows then columns."""
+    """The same resize as ``resize_torch`` from the formulas, in float64: along the width, then the height."""
     wy = weight_matrix(image_hwc.shape[0], new_h)
     wx = weight_matrix(image_hwc.shape[1], new_w)
-    return np.einsum("yh,hwc,xw->yxc", wy, image_hwc.astype(np.float64), wx)
+    columns = np.einsum("xw,hwc->hxc", wx, image_hwc.astype(np.float64))
+    return np.einsum("yh,hxc->yxc", wy, columns)

@@ -70,6 +70,15 @@ def test_the_triangle_filter_formula_is_torchs_antialiased_bilinear(geometry):
     assert np.abs(got - want).max() <= 1e-12  # measured: <= 8e-16
 
 
+def test_upscaling_is_plain_bilinear():
+    """Per axis, an upscale with antialias is torch's ordinary bilinear (edge pixels replicated)."""
+    x = torch.from_numpy(np.random.default_rng(3).random((1, 3, 19, 40)))
+    for size in ((72, 151), (20, 151), (19, 41)):
+        aa = torch.nn.functional.interpolate(x, size=size, mode="bilinear", antialias=True, align_corners=False)
+        plain = torch.nn.functional.interpolate(x, size=size, mode="bilinear", antialias=False, align_corners=False)
+        assert (aa - plain).abs().max() <= 1e-12
+
+
 def test_weights_are_a_partition_of_unity_with_the_stated_taps():
     for n_in, n_out in ((19, 72), (400, 96), (5, 2), (9, 3)):
         m = weight_matrix(n_in, n_out)
@@ -107,7 +116,7 @@ def test_torch_float32_differs_from_the_formula_only_by_float32_weights(geometry
     exact = resize_formula(x, new_h, new_w)
     assert np.abs(torch32 - exact).max() <= 5e-5
     wy, wx = float32_weight_matrix(h, new_h).astype(np.float64), float32_weight_matrix(w, new_w).astype(np.float64)
-    emulated = np.einsum("yh,hwc,xw->yxc", wy, x.astype(np.float64), wx)
+    emulated = np.einsum("yh,hxc->yxc", wy, np.einsum("xw,hwc->hxc", wx, x.astype(np.float64)))
     assert np.abs(torch32 - emulated).max() <= 5e-7
 
 

@@ -1,0 +1,108 @@
+//! After warm-up, the robot loop's tick (push a frame, build the window)
+//! allocates nothing on the heap: a counting global allocator watches 1000
+//! ticks. One test in this binary, so no other test allocates at the same
+//! time.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+
+use streetcross::nets::tracker::{FrameDetection, TrackerWindow};
+
+struct Counting;
+
+static COUNTING: AtomicBool = AtomicBool::new(false);
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+// SAFETY: defers to the system allocator unchanged; only counts calls.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if COUNTING.load(Ordering::Relaxed) {
+            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Fills `frame` with tick `tick`'s detections and returns how many: a
+/// changing crowd of up to 20 tracks, more than the 16 a frame keeps and
+/// more than the 6 slots, with and without measured speed and heading.
+fn scene(tick: usize, frame: &mut [FrameDetection; 20]) -> usize {
+    let mut n = 0;
+    for id in 0..20u64 {
+        let phase = (tick as u64 / 3 + id * 5) % 11;
+        if phase < 7 {
+            frame[n] = FrameDetection {
+                track_id: id,
+                class: (id % 4) as u32,
+                x: id as f32 + 0.1 * tick as f32,
+                y: (tick % 17) as f32 * 0.3 - id as f32,
+                v: (id % 3 == 0).then_some(1.5),
+                yaw: (id % 2 == 0).then_some(0.25 * id as f32),
+            };
+            n += 1;
+        }
+    }
+    n
+}
+
+#[test]
+fn push_and_window_allocate_nothing_after_warm_up() {
+    let mut tr = TrackerWindow::new(6, 8, true, 16).unwrap();
+    let mut frame = [FrameDetection {
+        track_id: 0,
+        class: 0,
+        x: 0.0,
+        y: 0.0,
+        v: None,
+        yaw: None,
+    }; 20];
+    // Warm-up: a full window, built once.
+    for tick in 0..8 {
+        let n = scene(tick, &mut frame);
+        tr.push_frame(tick as f64 * 0.1, &frame[..n]).unwrap();
+    }
+    tr.window().unwrap();
+
+    let (mut over, mut dropped, mut slots) = (0, 0, 0);
+    ALLOCATIONS.store(0, Ordering::Relaxed);
+    COUNTING.store(true, Ordering::Relaxed);
+    for tick in 8..1008 {
+        if tick == 500 {
+            tr.clear(); // short windows after a clear allocate nothing either
+        }
+        let n = scene(tick, &mut frame);
+        let r = tr.push_frame(tick as f64 * 0.1, &frame[..n]).unwrap();
+        let w = tr.window().unwrap();
+        over += r.over_capacity;
+        dropped += w.dropped.len();
+        slots += w.slots.iter().flatten().count();
+        std::hint::black_box(tr.slot_classes());
+    }
+    COUNTING.store(false, Ordering::Relaxed);
+    let n = ALLOCATIONS.load(Ordering::Relaxed);
+    assert_eq!(n, 0, "{n} allocations in 1000 ticks of push_frame + window");
+    // The ticks did exercise over-capacity frames and dropped agents.
+    assert!(over > 0 && dropped > 0 && slots > 0);
+}
