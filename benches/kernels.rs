@@ -9,11 +9,16 @@
 //! (`_v`: only the first `in_valid` input steps can be nonzero, the first
 //! layer; `_out`: only the last `steps` outputs are computed, the last layer)
 //! and `head/{isa|faer}/c{c_in}_n{c_out}_r{rows}/t1`.
+//!
+//! Conv2D at the ResNet-50 layer shapes (batch 1):
+//! `conv2d/{isa}/{kh}x{kw}[s{stride}]_{c_in}_{c_out}_{input size}/t{threads}`,
+//! on the best path this CPU has, and on the scalar path for one shape.
 
 #[path = "common/mod.rs"]
 mod common;
 
 use std::hint::black_box;
+use std::time::Duration;
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use faer::{Accum, MatMut, MatRef, Par};
@@ -21,6 +26,7 @@ use streetcross::kernels::ThreadPool;
 use streetcross::kernels::conv1d::{
     Activation, Conv1dArgs, Conv1dShape, PackedConv1d, SeqLayout, conv1d,
 };
+use streetcross::kernels::conv2d::{Conv2dArgs, Conv2dShape, ImageLayout, PackedConv2d, conv2d};
 use streetcross::kernels::isa::Isa;
 use streetcross::kernels::reference::conv1d::causal_conv1d_macs;
 use streetcross::nets::config::IaTcnnConfig;
@@ -224,9 +230,102 @@ fn check_head_against_faer(
     }
 }
 
+/// The ResNet-50 conv shapes the Conv2D bench runs: (id, shape, input
+/// size, input border).
+const RESNET50_CONVS: [(&str, Conv2dShape, usize, usize); 8] = [
+    ("1x1_256_64_56", square(256, 64, 1, 1, 0), 56, 0),
+    ("1x1_64_256_56", square(64, 256, 1, 1, 0), 56, 0),
+    ("3x3_64_64_56", square(64, 64, 3, 1, 1), 56, 1),
+    ("3x3s2_128_128_56", square(128, 128, 3, 2, 1), 56, 1),
+    ("3x3_256_256_14", square(256, 256, 3, 1, 1), 14, 1),
+    ("1x1_1024_256_14", square(1024, 256, 1, 1, 0), 14, 0),
+    ("1x1_512_2048_7", square(512, 2048, 1, 1, 0), 7, 0),
+    ("7x7s2_3_64_224", square(3, 64, 7, 2, 3), 224, 3),
+];
+
+/// The one shape also benched on the scalar path.
+const SCALAR_CONV2D: &str = "1x1_256_64_56";
+
+/// `Conv2dShape::square`, usable in a const.
+const fn square(c_in: usize, c_out: usize, k: usize, stride: usize, pad: usize) -> Conv2dShape {
+    Conv2dShape {
+        c_in,
+        c_out,
+        kh: k,
+        kw: k,
+        stride,
+        pad,
+    }
+}
+
+fn bench_conv2d(c: &mut Criterion) {
+    let pools: Vec<ThreadPool> = CONV_THREADS
+        .iter()
+        .map(|&t| ThreadPool::new(t).expect("thread pool"))
+        .collect();
+    let best = Isa::detect();
+    let mut group = c.benchmark_group("conv2d");
+    // Some shapes take tens of milliseconds per call on the scalar path:
+    // few samples keep the group to about two minutes.
+    group.sample_size(10);
+    group.warm_up_time(Duration::from_secs(1));
+    group.measurement_time(Duration::from_secs(2));
+    for (i, &(name, shape, size, border)) in RESNET50_CONVS.iter().enumerate() {
+        let mut rng = SplitMix64::new(200 + i as u64);
+        let fan_in = shape.c_in * shape.kh * shape.kw;
+        let bound = 1.0 / (fan_in as f32).sqrt();
+        let weight = rng.vec(shape.c_out * fan_in, bound);
+        let bias = rng.vec(shape.c_out, bound);
+        let in_layout = ImageLayout::bordered(1, size, size, shape.c_in, border);
+        let (oh, ow) = shape.out_size(size, size).expect("ResNet-50 shapes fit");
+        let out_layout = ImageLayout::dense(1, oh, ow, shape.c_out);
+        let mut input = vec![0.0f32; in_layout.buffer_len()];
+        for y in 0..size {
+            for x in 0..size {
+                for v in &mut input[in_layout.pixel(0, y, x)] {
+                    *v = rng.uniform(-1.0, 1.0);
+                }
+            }
+        }
+        let mut output = vec![0.0f32; out_layout.buffer_len()];
+        // Elements = multiply-adds; 2 flops per MAC, so GFLOP/s = 2 x Gelem/s.
+        group.throughput(Throughput::Elements(shape.macs(size, size)));
+        let mut isas = vec![best];
+        if name == SCALAR_CONV2D && best != Isa::Scalar {
+            isas.push(Isa::Scalar);
+        }
+        for isa in isas {
+            let conv = PackedConv2d::pack(isa, shape, &weight, Some(&bias))
+                .expect("bench conv2d shapes are valid");
+            for pool in &pools {
+                let id = BenchmarkId::new(isa.name(), format!("{name}/t{}", pool.threads()));
+                group.bench_function(id, |bench| {
+                    bench.iter(|| {
+                        conv2d(
+                            pool,
+                            &conv,
+                            Conv2dArgs {
+                                input: black_box(&input),
+                                in_layout,
+                                output: &mut output,
+                                out_layout,
+                                activation: Activation::Elu,
+                                row_sums: None,
+                            },
+                        )
+                        .expect("valid conv2d call");
+                        black_box(&output);
+                    })
+                });
+            }
+        }
+    }
+    group.finish();
+}
+
 criterion_group! {
     name = kernels;
     config = common::criterion();
-    targets = bench_conv, bench_head
+    targets = bench_conv, bench_head, bench_conv2d
 }
 criterion_main!(kernels);

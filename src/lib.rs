@@ -47,6 +47,7 @@
 //! layers built from [`kernels`], and the CLI sits on top. Only `kernels`
 //! contains `unsafe` code.
 
+pub mod crossing;
 pub mod error;
 pub mod io;
 pub mod kernels;

@@ -96,6 +96,11 @@ fn arcp_motion_only() {
 }
 
 #[test]
+fn arcp_motion_fallback_shaped_like_arcp_avg() {
+    check_case("arcp_motion_fallback");
+}
+
+#[test]
 fn a_missing_stream_input_is_an_error() {
     let net = Arcp::load(
         common::golden("arcp_avg.safetensors"),

@@ -9,9 +9,12 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 use common::{first_of_batch, isas_to_test, read_io};
+use streetcross::crossing::{CrossingPredictor, Mode};
+use streetcross::io::image::Rgb;
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::attenet::Attenet;
 use streetcross::nets::ia_tcnn::IaTcnn;
+use streetcross::nets::tracker::FrameDetection;
 
 struct Counting;
 
@@ -104,6 +107,54 @@ fn forward_allocates_nothing_after_the_first_call() {
             }
         }
     }
+    // A robot loop: push a frame, take the window, decide; camera up, then
+    // down (the motion-only fallback).
+    let mut robot = CrossingPredictor::load(common::golden("arcp_avg.safetensors"), 2)
+        .unwrap()
+        .with_motion_only(common::golden("arcp_motion_fallback.safetensors"))
+        .unwrap();
+    let mut tracks = robot.tracker(16).unwrap();
+    let image = Rgb {
+        width: 80,
+        height: 60,
+        data: (0..80 * 60 * 3).map(|i| (i % 255) as f32).collect(),
+    };
+    let mut frame = Vec::with_capacity(8);
+    let mut tick = |tracks: &mut streetcross::nets::tracker::TrackerWindow, k: usize| {
+        let t = k as f64 * 0.4;
+        frame.clear();
+        frame.extend((0..6u64).map(|id| FrameDetection {
+            track_id: id,
+            class: 0,
+            x: id as f32 + 0.3 * t as f32,
+            y: 2.0,
+            v: None,
+            yaw: None,
+        }));
+        tracks.push_frame(t, &frame).unwrap();
+        t
+    };
+    for k in 0..10 {
+        let t = tick(&mut tracks, k);
+        let camera = (k % 2 == 0).then_some(&image);
+        robot.decide(camera, tracks.window().unwrap(), t);
+    }
+    ALLOCATIONS.store(0, Ordering::Relaxed);
+    COUNTING.store(true, Ordering::Relaxed);
+    for k in 10..60 {
+        let t = tick(&mut tracks, k);
+        let camera = (k % 2 == 0).then_some(&image);
+        let d = robot.decide(camera, tracks.window().unwrap(), t);
+        assert!(
+            matches!(d.mode, Mode::Full | Mode::MotionOnly),
+            "{}",
+            d.reason
+        );
+    }
+    COUNTING.store(false, Ordering::Relaxed);
+    let n = ALLOCATIONS.load(Ordering::Relaxed);
+    assert_eq!(n, 0, "robot loop: {n} allocations in 50 ticks");
+
     // The counter itself works: a Vec allocates.
     COUNTING.store(true, Ordering::Relaxed);
     let v = std::hint::black_box(vec![1u8; 64]);

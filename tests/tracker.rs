@@ -399,8 +399,8 @@ fn fewer_than_t_obs_frames_fill_the_last_frames() {
     assert_eq!(w.slots, [None, None]);
     assert!(w.mask.iter().chain(&w.data).all(|&v| v == 0.0));
     assert_eq!(w.data.len(), 2 * 5 * 5);
-    assert_eq!(tr.slot_classes(), &[None, None]);
     assert_eq!(w, &b.build_latest(&[]).unwrap());
+    assert_eq!(tr.slot_classes(), &[None, None]);
 
     // One frame: 1 s period.
     let mut frames = vec![(3.0, vec![fd(6, 2, 1.0, 1.0)])];
@@ -613,7 +613,10 @@ fn random_scene(seed: u64, n_max: usize, t_obs: usize, pose: bool, cap: usize) {
         assert_eq!(tr.slot_classes(), want_classes, "seed {seed} tick {tick}");
     }
     // The scene did exercise what it is meant to.
-    assert!(over > 0 && dropped > 0 && rejected > 20 && short > 3);
+    assert!(
+        over > 0 && dropped > 0 && rejected > 20 && (short > 3 || t_obs == 1),
+        "seed {seed}: {over} over capacity, {dropped} dropped, {rejected} rejected, {short} short"
+    );
 }
 
 #[test]
@@ -621,5 +624,5 @@ fn random_scenes_equal_the_batch_builder() {
     random_scene(1, 6, 8, true, 5);
     random_scene(2, 4, 3, false, 4);
     random_scene(3, 8, 12, true, 6);
-    random_scene(4, 3, 1, true, 3);
+    random_scene(4, 2, 1, true, 3);
 }

@@ -26,6 +26,11 @@ fn assert_problems(result: streetcross::Result<TrackTable>, want: &[&str]) {
     assert_eq!(got, want);
 }
 
+/// A decimal parsed directly as f32, as the readers do.
+fn f32_of(s: &str) -> f32 {
+    s.parse().unwrap()
+}
+
 fn csv(body: &str) -> String {
     format!("t,track_id,class,x,y,v,yaw\n{body}")
 }
@@ -452,8 +457,8 @@ fn dut_round_trip() {
             class: AgentClass::Car,
             x: 12.5,
             y: 3.625,
-            v: Some(3.342_723),
-            yaw: Some(1.643_891_7),
+            v: Some(f32_of("3.342723112832205")),
+            yaw: Some(f32_of("1.6438917205750274")),
         },
     ];
     assert_eq!(table.rows, want);
@@ -488,7 +493,7 @@ fn dut_errors_name_their_file() {
              the offset that keeps vehicle ids apart",
             "p.csv line 4: frame is not an integer: \"1.0\"",
             "p.csv line 5: label is empty",
-            "p.csv line 6: speed |(vx_est, vy_est)| is not finite as f32: 1.4142135623730952e308",
+            "p.csv line 6: speed |(vx_est, vy_est)| is not finite as f32: 1.4142135623730951e308",
             "p.csv line 7: id is negative: \"-1\"",
             "p.csv line 8: expected 7 columns, found 6",
             "v.csv line 1: wrong header: expected \
@@ -690,6 +695,6 @@ fn real_dut_clip() {
     let first_veh = vehs[0];
     assert_eq!(first_veh.track_id, DUT_VEHICLE_ID_OFFSET);
     assert_eq!(first_veh.t, 22.0 / DUT_FPS);
-    assert_eq!(first_veh.yaw, Some(1.643_891_7));
-    assert_eq!(first_veh.v, Some(3.342_723));
+    assert_eq!(first_veh.yaw, Some(f32_of("1.6438917205750274")));
+    assert_eq!(first_veh.v, Some(f32_of("3.342723112832205")));
 }

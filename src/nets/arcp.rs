@@ -8,6 +8,8 @@
 //! ```
 //! Either stream can be left out by `modalities` (ARCP(TLR), ARCP(MP)).
 
+use std::time::Instant;
+
 use crate::error::{Error, Problems, Result};
 use crate::io::weights::{TensorTaker, WeightFile};
 use crate::kernels::ThreadPool;
@@ -52,6 +54,18 @@ pub struct ArcpWorkspace {
     logits: Vec<f32>,
     probs: Vec<f32>,
     p_cross: Vec<f32>,
+    timings: StageTimes,
+}
+
+/// Wall time of each stage of the last forward.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StageTimes {
+    /// IA-TCNN and the motion map.
+    pub motion: std::time::Duration,
+    /// AtteNet.
+    pub image: std::time::Duration,
+    /// Pooling and the fusion classifier.
+    pub fusion: std::time::Duration,
 }
 
 impl ArcpWorkspace {
@@ -74,6 +88,8 @@ pub struct ArcpOutput<'w> {
     pub trajectories: Option<&'w Prediction>,
     /// The image stream's light state, when it ran.
     pub light: Option<&'w LightState>,
+    /// Time per stage.
+    pub timings: StageTimes,
 }
 
 /// The inputs of one forward; a stream's inputs are needed only when its
@@ -206,6 +222,7 @@ impl Arcp {
             logits: vec![0.0; batch * 2],
             probs: vec![0.0; batch * 2],
             p_cross: vec![0.0; batch],
+            timings: StageTimes::default(),
         }
     }
 
@@ -244,6 +261,7 @@ impl Arcp {
         let (h, w) = self.map_hw;
         let hw = h * w;
         let c_m = self.motion_channels();
+        let started = Instant::now();
         if let (Some(net), Some(tws), Some(motion)) = (&self.tcnn, ws.tcnn.as_mut(), &self.motion) {
             let (Some(window), Some(mask)) = (inputs.window, inputs.mask) else {
                 return Err(Error::invalid(
@@ -268,6 +286,7 @@ impl Arcp {
                 },
             )?;
         }
+        let motion_done = Instant::now();
         if let (Some(net), Some(aws)) = (&self.attenet, ws.attenet.as_mut()) {
             let Some(image) = inputs.image else {
                 return Err(Error::invalid(
@@ -277,6 +296,7 @@ impl Arcp {
             };
             net.forward(pool, image, aws)?;
         }
+        let image_done = Instant::now();
 
         // The classifier input f: F5's channels first, then m's.
         let c5 = self.f5_channels;
@@ -348,6 +368,11 @@ impl Arcp {
         for b in 0..batch {
             ws.p_cross[b] = ws.probs[b * 2];
         }
+        ws.timings = StageTimes {
+            motion: motion_done - started,
+            image: image_done - motion_done,
+            fusion: image_done.elapsed(),
+        };
         if let Some(t) = trace {
             if let Some(tws) = &ws.tcnn {
                 let g = tws.fusion_input();
@@ -372,6 +397,7 @@ fn output(ws: &ArcpWorkspace) -> ArcpOutput<'_> {
         probs: &ws.probs,
         trajectories: ws.tcnn.as_ref().map(IaTcnnWorkspace::prediction),
         light: ws.attenet.as_ref().map(AttenetWorkspace::last),
+        timings: ws.timings,
     }
 }
 

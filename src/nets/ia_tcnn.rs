@@ -71,6 +71,22 @@ pub struct Prediction {
     pub quat: Vec<f32>,
 }
 
+impl Prediction {
+    /// Copies `other` into `self`, reusing `self`'s buffers (no allocation
+    /// when the shapes match, unlike `clone`).
+    pub fn copy_from(&mut self, other: &Prediction) {
+        self.batch = other.batch;
+        self.n_max = other.n_max;
+        self.t_pred = other.t_pred;
+        self.mean_dims = other.mean_dims;
+        self.mean.clone_from(&other.mean);
+        self.sigma.clone_from(&other.sigma);
+        self.rho.clone_from(&other.rho);
+        self.p_valid.clone_from(&other.p_valid);
+        self.quat.clone_from(&other.quat);
+    }
+}
+
 /// Buffers for one batch size, allocated once and reused by every forward.
 #[derive(Debug)]
 pub struct IaTcnnWorkspace {

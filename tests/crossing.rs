@@ -1,0 +1,242 @@
+//! The robot-facing decision: every fail-safe path gives Don't cross with
+//! its reason, the motion-only fallback declares itself, and a normal
+//! decision reports p_cross, the light, the trajectories and dropped agents.
+
+mod common;
+
+use std::collections::HashMap;
+
+use common::{Rng, golden};
+use streetcross::crossing::{CrossingPredictor, Mode, Reason, Safety};
+use streetcross::io::image::Rgb;
+use streetcross::io::tensor_file::{read_tensors, tensors_to_bytes};
+use streetcross::io::weights::WeightFile;
+use streetcross::nets::tracker::{FrameDetection, TrackerWindow};
+use streetcross::nets::window::Window;
+
+/// A camera frame: a smooth random picture.
+fn camera(w: usize, h: usize) -> Rgb {
+    let mut rng = Rng(3);
+    let data = (0..w * h * 3).map(|_| 127.0 + 100.0 * rng.unit()).collect();
+    Rgb {
+        width: w,
+        height: h,
+        data,
+    }
+}
+
+/// Ten agents walking for 8 frames at 2.5 fps (t = 0 .. 2.8 s).
+fn walking(tracks: &mut TrackerWindow, agents: u64) -> f64 {
+    let mut t = 0.0;
+    for tick in 0..8 {
+        t = tick as f64 * 0.4;
+        let frame: Vec<FrameDetection> = (0..agents)
+            .map(|id| FrameDetection {
+                track_id: id,
+                class: 0,
+                x: id as f32 - 0.4 * t as f32,
+                y: 3.0 - 0.1 * id as f32,
+                v: None,
+                yaw: None,
+            })
+            .collect();
+        tracks.push_frame(t, &frame).unwrap();
+    }
+    t
+}
+
+fn predictor() -> CrossingPredictor {
+    CrossingPredictor::load(golden("arcp_avg.safetensors"), 2).unwrap()
+}
+
+#[test]
+fn a_normal_decision_reports_everything() {
+    let mut robot = predictor();
+    let mut tracks = robot.tracker(32).unwrap();
+    let now = walking(&mut tracks, 6);
+    let image = camera(80, 60);
+    let d = robot
+        .decide(Some(&image), tracks.window().unwrap(), now)
+        .clone();
+    assert_eq!(d.mode, Mode::Full);
+    assert!(d.p_cross.is_finite() && (0.0..=1.0).contains(&d.p_cross));
+    let threshold = robot.model().config().threshold;
+    assert_eq!(d.cross, d.p_cross >= threshold);
+    match d.reason {
+        Reason::SafeToCross { .. } => assert!(d.cross),
+        Reason::NotSafe { .. } => assert!(!d.cross),
+        other => panic!("unexpected reason {other}"),
+    }
+    let light = d.light.expect("the image stream ran");
+    assert_eq!(light.probs.len(), 4);
+    assert!(["off", "red", "green", "yellow"].contains(&light.state.as_str()));
+    let traj = d.trajectories.expect("the motion stream ran");
+    assert_eq!(traj.mean.len(), 4 * 6 * 3);
+    // N_max is 4: two of the six agents are dropped, and said so.
+    assert_eq!(d.dropped_agents.len(), 2);
+    assert!(d.timings.total >= d.timings.motion + d.timings.image);
+}
+
+#[test]
+fn missing_image_is_dont_cross() {
+    let mut robot = predictor();
+    let mut tracks = robot.tracker(32).unwrap();
+    let now = walking(&mut tracks, 3);
+    let d = robot.decide(None, tracks.window().unwrap(), now);
+    assert!(!d.cross);
+    assert_eq!(d.reason, Reason::MissingImage);
+    assert_eq!(d.mode, Mode::None);
+}
+
+#[test]
+fn empty_and_stale_windows_are_dont_cross() {
+    let mut robot = predictor();
+    let image = camera(64, 64);
+    let d = robot.decide(Some(&image), &Window::default(), 0.0);
+    assert!(!d.cross && d.reason == Reason::EmptyWindow, "{}", d.reason);
+
+    let mut tracks = robot.tracker(32).unwrap();
+    let now = walking(&mut tracks, 3);
+    let window = tracks.window().unwrap().clone();
+    let d = robot.decide(Some(&image), &window, now + 5.0);
+    assert!(
+        !d.cross && matches!(d.reason, Reason::StaleWindow { age } if (age - 5.0).abs() < 1e-9)
+    );
+    // A frame from the future means the clocks disagree.
+    let d = robot.decide(Some(&image), &window, now - 1.0);
+    assert!(!d.cross && matches!(d.reason, Reason::StaleWindow { .. }));
+    let d = robot.decide(Some(&image), &window, f64::NAN);
+    assert!(!d.cross && matches!(d.reason, Reason::StaleWindow { .. }));
+    // A longer allowance accepts the same window.
+    let mut lenient = predictor().with_safety(Safety {
+        max_window_age: 10.0,
+        max_clock_skew: 0.05,
+    });
+    assert!(matches!(
+        lenient.decide(Some(&image), &window, now + 5.0).mode,
+        Mode::Full
+    ));
+}
+
+#[test]
+fn malformed_inputs_are_dont_cross_with_the_reason() {
+    let mut robot = predictor();
+    let image = camera(64, 64);
+    // A window shaped for another model.
+    let mut other = TrackerWindow::new(9, 8, true, 16).unwrap();
+    let now = walking(&mut other, 2);
+    let d = robot.decide(Some(&image), other.window().unwrap(), now);
+    assert!(!d.cross);
+    assert!(
+        matches!(&d.reason, Reason::Error(e) if e.contains("window has")),
+        "{}",
+        d.reason
+    );
+    // A non-finite observation where the mask says the agent is there.
+    let mut tracks = robot.tracker(32).unwrap();
+    let now = walking(&mut tracks, 2);
+    let mut window = tracks.window().unwrap().clone();
+    window.data[0] = f32::NAN;
+    let d = robot.decide(Some(&image), &window, now);
+    assert!(!d.cross);
+    assert!(
+        matches!(&d.reason, Reason::Error(e) if e.contains("non-finite")),
+        "{}",
+        d.reason
+    );
+    // An image with no pixels.
+    let empty = Rgb {
+        width: 0,
+        height: 0,
+        data: Vec::new(),
+    };
+    let d = robot.decide(Some(&empty), tracks.window().unwrap(), now);
+    assert!(
+        !d.cross && matches!(d.reason, Reason::Error(_)),
+        "{}",
+        d.reason
+    );
+    // And the predictor still works afterwards.
+    let d = robot.decide(Some(&image), tracks.window().unwrap(), now);
+    assert_eq!(d.mode, Mode::Full);
+}
+
+/// The weights of `arcp_avg` with one tensor scaled: a model whose output
+/// overflows.
+fn overflowing_model() -> Vec<u8> {
+    let path = golden("arcp_avg.safetensors");
+    let config = serde_json::to_string(WeightFile::open(&path).unwrap().config()).unwrap();
+    let mut tensors = read_tensors(&path).unwrap();
+    let fc2 = tensors.get_mut("fusion.fc2.weight").unwrap();
+    fc2.data
+        .iter_mut()
+        .enumerate()
+        .for_each(|(i, w)| *w = if i % 2 == 0 { 3e38 } else { -3e38 });
+    let list: Vec<(&str, &[usize], &[f32])> = tensors
+        .iter()
+        .map(|(n, t)| (n.as_str(), t.shape.as_slice(), t.data.as_slice()))
+        .collect();
+    tensors_to_bytes(
+        &list,
+        Some(&HashMap::from([("config".to_string(), config)])),
+    )
+    .unwrap()
+}
+
+#[test]
+fn non_finite_output_is_dont_cross() {
+    let mut robot = CrossingPredictor::from_bytes(&overflowing_model(), 1).unwrap();
+    let mut tracks = robot.tracker(32).unwrap();
+    let now = walking(&mut tracks, 3);
+    let d = robot.decide(Some(&camera(64, 64)), tracks.window().unwrap(), now);
+    assert!(!d.cross);
+    assert_eq!(d.reason, Reason::NonFiniteOutput);
+}
+
+#[test]
+fn motion_only_fallback_must_match_the_window() {
+    // arcp_motion_only predicts xy windows of 3 slots; the main model wants
+    // pose windows of 4: refused with the reason.
+    let err = predictor()
+        .with_motion_only(golden("arcp_motion_only.safetensors"))
+        .unwrap_err();
+    assert!(
+        err.to_string().contains("differs from the main model"),
+        "{err}"
+    );
+}
+
+#[test]
+fn the_motion_only_fallback_decides_while_the_camera_is_down() {
+    // arcp_motion_fallback reads the same pose windows as arcp_avg.
+    let mut robot = predictor()
+        .with_motion_only(golden("arcp_motion_fallback.safetensors"))
+        .unwrap();
+    let mut tracks = robot.tracker(32).unwrap();
+    let now = walking(&mut tracks, 3);
+    let d = robot.decide(None, tracks.window().unwrap(), now).clone();
+    assert_eq!(d.mode, Mode::MotionOnly, "{}", d.reason);
+    assert!(d.light.is_none() && d.trajectories.is_some());
+    assert!(matches!(
+        d.reason,
+        Reason::SafeToCross { .. } | Reason::NotSafe { .. }
+    ));
+    // With the camera back, the full model decides again.
+    let d = robot.decide(Some(&camera(64, 64)), tracks.window().unwrap(), now);
+    assert_eq!(d.mode, Mode::Full);
+    assert!(d.light.is_some());
+}
+
+#[test]
+fn a_motion_only_model_decides_without_a_camera() {
+    let mut robot = CrossingPredictor::load(golden("arcp_motion_only.safetensors"), 1).unwrap();
+    let mut tracks = robot.tracker(8).unwrap();
+    let now = walking(&mut tracks, 2);
+    let d = robot.decide(None, tracks.window().unwrap(), now);
+    assert_eq!(d.mode, Mode::Full, "{}", d.reason);
+    assert!(d.light.is_none() && d.trajectories.is_some());
+    assert!(matches!(
+        d.reason,
+        Reason::SafeToCross { .. } | Reason::NotSafe { .. }
+    ));
+}
