@@ -52,7 +52,7 @@ fn scene(tick: usize, frame: &mut [FrameDetection; 20]) -> usize {
     let mut n = 0;
     for id in 0..20u64 {
         let phase = (tick as u64 / 3 + id * 5) % 11;
-        if phase < 7 {
+        if phase < 9 {
             frame[n] = FrameDetection {
                 track_id: id,
                 class: (id % 4) as u32,

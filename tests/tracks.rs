@@ -57,7 +57,7 @@ fn csv_round_trip() {
                 0.4, 7 , Ped ,1.75,-2.0,0.625,1.5\r\n\
                 0.4,3,bike,0,0,3.5,\n\
                 \t \n\
-                0.8,12,vehicle,-1e-3,4e2,,-3.14159\n\
+                0.8,12,vehicle,-1e-3,4e2,,-2.71875\n\
                 1.2,12,tram,1,2,0,0";
     let table = tracks::parse_csv(text, "tracks.csv").unwrap();
     assert_eq!(table.source, "tracks.csv");
@@ -67,7 +67,7 @@ fn csv_round_trip() {
     let mut r2 = row(0.4, 3, AgentClass::Cyclist, 0.0, 0.0);
     r2.v = Some(3.5);
     let mut r3 = row(0.8, 12, AgentClass::Car, -0.001, 400.0);
-    r3.yaw = Some(-3.14159);
+    r3.yaw = Some(-2.71875);
     let mut r4 = row(1.2, 12, AgentClass::Other, 1.0, 2.0);
     r4.v = Some(0.0);
     r4.yaw = Some(0.0);

@@ -3,6 +3,7 @@
 mod args;
 mod classify;
 mod compare;
+mod decide;
 mod inspect;
 mod run;
 
@@ -19,6 +20,8 @@ Usage: streetcross <command> [options]
 Commands:
   run       run a network on named tensors from a safetensors file
   classify  traffic-light state of camera images (AtteNet)
+  decide    replay a track file (and camera frames) through ARCP, one decision per tick
+  predict   predicted trajectories of every tracked agent (IA-TCNN), as CSV or JSON
   inspect   show a weight file's config, tensors and size
   compare   compare two tensor files within the golden tolerance
   help      show help for a command
@@ -70,6 +73,30 @@ traffic-light state with every class probability. An image that cannot be
 read is reported and the others still run; the exit code is then 1.
   --json   print one JSON document: {\"weights\", \"classes\", \"results\": [{\"image\", \"state\", \"probs\"} | {\"image\", \"error\"}]}";
 
+const DECIDE_HELP: &str = "\
+Usage: streetcross decide --weights W --tracks T [--image I | --frames DIR] [options]
+
+Replays the tracks T tick by tick through the ARCP model W: every distinct
+timestamp is one frame pushed into the streaming window, then one decision.
+Decisions are fail-safe: any problem gives DON'T CROSS with the reason.
+  --tracks T         .csv with header t,track_id,class,x,y,v,yaw (v, yaw may be empty),
+                     or an ETH/UCY Social-GAN text file (frame ped x y; 25 frames/s)
+  --image I          one camera image (JPEG/PNG) used at every tick
+  --frames DIR       camera frames named by timestamp in seconds (12.4.jpg); each tick
+                     uses the newest frame at or before it, if at most 1 s old
+  --motion-only W2   an ARCP(MP) model that decides while there is no camera image
+  --json             one JSON object per tick (JSON Lines)
+  --threads N        threads to run on (default: all cores)";
+
+const PREDICT_HELP: &str = "\
+Usage: streetcross predict --weights W --tracks T [--at SECONDS] [--json] [options]
+
+Predicts every agent's trajectory with the IA-TCNN model W from the last T_obs
+frames of the tracks T at or before --at (default: the last frame). Prints CSV
+track_id,step,t,x,y[,v],sigma_x,sigma_y,rho,p_valid, or with --json one document.
+Agents that do not fit in N_max slots are listed on stderr (in the JSON too).
+  --threads N, --isa NAME   as for run";
+
 const COMPARE_HELP: &str = "\
 Usage: streetcross compare GOT WANT [--tol T]
 
@@ -80,6 +107,7 @@ or is missing.";
 
 /// Entry point: parse, dispatch, print errors, pick the exit code.
 pub fn main() -> ExitCode {
+    quiet_on_closed_stdout();
     let raw: Vec<String> = std::env::args().skip(1).collect();
     match dispatch(&raw) {
         Ok(()) => ExitCode::SUCCESS,
@@ -94,6 +122,24 @@ pub fn main() -> ExitCode {
     }
 }
 
+/// `streetcross decide ... | head` closes stdout early: end quietly like
+/// other command-line tools instead of printing a panic for `println!`.
+fn quiet_on_closed_stdout() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let text = info
+            .payload()
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| info.payload().downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if text.contains("failed printing to stdout") && text.contains("Broken pipe") {
+            std::process::exit(141);
+        }
+        default(info);
+    }));
+}
+
 fn dispatch(raw: &[String]) -> Result<()> {
     let Some((command, rest)) = raw.split_first() else {
         println!("{USAGE}");
@@ -106,6 +152,8 @@ fn dispatch(raw: &[String]) -> Result<()> {
             "inspect" => Some(INSPECT_HELP),
             "compare" => Some(COMPARE_HELP),
             "classify" => Some(CLASSIFY_HELP),
+            "decide" => Some(DECIDE_HELP),
+            "predict" => Some(PREDICT_HELP),
             _ => None,
         }
     };
@@ -118,6 +166,8 @@ fn dispatch(raw: &[String]) -> Result<()> {
         "inspect" => inspect::inspect(Args::parse(rest, &["json"])?),
         "compare" => compare::compare(Args::parse(rest, &[])?),
         "classify" => classify::classify(Args::parse(rest, &["json"])?),
+        "decide" => decide::decide(Args::parse(rest, &["json"])?),
+        "predict" => decide::predict(Args::parse(rest, &["json"])?),
         "help" | "--help" | "-h" => {
             let text = rest.first().and_then(|c| help_for(c)).unwrap_or(USAGE);
             println!("{text}");

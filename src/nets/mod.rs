@@ -26,8 +26,8 @@ pub enum Network {
     IaTcnn(IaTcnn),
     /// AtteNet, the traffic-light classifier.
     Attenet(Attenet),
-    /// ARCP, the crossing decision.
-    Arcp(Arcp),
+    /// ARCP, the crossing decision (boxed: it holds both sub-networks).
+    Arcp(Box<Arcp>),
 }
 
 impl Network {
@@ -41,7 +41,7 @@ impl Network {
         match file.config().get("network").and_then(|v| v.as_str()) {
             Some("ia_tcnn") => Ok(Network::IaTcnn(IaTcnn::from_weights(file, isa)?)),
             Some("attenet") => Ok(Network::Attenet(Attenet::from_weights(file, isa)?)),
-            Some("arcp") => Ok(Network::Arcp(Arcp::from_weights(file, isa)?)),
+            Some("arcp") => Ok(Network::Arcp(Box::new(Arcp::from_weights(file, isa)?))),
             _ => {
                 // Let the config parser say what is wrong, with every problem.
                 let mut problems = crate::error::Problems::new();

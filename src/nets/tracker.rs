@@ -175,8 +175,9 @@ impl TrackerWindow {
         counts.resize(t_obs, 0);
         let mut times = reserve(t_obs, "frame times")?;
         times.resize(t_obs, 0.0);
-        // The window's vectors at their largest: `build_into` then never
-        // needs to grow them.
+        // The window's vectors at the largest size `build_into` can need
+        // (`slots` and `dropped` hold up to one entry per stored detection
+        // while it works), so even the first build allocates nothing.
         let window = Window {
             data: reserve(cells * features, "window data")?,
             mask: reserve(cells, "window mask")?,

@@ -1,0 +1,321 @@
+//! `streetcross decide` and `streetcross predict`: the crossing decision and
+//! the trajectories, replayed from a track file.
+
+use std::path::{Path, PathBuf};
+
+use super::args::Args;
+use serde_json::json;
+use streetcross::crossing::{CrossingPredictor, Decision, Mode};
+use streetcross::io::image::{Rgb, decode_file};
+use streetcross::io::tracks::{SOCIAL_GAN_FPS, TrackTable, read_csv, read_social_gan};
+use streetcross::kernels::ThreadPool;
+use streetcross::nets::Network;
+use streetcross::nets::ia_tcnn::IaTcnn;
+use streetcross::nets::tracker::FrameDetection;
+use streetcross::nets::window::WindowBuilder;
+use streetcross::{Error, Result};
+
+/// Reads a track file: `.csv` (t,track_id,class,x,y,v,yaw) or the ETH/UCY
+/// Social-GAN text format (anything else).
+pub fn read_tracks(path: &str) -> Result<TrackTable> {
+    let p = Path::new(path);
+    if p.extension().is_some_and(|e| e.eq_ignore_ascii_case("csv")) {
+        read_csv(p)
+    } else {
+        read_social_gan(p, SOCIAL_GAN_FPS)
+    }
+}
+
+/// Camera frames of a replay: one image for every tick, or a directory of
+/// frames named by their timestamp in seconds (`12.4.jpg`).
+enum Camera {
+    None,
+    Still(Rgb),
+    Frames(Vec<(f64, PathBuf)>),
+}
+
+impl Camera {
+    fn open(image: Option<String>, frames: Option<String>) -> Result<Camera> {
+        match (image, frames) {
+            (Some(_), Some(_)) => Err(Error::Usage("give --image or --frames, not both".into())),
+            (Some(i), None) => Ok(Camera::Still(decode_file(Path::new(&i))?)),
+            (None, Some(dir)) => {
+                let read = std::fs::read_dir(&dir).map_err(|e| Error::io(&dir, e))?;
+                let mut frames = Vec::new();
+                for entry in read {
+                    let path = entry.map_err(|e| Error::io(&dir, e))?.path();
+                    let t = path
+                        .file_stem()
+                        .and_then(|s| s.to_str())
+                        .and_then(|s| s.parse::<f64>().ok());
+                    if let Some(t) = t.filter(|t| t.is_finite()) {
+                        frames.push((t, path));
+                    }
+                }
+                if frames.is_empty() {
+                    return Err(Error::invalid(
+                        dir,
+                        "no frames named by their timestamp (e.g. 12.4.jpg)",
+                    ));
+                }
+                frames.sort_by(|a, b| a.0.total_cmp(&b.0));
+                Ok(Camera::Frames(frames))
+            }
+            (None, None) => Ok(Camera::None),
+        }
+    }
+
+    /// The frame to use at `t`: the newest at or before it. A frame that
+    /// cannot be read counts as no image (the decision is then fail-safe).
+    fn at(&self, t: f64, max_age: f64) -> (Option<Rgb>, Option<String>) {
+        match self {
+            Camera::None => (None, None),
+            Camera::Still(img) => (Some(img.clone()), None),
+            Camera::Frames(frames) => {
+                let Some((ft, path)) = frames.iter().rev().find(|(ft, _)| *ft <= t) else {
+                    return (None, None);
+                };
+                if t - ft > max_age {
+                    return (None, None);
+                }
+                match decode_file(path) {
+                    Ok(img) => (Some(img), None),
+                    Err(e) => (None, Some(e.to_string())),
+                }
+            }
+        }
+    }
+}
+
+pub fn decide(mut args: Args) -> Result<()> {
+    let weights = args.req("weights")?;
+    let tracks_path = args.req("tracks")?;
+    let image = args.opt("image");
+    let frames = args.opt("frames");
+    let motion_only = args.opt("motion-only");
+    let as_json = args.switch("json");
+    let threads = super::threads_option(&mut args)?;
+    args.finish()?;
+
+    let table = read_tracks(&tracks_path)?;
+    let camera = Camera::open(image, frames)?;
+    let mut robot = CrossingPredictor::load(&weights, threads)?;
+    if let Some(m) = motion_only {
+        robot = robot.with_motion_only(m)?;
+    }
+    let max_detections = table.track_ids().len().max(1);
+    let mut tracks = robot.tracker(max_detections)?;
+    let mut frame = Vec::with_capacity(max_detections);
+    let rows = &table.rows;
+    let mut order: Vec<usize> = (0..rows.len()).collect();
+    order.sort_by(|&a, &b| rows[a].t.total_cmp(&rows[b].t));
+    let mut i = 0;
+    while i < order.len() {
+        let t = rows[order[i]].t;
+        frame.clear();
+        while i < order.len() && rows[order[i]].t == t {
+            let r = &rows[order[i]];
+            frame.push(FrameDetection {
+                track_id: r.track_id,
+                class: r.class as u32,
+                x: r.x,
+                y: r.y,
+                v: r.v,
+                yaw: r.yaw,
+            });
+            i += 1;
+        }
+        // A frame the tracker refuses is reported; the decision then sees
+        // the window without it.
+        let refused = tracks.push_frame(t, &frame).err();
+        let (img, camera_error) = camera.at(t, 1.0);
+        let window = tracks.window()?;
+        let d = robot.decide(img.as_ref(), window, t);
+        print_decision(t, d, refused.as_ref(), camera_error.as_deref(), as_json);
+    }
+    Ok(())
+}
+
+fn print_decision(
+    t: f64,
+    d: &Decision,
+    refused: Option<&Error>,
+    camera: Option<&str>,
+    as_json: bool,
+) {
+    let ms = |x: std::time::Duration| x.as_secs_f64() * 1e3;
+    if as_json {
+        let doc = json!({
+            "t": t,
+            "cross": d.cross,
+            "p_cross": d.p_cross,
+            "mode": format!("{:?}", d.mode),
+            "reason": d.reason.to_string(),
+            "light": d.light.as_ref().map(|l| json!({"state": l.state, "probs": l.probs})),
+            "dropped_agents": d.dropped_agents,
+            "refused_frame": refused.map(|e| e.to_string()),
+            "camera_error": camera,
+            "timings_ms": {
+                "preprocess": ms(d.timings.preprocess),
+                "motion": ms(d.timings.motion),
+                "image": ms(d.timings.image),
+                "fusion": ms(d.timings.fusion),
+                "total": ms(d.timings.total),
+            },
+        });
+        println!("{doc}");
+        return;
+    }
+    let verdict = if d.cross {
+        "CROSS      "
+    } else {
+        "DON'T CROSS"
+    };
+    let light = d
+        .light
+        .as_ref()
+        .map(|l| format!("  light {}", l.state))
+        .unwrap_or_default();
+    let mode = if d.mode == Mode::MotionOnly {
+        "  [motion only]"
+    } else {
+        ""
+    };
+    println!(
+        "t={t:>8.2}  {verdict}  p_cross {:.3}{light}{mode}  dropped {}  {:.1} ms  ({})",
+        d.p_cross,
+        d.dropped_agents.len(),
+        ms(d.timings.total),
+        d.reason
+    );
+    if let Some(e) = refused {
+        println!("           frame refused: {e}");
+    }
+    if let Some(e) = camera {
+        println!("           camera frame unreadable: {e}");
+    }
+}
+
+pub fn predict(mut args: Args) -> Result<()> {
+    let weights = args.req("weights")?;
+    let tracks_path = args.req("tracks")?;
+    let at: Option<f64> = args
+        .opt("at")
+        .map(|s| s.parse())
+        .transpose()
+        .map_err(|_| Error::Usage("--at takes seconds".into()))?;
+    let as_json = args.switch("json");
+    let threads = super::threads_option(&mut args)?;
+    let isa = super::isa_option(&mut args)?;
+    args.finish()?;
+
+    let table = read_tracks(&tracks_path)?;
+    let net = match Network::load(&weights, isa)? {
+        Network::IaTcnn(n) => n,
+        Network::Arcp(a) => {
+            return Err(Error::Usage(format!(
+                "{weights} is an arcp model: predict takes IA-TCNN weights (the motion stream alone){}",
+                if a.tcnn().is_some() {
+                    ""
+                } else {
+                    ", and this one has none"
+                }
+            )));
+        }
+        Network::Attenet(_) => {
+            return Err(Error::Usage(format!(
+                "{weights} is an attenet model, not ia_tcnn"
+            )));
+        }
+    };
+    predict_with(&net, &table, at, as_json, threads)
+}
+
+fn predict_with(
+    net: &IaTcnn,
+    table: &TrackTable,
+    at: Option<f64>,
+    as_json: bool,
+    threads: usize,
+) -> Result<()> {
+    let c = net.config();
+    let times: Vec<f64> = table
+        .times()
+        .into_iter()
+        .filter(|&t| at.is_none_or(|a| t <= a))
+        .collect();
+    if times.len() < 2 {
+        return Err(Error::invalid(
+            &table.source,
+            "needs at least two frames at or before --at",
+        ));
+    }
+    let frames = &times[times.len().saturating_sub(c.t_obs)..];
+    let builder = WindowBuilder::new(c.n_max, c.t_obs, c.features() == 5)?;
+    let window = if frames.len() == c.t_obs {
+        builder.build(&table.detections(), frames)?
+    } else {
+        let d: Vec<_> = table
+            .detections()
+            .into_iter()
+            .filter(|d| d.t <= frames[frames.len() - 1])
+            .collect();
+        builder.build_latest(&d)?
+    };
+    let pool = ThreadPool::new(threads)?;
+    let mut ws = net.workspace(1);
+    let p = net.forward(&pool, &window.data, &window.mask, &mut ws)?;
+    let now = *frames.last().unwrap_or(&0.0);
+    let dt = (frames[frames.len() - 1] - frames[0]) / (frames.len() - 1) as f64;
+    let dims = p.mean_dims;
+    let mut tracks = Vec::new();
+    if !as_json {
+        println!(
+            "track_id,step,t,x,y{},sigma_x,sigma_y,rho,p_valid",
+            if dims == 3 { ",v" } else { "" }
+        );
+    }
+    for (slot, id) in window.slots.iter().enumerate() {
+        let Some(id) = id else { continue };
+        let mut steps = Vec::new();
+        for k in 0..c.t_pred {
+            let o = slot * c.t_pred + k;
+            let m = &p.mean[o * dims..(o + 1) * dims];
+            let s = &p.sigma[o * dims..(o + 1) * dims];
+            let t = now + dt * (k + 1) as f64;
+            if as_json {
+                steps.push(json!({"t": t, "mean": m, "sigma": s, "rho": p.rho[o], "p_valid": p.p_valid[o]}));
+            } else {
+                let v = if dims == 3 {
+                    format!(",{}", m[2])
+                } else {
+                    String::new()
+                };
+                println!(
+                    "{id},{},{t:.3},{},{}{v},{},{},{},{}",
+                    k + 1,
+                    m[0],
+                    m[1],
+                    s[0],
+                    s[1],
+                    p.rho[o],
+                    p.p_valid[o]
+                );
+            }
+        }
+        tracks.push(json!({"track_id": id, "steps": steps}));
+    }
+    if as_json {
+        let doc =
+            json!({"t_now": now, "dt": dt, "tracks": tracks, "dropped_agents": window.dropped});
+        println!("{}", serde_json::to_string_pretty(&doc).unwrap_or_default());
+    } else if !window.dropped.is_empty() {
+        eprintln!(
+            "note: {} agents did not fit in {} slots: {:?}",
+            window.dropped.len(),
+            c.n_max,
+            window.dropped
+        );
+    }
+    Ok(())
+}
