@@ -154,7 +154,7 @@ fn inspect_reports_config_tensors_and_skipped_work() {
 
 #[test]
 fn every_command_has_help() {
-    for cmd in ["run", "inspect", "compare"] {
+    for cmd in ["run", "inspect", "compare", "classify", "decide", "predict"] {
         let o = streetcross(&[cmd, "--help"]);
         assert!(o.status.success());
         assert!(
@@ -165,4 +165,117 @@ fn every_command_has_help() {
     }
     let o = streetcross(&[]);
     assert!(text(&o).contains("Commands:"));
+}
+
+#[test]
+fn decide_replays_the_tracks_one_decision_per_tick() {
+    let o = streetcross(&[
+        "decide",
+        "--weights",
+        "tests/golden/arcp_avg.safetensors",
+        "--tracks",
+        "examples/data/street_scene.csv",
+        "--image",
+        "tests/golden/images/scene_rgb.png",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 30, "one decision per distinct timestamp");
+    for d in &lines {
+        assert_eq!(d["mode"], "Full");
+        let p = d["p_cross"].as_f64().unwrap();
+        assert_eq!(d["cross"].as_bool().unwrap(), p >= 0.5);
+        assert!(d["light"]["state"].is_string());
+    }
+    // Without a camera every decision is the fail-safe one, with its reason.
+    let o = streetcross(&[
+        "decide",
+        "--weights",
+        "tests/golden/arcp_avg.safetensors",
+        "--tracks",
+        "examples/data/street_scene.csv",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        out.lines()
+            .all(|l| l.contains("DON'T CROSS") && l.contains("no camera image")),
+        "{out}"
+    );
+}
+
+#[test]
+fn a_bad_track_file_names_the_line() {
+    let bad = scratch("bad_tracks.csv");
+    std::fs::write(
+        &bad,
+        "t,track_id,class,x,y,v,yaw\n0.0,1,car,1.0,2.0,,\n0.4,1,car,abc,2.0,,\n",
+    )
+    .unwrap();
+    let o = streetcross(&[
+        "decide",
+        "--weights",
+        "tests/golden/arcp_avg.safetensors",
+        "--tracks",
+        bad.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(text(&o).contains("line 3"), "{}", text(&o));
+}
+
+#[test]
+fn predict_prints_every_agent_trajectory() {
+    let o = streetcross(&[
+        "predict",
+        "--weights",
+        "weights/example/ia_tcnn_xy_eth.safetensors",
+        "--tracks",
+        "examples/data/street_scene.csv",
+        "--at",
+        "6.0",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let out = String::from_utf8_lossy(&o.stdout);
+    let mut lines = out.lines();
+    assert_eq!(
+        lines.next(),
+        Some("track_id,step,t,x,y,sigma_x,sigma_y,rho,p_valid")
+    );
+    // Four agents are seen before t = 6 s, 12 steps each.
+    assert_eq!(lines.count(), 4 * 12);
+}
+
+#[test]
+fn classify_reports_each_image_and_keeps_going() {
+    let o = streetcross(&[
+        "classify",
+        "--weights",
+        "tests/golden/attenet_small.safetensors",
+        "tests/golden/images/scene_rgb.png",
+        "README.md",
+        "tests/golden/images/scene_gray.png",
+        "--json",
+    ]);
+    assert_eq!(o.status.code(), Some(1), "one image is bad");
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let results = v["results"].as_array().unwrap();
+    assert_eq!(results.len(), 3);
+    assert!(results[0]["state"].is_string());
+    assert!(
+        results[1]["error"]
+            .as_str()
+            .unwrap()
+            .contains("not a JPEG or PNG")
+    );
+    let sum: f64 = results[2]["probs"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|p| p.as_f64().unwrap())
+        .sum();
+    assert!((sum - 1.0).abs() < 1e-5);
 }

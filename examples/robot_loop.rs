@@ -1,0 +1,73 @@
+//! A minimal robot loop: every tick, push the tracker's detections into the
+//! streaming window, grab the camera frame, and ask for a crossing decision.
+//!
+//! ```text
+//! cargo run --release --example robot_loop [ARCP_WEIGHTS] [TRACKS.csv] [CAMERA.png]
+//! ```
+//! Defaults: a small ARCP from the test goldens (random weights: the loop
+//! and the fail-safe behaviour are real, the decisions are not meaningful),
+//! a synthetic street scene, and a synthetic camera frame. Every fourth tick
+//! the camera "drops out" to show the fail-safe.
+
+use std::collections::BTreeMap;
+
+use streetcross::crossing::CrossingPredictor;
+use streetcross::io::image::decode_file;
+use streetcross::io::tracks::read_csv;
+use streetcross::nets::tracker::FrameDetection;
+
+fn main() -> streetcross::Result<()> {
+    let mut args = std::env::args().skip(1);
+    let weights = args
+        .next()
+        .unwrap_or_else(|| "tests/golden/arcp_avg.safetensors".into());
+    let tracks = args
+        .next()
+        .unwrap_or_else(|| "examples/data/street_scene.csv".into());
+    let camera = args
+        .next()
+        .unwrap_or_else(|| "tests/golden/images/scene_rgb.png".into());
+
+    let mut robot = CrossingPredictor::load(&weights, 2)?;
+    let mut window = robot.tracker(64)?;
+    let image = decode_file(camera.as_ref())?;
+
+    // The replayed tracker output, grouped into frames by timestamp.
+    let table = read_csv(tracks.as_ref())?;
+    let mut frames: BTreeMap<u64, Vec<FrameDetection>> = BTreeMap::new();
+    for r in &table.rows {
+        frames
+            .entry((r.t * 1e3).round() as u64)
+            .or_default()
+            .push(FrameDetection {
+                track_id: r.track_id,
+                class: r.class as u32,
+                x: r.x,
+                y: r.y,
+                v: r.v,
+                yaw: r.yaw,
+            });
+    }
+
+    for (tick, (millis, detections)) in frames.iter().enumerate() {
+        let now = *millis as f64 / 1e3;
+        if let Err(e) = window.push_frame(now, detections) {
+            eprintln!("t={now:.1}: frame refused: {e}");
+        }
+        let camera_up = tick % 4 != 3;
+        let decision = robot.decide(camera_up.then_some(&image), window.window()?, now);
+        println!(
+            "t={now:>5.1}s  {:<11}  p_cross {:.2}  light {:<7}  {:.1} ms  {}",
+            if decision.cross {
+                "CROSS"
+            } else {
+                "DON'T CROSS"
+            },
+            decision.p_cross,
+            decision.light.as_ref().map_or("-", |l| l.state.as_str()),
+            decision.timings.total.as_secs_f64() * 1e3,
+            decision.reason,
+        );
+    }
+    Ok(())
+}
