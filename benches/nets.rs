@@ -18,6 +18,14 @@
 //! time per batch and the GFLOP/s it implies (2 flops per multiply-add),
 //! with the process CPU time per batch (all threads): on a shared machine
 //! the wall time also counts time other processes held the CPU.
+//!
+//! Whole crossing decisions with random weights: `CrossingPredictor::decide`
+//! on a full ARCP (AtteNet-50 at 224, pose IA-TCNN N_max 40 / T_obs 25 /
+//! T_pred 25, C_m 32, both modalities) with a 640x480 camera frame and a
+//! window of 25 frames of 30 walking agents, at 1 and 2 threads, per fusion
+//! pooling. Ids: `decide/arcp_r50_pose40_{avg|flatten}/t{threads}`. After
+//! measuring, each case prints the mean share of the call's wall time per
+//! stage (preprocess, motion, image, fusion) over 20 calls.
 
 mod common;
 
@@ -25,9 +33,10 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use criterion::{Criterion, SamplingMode, Throughput, criterion_group, criterion_main};
+use streetcross::crossing::{CrossingPredictor, Mode, Timings};
 use streetcross::kernels::ThreadPool;
 use streetcross::kernels::isa::Isa;
-use streetcross::nets::config::{AttenetConfig, IaTcnnConfig};
+use streetcross::nets::config::{AttenetConfig, FusionPool, IaTcnnConfig};
 
 use common::Occupancy;
 
@@ -286,9 +295,88 @@ fn bench_attenet(c: &mut Criterion) {
     group.finish();
 }
 
+/// Calls averaged for the stage shares printed after each decide case.
+const SHARE_CALLS: usize = 20;
+
+fn bench_decide(c: &mut Criterion) {
+    match Isa::selected() {
+        Ok(isa) => eprintln!("decide kernel path: {isa}"),
+        Err(e) => eprintln!("decide kernel path: {e}"),
+    }
+    let mut group = c.benchmark_group("decide");
+    // A decision takes ~100 ms: 10 samples of equal iteration counts.
+    group
+        .sample_size(10)
+        .measurement_time(Duration::from_secs(8))
+        .sampling_mode(SamplingMode::Flat)
+        .throughput(Throughput::Elements(1));
+    let image = common::random_rgb(640, 480, 3000);
+    for pool in FusionPool::ALL {
+        let name = format!("arcp_r50_pose40_{}", pool.name());
+        // Built lazily: the flatten file is ~1 GB to generate, serialise
+        // and pack, wasted when the filter skips every id of the case.
+        let mut bytes: Option<Vec<u8>> = None;
+        for threads in [1, 2] {
+            let id = format!("{name}/t{threads}");
+            let mut robot: Option<(CrossingPredictor, common::WindowAt)> = None;
+            group.bench_function(&id, |bench| {
+                // Criterion calls this once per warm-up and sample: build
+                // and check once.
+                let (robot, scene) = robot.get_or_insert_with(|| {
+                    let bytes = bytes.get_or_insert_with(|| common::random_arcp_bytes(pool, 3));
+                    let mut robot =
+                        CrossingPredictor::from_bytes(bytes, threads).expect("valid ARCP bytes");
+                    let scene = common::WindowAt::walking(&robot, 30, 25, 3001);
+                    let d = robot.decide(Some(&image), &scene.window, scene.now);
+                    assert_eq!(d.mode, Mode::Full, "{id}: {}", d.reason);
+                    assert!(d.p_cross.is_finite(), "{id}: p_cross {}", d.p_cross);
+                    eprintln!(
+                        "decide/{id}: p_cross {:.4}, light {:?}, {} agents in the window; {}",
+                        d.p_cross,
+                        d.light.as_ref().map(|l| l.state.as_str()),
+                        scene.window.slots.iter().flatten().count(),
+                        d.reason
+                    );
+                    (robot, scene)
+                });
+                bench.iter(|| {
+                    let d = robot.decide(Some(black_box(&image)), &scene.window, scene.now);
+                    black_box(d.p_cross)
+                })
+            });
+            // Nothing built when the filter skips this id.
+            if let Some((robot, scene)) = robot.as_mut() {
+                let mut sum = Timings::default();
+                for _ in 0..SHARE_CALLS {
+                    let t = robot.decide(Some(&image), &scene.window, scene.now).timings;
+                    sum.preprocess += t.preprocess;
+                    sum.motion += t.motion;
+                    sum.image += t.image;
+                    sum.fusion += t.fusion;
+                    sum.total += t.total;
+                }
+                let total = sum.total.as_secs_f64();
+                let share = |d: Duration| 100.0 * d.as_secs_f64() / total;
+                let stages = sum.preprocess + sum.motion + sum.image + sum.fusion;
+                eprintln!(
+                    "decide/{id}: mean {:.3} ms over {SHARE_CALLS} calls; preprocess {:.1}%, \
+                     motion {:.1}%, image {:.1}%, fusion {:.1}%, other {:.1}%",
+                    1e3 * total / SHARE_CALLS as f64,
+                    share(sum.preprocess),
+                    share(sum.motion),
+                    share(sum.image),
+                    share(sum.fusion),
+                    share(sum.total.saturating_sub(stages)),
+                );
+            }
+        }
+    }
+    group.finish();
+}
+
 criterion_group! {
     name = nets;
     config = common::criterion();
-    targets = bench_ia_tcnn, bench_attenet
+    targets = bench_ia_tcnn, bench_attenet, bench_decide
 }
 criterion_main!(nets);

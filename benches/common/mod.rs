@@ -11,12 +11,16 @@ use std::time::Duration;
 use criterion::Criterion;
 use safetensors::Dtype;
 use safetensors::tensor::TensorView;
+use streetcross::io::image::Rgb;
 use streetcross::io::weights::WeightFile;
 use streetcross::kernels::conv1d::{Conv1dShape, PackedConv1d};
 use streetcross::kernels::isa::Isa;
 use streetcross::nets::attenet::Attenet;
-use streetcross::nets::config::{AttenetConfig, IaTcnnConfig, Origin, Profile, Variant};
+use streetcross::nets::config::{
+    ArcpConfig, AttenetConfig, FusionPool, IaTcnnConfig, Modalities, Origin, Profile, Variant,
+};
 use streetcross::nets::ia_tcnn::IaTcnn;
+use streetcross::nets::tracker::{FrameDetection, TrackerWindow};
 
 /// Criterion settings for every bench: few samples, short runs.
 pub fn criterion() -> Criterion {
@@ -167,10 +171,18 @@ pub fn random_packed_conv(isa: Isa, shape: Conv1dShape, seed: u64) -> PackedConv
     PackedConv1d::pack(isa, shape, &w, &b).expect("bench conv shapes are valid")
 }
 
+/// A tensor in PyTorch layout: `(name, shape, values)`.
+type Tensor = (String, Vec<usize>, Vec<f32>);
+
 /// A safetensors file in memory holding a random-weight IA-TCNN of
 /// `config` (plain or residual variant), with the config in its metadata.
 pub fn random_weight_bytes(config: &IaTcnnConfig, seed: u64) -> Vec<u8> {
-    let mut rng = SplitMix64::new(seed);
+    let tensors = ia_tcnn_tensors(config, &mut SplitMix64::new(seed));
+    safetensors_bytes(&tensors, config.to_json())
+}
+
+/// Random IA-TCNN tensors of `config` (SPEC names, no prefix).
+fn ia_tcnn_tensors(config: &IaTcnnConfig, rng: &mut SplitMix64) -> Vec<Tensor> {
     let mut names = Vec::new();
     for b in 0..3 {
         if b == 1 && config.variant == Variant::IaDResTcnn {
@@ -183,7 +195,7 @@ pub fn random_weight_bytes(config: &IaTcnnConfig, seed: u64) -> Vec<u8> {
         }
     }
     // (name, shape, values)
-    let mut tensors: Vec<(String, Vec<usize>, Vec<f32>)> = Vec::new();
+    let mut tensors: Vec<Tensor> = Vec::new();
     for (i, (name, &dilation)) in names.iter().zip(&config.dilations()).enumerate() {
         let c_in = if i == 0 {
             config.input_channels()
@@ -196,7 +208,7 @@ pub fn random_weight_bytes(config: &IaTcnnConfig, seed: u64) -> Vec<u8> {
             kernel: config.kernel,
             dilation,
         };
-        let (w, b) = random_conv_weights(shape, &mut rng);
+        let (w, b) = random_conv_weights(shape, rng);
         tensors.push((
             format!("{name}.weight"),
             vec![config.filters, c_in, config.kernel],
@@ -205,27 +217,10 @@ pub fn random_weight_bytes(config: &IaTcnnConfig, seed: u64) -> Vec<u8> {
         tensors.push((format!("{name}.bias"), vec![config.filters], b));
     }
     let head = Conv1dShape::linear(config.filters, head_outputs(config));
-    let (w, b) = random_conv_weights(head, &mut rng);
+    let (w, b) = random_conv_weights(head, rng);
     tensors.push(("head.weight".into(), vec![head.c_out, head.c_in], w));
     tensors.push(("head.bias".into(), vec![head.c_out], b));
-
-    let bytes: Vec<Vec<u8>> = tensors
-        .iter()
-        .map(|(_, _, v)| v.iter().flat_map(|x| x.to_le_bytes()).collect())
-        .collect();
-    let views = tensors
-        .iter()
-        .zip(&bytes)
-        .map(|((name, shape, _), data)| {
-            let view =
-                TensorView::new(Dtype::F32, shape.clone(), data).expect("shape matches the data");
-            (name.as_str(), view)
-        })
-        .collect::<Vec<_>>();
-    let config_json = serde_json::Value::Object(config.to_json()).to_string();
-    let metadata = HashMap::from([("config".to_string(), config_json)]);
-    safetensors::serialize(views.iter().map(|(n, v)| (*n, v)), Some(metadata))
-        .expect("serialising in memory cannot fail")
+    tensors
 }
 
 /// A random-weight IA-TCNN of `config`, loaded through the weight file
@@ -338,7 +333,7 @@ pub fn small_attenet_config() -> AttenetConfig {
 /// Random AtteNet tensors in PyTorch layout: `(name, shape, values)`.
 struct RandomTensors {
     rng: SplitMix64,
-    tensors: Vec<(String, Vec<usize>, Vec<f32>)>,
+    tensors: Vec<Tensor>,
 }
 
 impl RandomTensors {
@@ -376,7 +371,7 @@ impl RandomTensors {
 
 /// A safetensors file in memory: `tensors` with `config` in the metadata.
 fn safetensors_bytes(
-    tensors: &[(String, Vec<usize>, Vec<f32>)],
+    tensors: &[Tensor],
     config: serde_json::Map<String, serde_json::Value>,
 ) -> Vec<u8> {
     let bytes: Vec<Vec<u8>> = tensors
@@ -401,6 +396,11 @@ fn safetensors_bytes(
 /// A safetensors file in memory holding a random-weight AtteNet of
 /// `config` (SPEC section 4 names), with the config in its metadata.
 pub fn random_attenet_bytes(config: &AttenetConfig, seed: u64) -> Vec<u8> {
+    safetensors_bytes(&attenet_tensors(config, seed), config.to_json())
+}
+
+/// Random AtteNet tensors of `config` (SPEC section 4 names, no prefix).
+fn attenet_tensors(config: &AttenetConfig, seed: u64) -> Vec<Tensor> {
     let mut t = RandomTensors {
         rng: SplitMix64::new(seed),
         tensors: Vec::new(),
@@ -432,7 +432,7 @@ pub fn random_attenet_bytes(config: &AttenetConfig, seed: u64) -> Vec<u8> {
     }
     t.batch_norm("bn_final", c_in);
     t.weight("fc", &[config.classes.len(), c_in], true);
-    safetensors_bytes(&t.tensors, config.to_json())
+    t.tensors
 }
 
 /// A random-weight AtteNet of `config`, loaded through the weight file
@@ -447,4 +447,162 @@ pub fn random_attenet(config: &AttenetConfig, isa: Isa, seed: u64) -> Attenet {
 /// the range of an ImageNet-normalised photo.
 pub fn random_image(config: &AttenetConfig, batch: usize, seed: u64) -> Vec<f32> {
     SplitMix64::new(seed).vec(batch * config.size * config.size * 3, 1.5)
+}
+
+/// The ARCP the robot runs: AtteNet-50 at 224 and the pose IA-TCNN
+/// (N_max 40, T_obs 25, T_pred 25), both modalities, C_m 32, `pool`.
+pub fn arcp_config(pool: FusionPool) -> ArcpConfig {
+    ArcpConfig {
+        tcnn: Some(pose_config()),
+        attenet: Some(attenet50_config()),
+        modalities: Modalities {
+            image: true,
+            motion: true,
+        },
+        motion_channels: 32,
+        motion_h: 7,
+        motion_w: 7,
+        fusion_pool: pool,
+        threshold: 0.5,
+        trained_on: String::new(),
+    }
+}
+
+/// `(H, W, C)` of AtteNet's F5 map: five halvings (stem conv, max pool and
+/// the stride-2 first units of stages 1 to 3), each `ceil(n / 2)` with the
+/// nets' padding, and `4 * planes(3)` channels.
+pub fn f5_shape(config: &AttenetConfig) -> (usize, usize, usize) {
+    let side = (0..5).fold(config.size, |n, _| n.div_ceil(2));
+    (side, side, 4 * config.planes(3))
+}
+
+/// Values per slot and prediction step in the IA-TCNN's fusion input G
+/// (the normalised Gaussian's parameters times p_valid).
+fn gaussian_values(profile: Profile) -> usize {
+    match profile {
+        Profile::Xy => 5,
+        Profile::Pose => 7,
+    }
+}
+
+/// A safetensors file in memory holding a random-weight ARCP of
+/// [`arcp_config`]`(pool)`: the IA-TCNN under `tcnn.`, AtteNet under
+/// `attenet.` (the same random weights as [`random_weight_bytes`] and
+/// [`random_attenet_bytes`] with `seed`), and `fusion.motion`,
+/// `fusion.fc1`, `fusion.fc2` with variance 1 / (4 fan_in) so that the
+/// logits stay O(1); the ARCP config in the metadata. The flatten
+/// classifier alone is 512 x 7*7*2080 weights, ~200 MB.
+pub fn random_arcp_bytes(pool: FusionPool, seed: u64) -> Vec<u8> {
+    let config = arcp_config(pool);
+    let (tcnn, attenet) = (
+        config.tcnn.as_ref().expect("both modalities"),
+        config.attenet.as_ref().expect("both modalities"),
+    );
+    let prefixed = |prefix: &str, tensors: Vec<Tensor>| {
+        tensors
+            .into_iter()
+            .map(move |(name, shape, v)| (format!("{prefix}{name}"), shape, v))
+            .collect::<Vec<_>>()
+    };
+    let mut t = RandomTensors {
+        rng: SplitMix64::new(seed.wrapping_add(2)),
+        tensors: prefixed("tcnn.", ia_tcnn_tensors(tcnn, &mut SplitMix64::new(seed))),
+    };
+    t.tensors.extend(prefixed(
+        "attenet.",
+        attenet_tensors(attenet, seed.wrapping_add(1)),
+    ));
+    let (h, w, c5) = f5_shape(attenet);
+    let c_m = config.motion_channels;
+    let g = tcnn.n_max * tcnn.t_pred * gaussian_values(tcnn.profile);
+    t.weight("fusion.motion", &[h * w * c_m, g], true);
+    let fc_in = match pool {
+        FusionPool::Avg => c5 + c_m,
+        FusionPool::Flatten => h * w * (c5 + c_m),
+    };
+    t.weight("fusion.fc1", &[512, fc_in], true);
+    t.weight("fusion.fc2", &[2, 512], true);
+    safetensors_bytes(&t.tensors, config.to_json())
+}
+
+/// Pushes `frames` frames, `FRAME_DT` apart and ending at t = 0, of
+/// `agents` pedestrians walking at ~1.3 m/s within 15 m of the robot (speed
+/// and heading reported, as an FSC-style tracker does); returns the newest
+/// frame time.
+pub fn push_walking_agents(
+    tracker: &mut TrackerWindow,
+    agents: usize,
+    frames: usize,
+    seed: u64,
+) -> f64 {
+    let mut rng = SplitMix64::new(seed);
+    let mut walkers: Vec<(f32, f32, f32, f32)> = (0..agents)
+        .map(|_| {
+            (
+                rng.uniform(-15.0, 15.0),
+                rng.uniform(-15.0, 15.0),
+                rng.uniform(-std::f32::consts::PI, std::f32::consts::PI),
+                rng.uniform(0.8, 1.8),
+            )
+        })
+        .collect();
+    let mut seen = Vec::with_capacity(agents);
+    let mut newest = 0.0;
+    for frame in 0..frames {
+        let t = (frame as f64 - (frames - 1) as f64) * f64::from(FRAME_DT);
+        seen.clear();
+        for (id, (x, y, yaw, speed)) in walkers.iter_mut().enumerate() {
+            *yaw += rng.uniform(-0.15, 0.15);
+            *x += *speed * FRAME_DT * yaw.cos();
+            *y += *speed * FRAME_DT * yaw.sin();
+            seen.push(FrameDetection {
+                track_id: 100 + id as u64,
+                class: 0,
+                x: *x,
+                y: *y,
+                v: Some(*speed),
+                yaw: Some(*yaw),
+            });
+        }
+        let report = tracker.push_frame(t, &seen).expect("valid frame");
+        assert_eq!(report.over_capacity, 0, "tracker capacity too small");
+        newest = t;
+    }
+    newest
+}
+
+/// A `width` x `height` camera frame of uniform random pixels in 0..256.
+pub fn random_rgb(width: usize, height: usize, seed: u64) -> Rgb {
+    let mut rng = SplitMix64::new(seed);
+    Rgb {
+        width,
+        height,
+        data: (0..width * height * 3)
+            .map(|_| rng.uniform(0.0, 256.0).floor())
+            .collect(),
+    }
+}
+
+/// A built track window and the decision time that makes it fresh.
+pub struct WindowAt {
+    pub window: streetcross::nets::window::Window,
+    pub now: f64,
+}
+
+impl WindowAt {
+    /// [`push_walking_agents`] into `robot`'s tracker; `now` is the newest
+    /// frame time.
+    pub fn walking(
+        robot: &streetcross::crossing::CrossingPredictor,
+        agents: usize,
+        frames: usize,
+        seed: u64,
+    ) -> WindowAt {
+        let mut tracker = robot
+            .tracker(agents.max(1))
+            .expect("model has a motion stream");
+        let now = push_walking_agents(&mut tracker, agents, frames, seed);
+        let window = tracker.window().expect("valid window").clone();
+        WindowAt { window, now }
+    }
 }

@@ -19,9 +19,10 @@ use crate::kernels::tile::{
     Activation, TiledKernel, activate, load_partial, run_on, store_partial,
 };
 
-/// Output size of the 3x3 / stride 2 / pad 1 max-pool.
+/// Output size of the 3x3 / stride 2 / pad 1 max-pool:
+/// `(h + 2 - 3) / 2 + 1`, written so that an empty side gives 0.
 pub fn max_pool_out(h: usize, w: usize) -> (usize, usize) {
-    ((h + 2 - 3) / 2 + 1, (w + 2 - 3) / 2 + 1)
+    (h.div_ceil(2), w.div_ceil(2))
 }
 
 /// Values per vector step over channels: `(start, width)` chunks of `c`.

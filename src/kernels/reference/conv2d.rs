@@ -59,7 +59,7 @@ pub fn conv2d(shape: Conv2dShape, input: &Image, weight: &[f32], bias: Option<&[
 
 /// 3x3 max-pool, stride 2, padding 1, padding never selected (PyTorch).
 pub fn max_pool_3x3_s2(input: &Image) -> Image {
-    let (oh, ow) = ((input.h - 1) / 2 + 1, (input.w - 1) / 2 + 1);
+    let (oh, ow) = (input.h.div_ceil(2), input.w.div_ceil(2));
     let mut data = vec![f32::NEG_INFINITY; oh * ow * input.c];
     for oy in 0..oh {
         for ox in 0..ow {
