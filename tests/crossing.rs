@@ -240,3 +240,14 @@ fn a_motion_only_model_decides_without_a_camera() {
         Reason::SafeToCross { .. } | Reason::NotSafe { .. }
     ));
 }
+
+#[test]
+fn models_can_move_between_threads_and_be_shared() {
+    fn send_sync<T: Send + Sync>() {}
+    send_sync::<CrossingPredictor>();
+    send_sync::<streetcross::nets::arcp::Arcp>();
+    send_sync::<streetcross::nets::attenet::Attenet>();
+    send_sync::<streetcross::nets::ia_tcnn::IaTcnn>();
+    send_sync::<streetcross::kernels::ThreadPool>();
+    send_sync::<TrackerWindow>();
+}
