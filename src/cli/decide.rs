@@ -11,7 +11,6 @@ use streetcross::io::tracks::{SOCIAL_GAN_FPS, TrackTable, read_csv, read_social_
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::Network;
 use streetcross::nets::ia_tcnn::IaTcnn;
-use streetcross::nets::tracker::FrameDetection;
 use streetcross::nets::window::WindowBuilder;
 use streetcross::{Error, Result};
 
@@ -114,15 +113,7 @@ pub fn decide(mut args: Args) -> Result<()> {
         let t = rows[order[i]].t;
         frame.clear();
         while i < order.len() && rows[order[i]].t == t {
-            let r = &rows[order[i]];
-            frame.push(FrameDetection {
-                track_id: r.track_id,
-                class: r.class as u32,
-                x: r.x,
-                y: r.y,
-                v: r.v,
-                yaw: r.yaw,
-            });
+            frame.push(rows[order[i]].frame_detection());
             i += 1;
         }
         // A frame the tracker refuses is reported; the decision then sees

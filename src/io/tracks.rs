@@ -32,6 +32,7 @@ use std::fmt;
 use std::path::Path;
 
 use crate::error::{Error, Result};
+use crate::nets::tracker::FrameDetection;
 use crate::nets::window::Detection;
 
 /// Most problems listed one by one in an error; the rest are counted.
@@ -147,6 +148,19 @@ impl TrackRow {
         Detection {
             t: self.t,
             track_id: self.track_id,
+            x: self.x,
+            y: self.y,
+            v: self.v,
+            yaw: self.yaw,
+        }
+    }
+
+    /// The row as one detection of a streaming frame, its class as the
+    /// [`AgentClass`] discriminant.
+    pub fn frame_detection(&self) -> FrameDetection {
+        FrameDetection {
+            track_id: self.track_id,
+            class: self.class as u32,
             x: self.x,
             y: self.y,
             v: self.v,

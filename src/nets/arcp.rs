@@ -10,7 +10,7 @@
 
 use std::time::Instant;
 
-use crate::error::{Error, Problems, Result};
+use crate::error::{Error, Result};
 use crate::io::weights::{TensorTaker, WeightFile};
 use crate::kernels::ThreadPool;
 use crate::kernels::conv1d::{Conv1dArgs, PackedConv1d, SeqLayout, conv1d};
@@ -20,6 +20,7 @@ use crate::kernels::vmath;
 use crate::nets::attenet::{Attenet, AttenetWorkspace, LightState};
 use crate::nets::config::{ArcpConfig, FusionPool, NetworkConfig};
 use crate::nets::ia_tcnn::{IaTcnn, IaTcnnWorkspace, Prediction, Trace};
+use crate::nets::layers::{build_from_file, take_linear};
 
 /// Hidden width of the fusion classifier.
 const HIDDEN: usize = 512;
@@ -113,22 +114,11 @@ impl Arcp {
     /// Builds ARCP and its sub-networks from an opened weight file; every
     /// problem is reported together.
     pub fn from_weights(file: &WeightFile, isa: Isa) -> Result<Arcp> {
-        let isa = isa.require()?;
-        let mut problems = Problems::new();
-        let config = match NetworkConfig::from_json(file.config(), &mut problems) {
-            Some(NetworkConfig::Arcp(c)) => c,
-            Some(other) => {
-                return Err(Error::invalid(
-                    file.source(),
-                    format!("holds a {} network, not arcp", other.network_name()),
-                ));
-            }
-            None => return Err(file.taker_with(problems).abandon()),
+        let pick = |c| match c {
+            NetworkConfig::Arcp(c) => Some(c),
+            _ => None,
         };
-        let mut take = file.taker();
-        let net = Arcp::build(config, isa, &mut take);
-        take.finish()?;
-        net.ok_or_else(|| Error::invalid(file.source(), "a layer could not be built"))
+        build_from_file(file, isa, "arcp", pick, Arcp::build)
     }
 
     fn build(config: ArcpConfig, isa: Isa, take: &mut TensorTaker<'_>) -> Option<Arcp> {
@@ -156,6 +146,7 @@ impl Arcp {
                     "fusion.motion",
                     g,
                     f5_h * f5_w * c_m,
+                    false,
                 ))
             }
             _ => None,
@@ -165,8 +156,8 @@ impl Arcp {
             FusionPool::Avg => channels,
             FusionPool::Flatten => f5_h * f5_w * channels,
         };
-        let fc1 = take_linear(take, isa, "fusion.fc1", fc_in, HIDDEN);
-        let fc2 = take_linear(take, isa, "fusion.fc2", HIDDEN, 2);
+        let fc1 = take_linear(take, isa, "fusion.fc1", fc_in, HIDDEN, false);
+        let fc2 = take_linear(take, isa, "fusion.fc2", HIDDEN, 2, false);
         Some(Arcp {
             tcnn: tcnn.map(|t| t.ok_or(())).transpose().ok()?,
             attenet: attenet.map(|a| a.ok_or(())).transpose().ok()?,
@@ -398,24 +389,5 @@ fn output(ws: &ArcpWorkspace) -> ArcpOutput<'_> {
         trajectories: ws.tcnn.as_ref().map(IaTcnnWorkspace::prediction),
         light: ws.attenet.as_ref().map(AttenetWorkspace::last),
         timings: ws.timings,
-    }
-}
-
-/// Reads a linear layer `weight [out, in]`, `bias [out]`.
-fn take_linear(
-    take: &mut TensorTaker<'_>,
-    isa: Isa,
-    name: &str,
-    c_in: usize,
-    c_out: usize,
-) -> Option<PackedConv1d> {
-    let w = take.get(&format!("{name}.weight"), &[c_out, c_in]);
-    let b = take.get(&format!("{name}.bias"), &[c_out]);
-    match PackedConv1d::pack_linear(isa, c_in, c_out, w?, b?) {
-        Ok(p) => Some(p),
-        Err(e) => {
-            take.problem(format!("{name}: {e}"));
-            None
-        }
     }
 }

@@ -12,7 +12,7 @@
 //! one pass:  y = shortcut + r·z,   a_next = elu(bn1_next(y))   (or F5 = elu(bn_final(y)))
 //! ```
 
-use crate::error::{Error, Problems, Result};
+use crate::error::{Error, Result};
 use crate::io::weights::{TensorTaker, WeightFile};
 use crate::kernels::ThreadPool;
 use crate::kernels::conv1d::{Conv1dArgs, PackedConv1d, SeqLayout, conv1d};
@@ -25,6 +25,7 @@ use crate::kernels::tile::Activation;
 use crate::kernels::vmath;
 use crate::nets::config::{AttenetConfig, NetworkConfig};
 use crate::nets::ia_tcnn::Trace;
+use crate::nets::layers::{build_from_file, take_linear};
 
 /// Inference-mode batch norm as `x * scale + shift`.
 #[derive(Clone, Debug)]
@@ -81,31 +82,6 @@ fn take_conv(
         None => PackedConv2d::pack(isa, shape, w, None),
     };
     match packed {
-        Ok(p) => Some(p),
-        Err(e) => {
-            take.problem(format!("{name}: {e}"));
-            None
-        }
-    }
-}
-
-/// Reads a linear layer stored as `weight [out, in(, 1, 1)]`, `bias [out]`.
-fn take_linear(
-    take: &mut TensorTaker<'_>,
-    isa: Isa,
-    name: &str,
-    c_in: usize,
-    c_out: usize,
-    as_conv: bool,
-) -> Option<PackedConv1d> {
-    let shape: Vec<usize> = if as_conv {
-        vec![c_out, c_in, 1, 1]
-    } else {
-        vec![c_out, c_in]
-    };
-    let w = take.get(&format!("{name}.weight"), &shape);
-    let b = take.get(&format!("{name}.bias"), &[c_out]);
-    match PackedConv1d::pack_linear(isa, c_in, c_out, w?, b?) {
         Ok(p) => Some(p),
         Err(e) => {
             take.problem(format!("{name}: {e}"));
@@ -231,22 +207,11 @@ impl Attenet {
     /// Builds the network from an opened weight file; every problem with
     /// the config and the tensors is reported together.
     pub fn from_weights(file: &WeightFile, isa: Isa) -> Result<Attenet> {
-        let isa = isa.require()?;
-        let mut problems = Problems::new();
-        let config = match NetworkConfig::from_json(file.config(), &mut problems) {
-            Some(NetworkConfig::Attenet(c)) => c,
-            Some(other) => {
-                return Err(Error::invalid(
-                    file.source(),
-                    format!("holds a {} network, not attenet", other.network_name()),
-                ));
-            }
-            None => return Err(file.taker_with(problems).abandon()),
+        let pick = |c| match c {
+            NetworkConfig::Attenet(c) => Some(c),
+            _ => None,
         };
-        let mut take = file.taker_with(Problems::new());
-        let net = Attenet::build(config, isa, &mut take);
-        take.finish()?;
-        net.ok_or_else(|| Error::invalid(file.source(), "a layer could not be built"))
+        build_from_file(file, isa, "attenet", pick, Attenet::build)
     }
 
     /// Builds the network for `config` from the tensors `take` hands out

@@ -19,6 +19,7 @@ use crate::kernels::conv1d::{
 };
 use crate::kernels::isa::Isa;
 use crate::nets::config::{IaTcnnConfig, NetworkConfig, Origin, Profile, Variant};
+use crate::nets::layers::build_from_file;
 
 /// A loaded IA-TCNN (any variant, either profile) with weights packed for
 /// one kernel path.
@@ -157,25 +158,11 @@ impl IaTcnn {
     /// Builds the network from an opened weight file. Every problem with the
     /// config and the tensors is reported together in one error.
     pub fn from_weights(file: &WeightFile, isa: Isa) -> Result<IaTcnn> {
-        let isa = isa.require()?;
-        let mut problems = Problems::new();
-        let config = match NetworkConfig::from_json(file.config(), &mut problems) {
-            Some(NetworkConfig::IaTcnn(c)) => c,
-            Some(other) => {
-                return Err(Error::invalid(
-                    file.source(),
-                    format!("holds a {} network, not ia_tcnn", other.network_name()),
-                ));
-            }
-            None => {
-                problems.into_result(file.source())?;
-                return Err(Error::invalid(file.source(), "config could not be read"));
-            }
+        let pick = |c| match c {
+            NetworkConfig::IaTcnn(c) => Some(c),
+            _ => None,
         };
-        let mut take = file.taker_with(problems);
-        let net = IaTcnn::build(config, isa, &mut take);
-        take.finish()?;
-        net.ok_or_else(|| Error::invalid(file.source(), "a layer could not be built"))
+        build_from_file(file, isa, "ia_tcnn", pick, IaTcnn::build)
     }
 
     /// Builds the network for `config` from the tensors `take` hands out

@@ -6,6 +6,7 @@ pub mod attenet;
 pub mod baselines;
 pub mod config;
 pub mod ia_tcnn;
+mod layers;
 pub mod tracker;
 pub mod window;
 
