@@ -61,7 +61,7 @@
 //! ```
 
 use crate::error::{Error, Problems, Result};
-use crate::nets::window::{Detection, Window, WindowBuilder};
+use crate::nets::window::{Detection, Window, WindowBuilder, leading_frame_times};
 
 /// The `what` of every error this module returns.
 const WHAT: &str = "tracker";
@@ -401,26 +401,17 @@ impl TrackerWindow {
     }
 
     /// The window's frame times: the stored ones, preceded by the missing
-    /// leading ones extrapolated backwards at the mean stored frame period
-    /// (1 s with one stored frame); `-(t_obs - 1) ..= 0` with none stored.
-    /// The same arithmetic as [`WindowBuilder::build_latest`], which a
-    /// shared `pub(crate)` helper in `window.rs` could replace.
+    /// leading ones as [`WindowBuilder::build_latest`] extrapolates them.
     fn fill_frame_times(&mut self) {
         let (t_obs, stored) = (self.builder.t_obs, self.stored);
         self.frame_times.clear();
-        if stored == 0 {
-            self.frame_times
-                .extend((0..t_obs).map(|i| i as f64 - (t_obs - 1) as f64));
-            return;
-        }
-        let first = self.times[self.ring_index(0)];
-        let period = match stored {
-            1 => 1.0,
-            n => (self.times[self.ring_index(n - 1)] - first) / (n - 1) as f64,
-        };
-        let missing = t_obs - stored;
-        self.frame_times
-            .extend((0..missing).map(|i| first - period * (missing - i) as f64));
+        let known = (stored > 0).then(|| {
+            (
+                self.times[self.ring_index(0)],
+                self.times[self.ring_index(stored - 1)],
+            )
+        });
+        leading_frame_times(t_obs, stored, known, &mut self.frame_times);
         for k in 0..stored {
             let t = self.times[self.ring_index(k)];
             self.frame_times.push(t);

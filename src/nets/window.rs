@@ -174,20 +174,10 @@ impl WindowBuilder {
             }
         }
         frames.reverse();
-        let available = frames.len();
-        if available == 0 {
-            // No detections: an empty window whose last frame is at 0.
-            frames.extend((0..self.t_obs).map(|i| i as f64 - (self.t_obs - 1) as f64));
-        } else if available < self.t_obs {
-            let first = frames[0];
-            let period = match available {
-                1 => 1.0,
-                n => (frames[n - 1] - first) / (n - 1) as f64,
-            };
-            let missing = self.t_obs - available;
-            let mut all: Vec<f64> = (0..missing)
-                .map(|i| first - period * (missing - i) as f64)
-                .collect();
+        if frames.len() < self.t_obs {
+            let mut all = Vec::with_capacity(self.t_obs);
+            let (first, last) = (frames.first().copied(), frames.last().copied());
+            leading_frame_times(self.t_obs, frames.len(), first.zip(last), &mut all);
             all.extend_from_slice(&frames);
             frames = all;
         }
@@ -536,4 +526,27 @@ impl Track<'_> {
         }
         0.0
     }
+}
+
+/// Appends the times of the frames a window of `t_obs` lacks before its
+/// `stored` known ones (oldest and newest in `known`): extrapolated
+/// backwards at the known frames' mean period, 1 s when only one is known;
+/// with none known, all `t_obs` times `-(t_obs - 1) ..= 0`.
+pub(crate) fn leading_frame_times(
+    t_obs: usize,
+    stored: usize,
+    known: Option<(f64, f64)>,
+    out: &mut Vec<f64>,
+) {
+    let Some((first, last)) = known.filter(|_| stored > 0) else {
+        out.extend((0..t_obs).map(|i| i as f64 - (t_obs - 1) as f64));
+        return;
+    };
+    let period = if stored == 1 {
+        1.0
+    } else {
+        (last - first) / (stored - 1) as f64
+    };
+    let missing = t_obs.saturating_sub(stored);
+    out.extend((0..missing).map(|i| first - period * (missing - i) as f64));
 }
