@@ -49,6 +49,7 @@
 
 pub mod crossing;
 pub mod error;
+pub mod eval;
 pub mod io;
 pub mod kernels;
 pub mod nets;

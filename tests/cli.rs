@@ -154,7 +154,9 @@ fn inspect_reports_config_tensors_and_skipped_work() {
 
 #[test]
 fn every_command_has_help() {
-    for cmd in ["run", "inspect", "compare", "classify", "decide", "predict"] {
+    for cmd in [
+        "run", "inspect", "compare", "classify", "decide", "predict", "bench",
+    ] {
         let o = streetcross(&[cmd, "--help"]);
         assert!(o.status.success());
         assert!(
@@ -278,4 +280,55 @@ fn classify_reports_each_image_and_keeps_going() {
         .map(|p| p.as_f64().unwrap())
         .sum();
     assert!((sum - 1.0).abs() < 1e-5);
+}
+
+#[test]
+fn bench_times_random_weights_for_a_config() {
+    let cfg = scratch("bench_cfg.json");
+    std::fs::write(
+        &cfg,
+        r#"{"format_version": 1, "network": "ia_tcnn", "profile": "pose", "n_max": 6, "t_obs": 8, "t_pred": 4, "filters": 16, "kernel": 5}"#,
+    )
+    .unwrap();
+    let o = streetcross(&[
+        "bench",
+        "--network",
+        "ia_tcnn",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--iters",
+        "5",
+        "--batch",
+        "2",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["batch"], 2);
+    assert!(
+        v["median_ms"].as_f64().unwrap() > 0.0
+            && v["p90_ms"].as_f64().unwrap() >= v["median_ms"].as_f64().unwrap()
+    );
+    // The weights must be of the network asked for.
+    let o = streetcross(&[
+        "bench",
+        "--network",
+        "attenet",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--iters",
+        "1",
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    // Golden ARCP weights run too.
+    let o = streetcross(&[
+        "bench",
+        "--network",
+        "arcp",
+        "--weights",
+        "tests/golden/arcp_avg.safetensors",
+        "--iters",
+        "2",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
 }

@@ -114,3 +114,29 @@ fn a_missing_stream_input_is_an_error() {
         .unwrap_err();
     assert!(err.to_string().contains("window and mask"), "{err}");
 }
+
+#[test]
+fn random_weights_build_every_network_of_a_config() {
+    use streetcross::io::weights::WeightFile;
+    use streetcross::nets::{Network, random_weights};
+    for case in [
+        "arcp_avg",
+        "arcp_flatten",
+        "arcp_motion_only",
+        "attenet_deep",
+        "ia_drestcnn_pose",
+    ] {
+        let golden = WeightFile::open(&common::golden(&format!("{case}.safetensors"))).unwrap();
+        let random = random_weights(golden.config(), 7).unwrap_or_else(|e| panic!("{case}: {e}"));
+        // Same tensors, same shapes as the exported file.
+        let names = |f: &WeightFile| {
+            f.infos()
+                .iter()
+                .map(|t| (t.name.clone(), t.shape.clone()))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(names(&random), names(&golden), "{case}");
+        Network::from_weights(&random, streetcross::Isa::Scalar)
+            .unwrap_or_else(|e| panic!("{case}: {e}"));
+    }
+}

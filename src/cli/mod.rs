@@ -1,9 +1,11 @@
 //! Subcommands of the `streetcross` binary.
 
 mod args;
+mod bench;
 mod classify;
 mod compare;
 mod decide;
+mod eval;
 mod inspect;
 mod run;
 
@@ -22,7 +24,9 @@ Commands:
   classify  traffic-light state of camera images (AtteNet)
   decide    replay a track file (and camera frames) through ARCP, one decision per tick
   predict   predicted trajectories of every tracked agent (IA-TCNN), as CSV or JSON
+  eval-trajectories  ADE/FDE on the ETH/UCY test scenes (Social-GAN protocol)
   inspect   show a weight file's config, tensors and size
+  bench     time the engine's forward pass (median and p90)
   compare   compare two tensor files within the golden tolerance
   help      show help for a command
 
@@ -97,6 +101,35 @@ track_id,step,t,x,y[,v],sigma_x,sigma_y,rho,p_valid, or with --json one document
 Agents that do not fit in N_max slots are listed on stderr (in the JSON too).
   --threads N, --isa NAME   as for run";
 
+const EVAL_HELP: &str = "\
+Usage: streetcross eval-trajectories --scene S (--weights W | --model cv) [options]
+
+Evaluates an IA-TCNN model W, or the constant-velocity baseline, on the ETH/UCY
+test scene S under the Social-GAN protocol: every run of 20 consecutive frames
+(8 observed, 12 predicted, 2.5 fps) with at least 2 pedestrians in all 20; every
+pedestrian seen in the 8 observed frames feeds the input, those in all 20 are
+scored. Prints scene, model, windows, agents, ADE, FDE (metres) and ADE_sq (the
+paper's squared-error variant, mean squared distance in m^2). With --scene all,
+the five scenes and an average row (mean of the five; windows and agents summed).
+Scored agents that do not fit into N_max slots are reported on stderr and left out.
+  --scene S      eth, hotel, univ, zara1, zara2 or all
+  --weights W    IA-TCNN weights (xy profile); any scene may be evaluated
+  --model cv     the constant-velocity baseline instead
+  --data DIR     folder with <scene>/test/ files (default: data/eth_ucy, shipped)
+  --json         one JSON object per scene: {\"scene\", \"model\", \"windows\", \"agents\",
+                 \"ade\", \"fde\", \"ade_sq\", \"unscored_dropped\"}
+  --threads N, --isa NAME   as for run";
+
+const BENCH_HELP: &str = "\
+Usage: streetcross bench --network ia_tcnn|attenet|arcp (--weights W | --config C.json)
+                         [--batch B] [--threads T] [--iters N] [--warmup K] [--isa NAME] [--json]
+
+Times N forward passes (after K warm-up calls) on random inputs of the right
+shape with the workspace reused, and prints the median and p90 in ms. With
+--config the weights are seeded random ones for that config (latency does not
+depend on values). IA-TCNN windows have every slot observed in every frame.
+  --json   one object: {\"network\", \"batch\", \"threads\", \"isa\", \"iters\", \"median_ms\", \"p90_ms\"}";
+
 const COMPARE_HELP: &str = "\
 Usage: streetcross compare GOT WANT [--tol T]
 
@@ -151,9 +184,11 @@ fn dispatch(raw: &[String]) -> Result<()> {
             "run" => Some(RUN_HELP),
             "inspect" => Some(INSPECT_HELP),
             "compare" => Some(COMPARE_HELP),
+            "bench" => Some(BENCH_HELP),
             "classify" => Some(CLASSIFY_HELP),
             "decide" => Some(DECIDE_HELP),
             "predict" => Some(PREDICT_HELP),
+            "eval-trajectories" => Some(EVAL_HELP),
             _ => None,
         }
     };
@@ -165,9 +200,11 @@ fn dispatch(raw: &[String]) -> Result<()> {
         "run" => run::run(Args::parse(rest, &[])?),
         "inspect" => inspect::inspect(Args::parse(rest, &["json"])?),
         "compare" => compare::compare(Args::parse(rest, &[])?),
+        "bench" => bench::bench(Args::parse(rest, &["json"])?),
         "classify" => classify::classify(Args::parse(rest, &["json"])?),
         "decide" => decide::decide(Args::parse(rest, &["json"])?),
         "predict" => decide::predict(Args::parse(rest, &["json"])?),
+        "eval-trajectories" => eval::eval_trajectories(Args::parse(rest, &["json"])?),
         "help" | "--help" | "-h" => {
             let text = rest.first().and_then(|c| help_for(c)).unwrap_or(USAGE);
             println!("{text}");

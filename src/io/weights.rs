@@ -99,6 +99,51 @@ impl WeightFile {
         })
     }
 
+    /// The tensors, taken out of the store.
+    pub fn into_tensors(self) -> BTreeMap<String, Tensor> {
+        self.tensors
+    }
+
+    /// A weight store built in memory (e.g. random weights for a benchmark),
+    /// with the same guarantees as a loaded one: finite f32 tensors whose
+    /// data matches their shape. Problems are reported, all together.
+    pub fn from_tensors(
+        source: &str,
+        config: serde_json::Map<String, Value>,
+        tensors: BTreeMap<String, Tensor>,
+    ) -> Result<WeightFile> {
+        let mut problems = Problems::new();
+        for (name, t) in &tensors {
+            if t.shape.iter().product::<usize>() != t.data.len() {
+                problems.push(format!(
+                    "tensor {name}: shape {:?} but {} values",
+                    t.shape,
+                    t.data.len()
+                ));
+            }
+            if t.data.iter().any(|v| !v.is_finite()) {
+                problems.push(format!("tensor {name}: non-finite values"));
+            }
+        }
+        problems.into_result(source)?;
+        let infos = tensors
+            .iter()
+            .map(|(name, t)| TensorInfo {
+                name: name.clone(),
+                dtype: "F32".into(),
+                shape: t.shape.clone(),
+            })
+            .collect();
+        let file_bytes = tensors.values().map(|t| t.data.len() * 4).sum();
+        Ok(WeightFile {
+            source: source.to_string(),
+            config,
+            tensors,
+            infos,
+            file_bytes,
+        })
+    }
+
     /// The path the file was read from, or the `source` given to
     /// [`WeightFile::from_bytes`].
     pub fn source(&self) -> &str {
@@ -139,6 +184,7 @@ impl WeightFile {
             requested: BTreeSet::new(),
             problems,
             prefix: String::new(),
+            requests: Vec::new(),
         }
     }
 }
@@ -152,6 +198,8 @@ pub struct TensorTaker<'a> {
     problems: Problems,
     /// Prepended to every requested name (a sub-network's scope).
     prefix: String,
+    /// Every request's full name and shape, in order.
+    requests: Vec<(String, Vec<usize>)>,
 }
 
 impl<'a> TensorTaker<'a> {
@@ -174,6 +222,7 @@ impl<'a> TensorTaker<'a> {
             scoped.as_str()
         };
         self.requested.insert(name.to_string());
+        self.requests.push((name.to_string(), shape.to_vec()));
         let file: &'a WeightFile = self.file;
         match file.tensors.get(name) {
             None => {
@@ -189,6 +238,12 @@ impl<'a> TensorTaker<'a> {
             }
             Some(t) => Some(&t.data),
         }
+    }
+
+    /// Every tensor requested so far, with the shape asked for: what a
+    /// network needs, whether or not the file had it.
+    pub fn requests(&self) -> &[(String, Vec<usize>)] {
+        &self.requests
     }
 
     /// Records any other problem (a shape relation, a config field, ...).

@@ -121,7 +121,7 @@ impl Arcp {
         build_from_file(file, isa, "arcp", pick, Arcp::build)
     }
 
-    fn build(config: ArcpConfig, isa: Isa, take: &mut TensorTaker<'_>) -> Option<Arcp> {
+    pub(crate) fn build(config: ArcpConfig, isa: Isa, take: &mut TensorTaker<'_>) -> Option<Arcp> {
         take.set_prefix("tcnn.");
         let tcnn = config.tcnn.clone().map(|c| IaTcnn::build(c, isa, take));
         take.set_prefix("attenet.");

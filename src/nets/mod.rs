@@ -68,3 +68,83 @@ impl Network {
         }
     }
 }
+
+/// A weight store of seeded random weights for `config` (any network's
+/// config object, as in a weight file's metadata): the tensors the network
+/// asks for, uniform in ±sqrt(3 / fan_in), batch-norm scales and variances
+/// in [0.5, 1.5]. For benchmarks and tests: latency does not depend on the
+/// values.
+pub fn random_weights(
+    config: &serde_json::Map<String, serde_json::Value>,
+    seed: u64,
+) -> Result<WeightFile> {
+    use std::collections::BTreeMap;
+
+    let mut problems = crate::error::Problems::new();
+    let Some(parsed) = NetworkConfig::from_json(config, &mut problems) else {
+        problems.into_result("config")?;
+        return Err(crate::Error::invalid("config", "could not be read"));
+    };
+    let mut tensors: BTreeMap<String, crate::io::weights::Tensor> = BTreeMap::new();
+    // Which tensors a network asks for can depend on the ones it already
+    // built (ARCP's motion layer is sized by its IA-TCNN), so ask until the
+    // list stops growing.
+    for _ in 0..4 {
+        let file =
+            WeightFile::from_tensors("<random>", config.clone(), std::mem::take(&mut tensors))?;
+        let mut take = file.taker();
+        match parsed.clone() {
+            NetworkConfig::IaTcnn(c) => drop(IaTcnn::build(c, Isa::Scalar, &mut take)),
+            NetworkConfig::Attenet(c) => drop(Attenet::build(c, Isa::Scalar, &mut take)),
+            NetworkConfig::Arcp(c) => drop(Arcp::build(c, Isa::Scalar, &mut take)),
+        }
+        let wanted: Vec<(String, Vec<usize>)> = take.requests().to_vec();
+        drop(take);
+        tensors = file.into_tensors();
+        let mut changed = false;
+        for (name, shape) in wanted {
+            // A layer sized by another one may have been asked for with a
+            // provisional shape in an earlier round: replace it.
+            if tensors.get(&name).is_none_or(|t| t.shape != shape) {
+                let t = random_tensor(&name, &shape, seed);
+                tensors.insert(name, t);
+                changed = true;
+            }
+        }
+        if !changed {
+            return WeightFile::from_tensors("<random>", config.clone(), tensors);
+        }
+    }
+    WeightFile::from_tensors("<random>", config.clone(), tensors)
+}
+
+/// One seeded random tensor, its distribution chosen by its role.
+fn random_tensor(name: &str, shape: &[usize], seed: u64) -> crate::io::weights::Tensor {
+    let n: usize = shape.iter().product();
+    let mut state = name.bytes().fold(seed ^ 0x9E37_79B9_7F4A_7C15, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01B3)
+    });
+    let mut unit = move || {
+        // SplitMix64 -> [0, 1).
+        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 40) as f32 / (1u64 << 24) as f32
+    };
+    let is_bn = name.split('.').any(|p| p.starts_with("bn"));
+    let (lo, hi) = if name.ends_with("running_var") || (is_bn && name.ends_with(".weight")) {
+        (0.5, 1.5)
+    } else if shape.len() == 1 {
+        (-0.1, 0.1)
+    } else {
+        let fan_in: usize = shape[1..].iter().product();
+        let bound = (3.0 / fan_in.max(1) as f32).sqrt();
+        (-bound, bound)
+    };
+    let data = (0..n).map(|_| lo + (hi - lo) * unit()).collect();
+    crate::io::weights::Tensor {
+        shape: shape.to_vec(),
+        data,
+    }
+}

@@ -1,0 +1,124 @@
+//! `streetcross bench`: times the engine's forward pass on random inputs of
+//! the right shape, workspace reused, for the side-by-side comparison
+//! (`tools/compare_runtimes.py`) and quick checks.
+
+use std::time::Instant;
+
+use super::args::Args;
+use serde_json::json;
+use streetcross::io::weights::WeightFile;
+use streetcross::kernels::ThreadPool;
+use streetcross::nets::arcp::ArcpInputs;
+use streetcross::nets::{Network, random_weights};
+use streetcross::{Error, Result};
+
+pub fn bench(mut args: Args) -> Result<()> {
+    let network = args.req("network")?;
+    let weights = args.opt("weights");
+    let config = args.opt("config");
+    let batch: usize = args.parsed("batch", 1)?;
+    let iters: usize = args.parsed("iters", 100)?;
+    let warmup: usize = args.parsed("warmup", 5)?;
+    let as_json = args.switch("json");
+    let threads = super::threads_option(&mut args)?;
+    let isa = super::isa_option(&mut args)?;
+    args.finish()?;
+    if batch == 0 || iters == 0 {
+        return Err(Error::Usage(
+            "--batch and --iters must be at least 1".into(),
+        ));
+    }
+    let file = match (weights, config) {
+        (Some(w), None) => WeightFile::open(w.as_ref())?,
+        (None, Some(c)) => {
+            let text = std::fs::read_to_string(&c).map_err(|e| Error::io(&c, e))?;
+            let obj = match serde_json::from_str(&text) {
+                Ok(serde_json::Value::Object(o)) => o,
+                _ => return Err(Error::invalid(c, "not a JSON object")),
+            };
+            random_weights(&obj, 1)?
+        }
+        _ => return Err(Error::Usage("give --weights W or --config C.json".into())),
+    };
+    let net = Network::from_weights(&file, isa)?;
+    if net.name() != network {
+        return Err(Error::Usage(format!(
+            "--network {network}, but the weights hold {}",
+            net.name()
+        )));
+    }
+    let pool = ThreadPool::new(threads)?;
+    let mut rng = 0x2545_F491_4F6C_DD1Du64;
+    let mut random = |n: usize, scale: f32| -> Vec<f32> {
+        (0..n)
+            .map(|_| {
+                rng ^= rng << 13;
+                rng ^= rng >> 7;
+                rng ^= rng << 17;
+                scale * ((rng >> 40) as f32 / (1u64 << 23) as f32 - 1.0)
+            })
+            .collect()
+    };
+    // Every slot observed in every frame: the most work a window can be.
+    let mut times = Vec::with_capacity(iters);
+    let mut time = |f: &mut dyn FnMut() -> Result<()>| -> Result<()> {
+        for _ in 0..warmup {
+            f()?;
+        }
+        for _ in 0..iters {
+            let started = Instant::now();
+            f()?;
+            times.push(started.elapsed().as_secs_f64() * 1e3);
+        }
+        Ok(())
+    };
+    match &net {
+        Network::IaTcnn(n) => {
+            let window = random(n.window_len(batch), 5.0);
+            let mask = vec![1.0; n.mask_len(batch)];
+            let mut ws = n.workspace(batch);
+            time(&mut || n.forward(&pool, &window, &mask, &mut ws).map(|_| ()))?;
+        }
+        Network::Attenet(n) => {
+            let s = n.config().size;
+            let image = random(batch * s * s * 3, 2.0);
+            let mut ws = n.workspace(batch);
+            time(&mut || n.forward(&pool, &image, &mut ws).map(|_| ()))?;
+        }
+        Network::Arcp(n) => {
+            let (window, mask) = match n.tcnn() {
+                Some(t) => (
+                    random(t.window_len(batch), 5.0),
+                    vec![1.0; t.mask_len(batch)],
+                ),
+                None => (Vec::new(), Vec::new()),
+            };
+            let image = n
+                .attenet()
+                .map(|a| random(batch * a.config().size * a.config().size * 3, 2.0));
+            let mut ws = n.workspace(batch);
+            time(&mut || {
+                let inputs = ArcpInputs {
+                    window: n.tcnn().map(|_| window.as_slice()),
+                    mask: n.tcnn().map(|_| mask.as_slice()),
+                    image: image.as_deref(),
+                };
+                n.forward(&pool, inputs, &mut ws).map(|_| ())
+            })?;
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    let at = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize];
+    let (median, p90) = (at(0.5), at(0.9));
+    if as_json {
+        let doc = json!({"network": net.name(), "batch": batch, "threads": threads, "isa": isa.name(),
+                         "iters": iters, "median_ms": median, "p90_ms": p90});
+        println!("{doc}");
+    } else {
+        println!(
+            "{}: batch {batch}, {threads} thread(s), {isa} path, {iters} calls: median {median:.3} ms, p90 {p90:.3} ms",
+            net.name()
+        );
+    }
+    Ok(())
+}
