@@ -332,3 +332,35 @@ fn bench_times_random_weights_for_a_config() {
     ]);
     assert!(o.status.success(), "{}", text(&o));
 }
+
+#[test]
+fn decide_picks_the_newest_camera_frame_and_refuses_old_ones() {
+    let dir = scratch("frames");
+    std::fs::create_dir_all(&dir).unwrap();
+    // Frames at 0 s and 4 s; the tracks run from 0 to 11.6 s.
+    for name in ["0.0.png", "4.0.png"] {
+        std::fs::copy("tests/golden/images/scene_rgb.png", dir.join(name)).unwrap();
+    }
+    std::fs::write(dir.join("notes.txt"), "not a frame").unwrap();
+    let o = streetcross(&[
+        "decide",
+        "--weights",
+        "tests/golden/arcp_avg.safetensors",
+        "--tracks",
+        "examples/data/street_scene.csv",
+        "--frames",
+        dir.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    for line in String::from_utf8_lossy(&o.stdout).lines() {
+        let d: serde_json::Value = serde_json::from_str(line).unwrap();
+        let t = d["t"].as_f64().unwrap();
+        // A frame at most 1 s old is used; later ticks fail safe.
+        let has_image = t <= 1.0 + 1e-9 || (4.0..=5.0 + 1e-9).contains(&t);
+        assert_eq!(d["mode"] == "Full", has_image, "t = {t}: {d}");
+        if !has_image {
+            assert_eq!(d["cross"], false);
+        }
+    }
+}
