@@ -1,0 +1,370 @@
+#!/usr/bin/env python3
+"""Leave-one-scene-out training of IA-TCNN (and variants) on ETH/UCY.
+
+```
+train_ia_tcnn.py --scene eth|hotel|univ|zara1|zara2
+                 [--variant ia_tcnn|ia_linconv|ia_drestcnn] [--epochs N] [--minutes M]
+                 [--seed S] [--n-max 32] [--origin centroid|robot] [--batch 64]
+                 [--augment none|rot] [--data DIR] [--out W.safetensors]
+```
+
+Trains on ``<data>/eth_ucy/<scene>/train/*.txt``, selects the model on
+``<scene>/val/*.txt`` (the test split is never read) by the ADE of the
+predicted means over the agents present in all 20 frames, and writes the best
+model (f16, ``streetcross_ref.files`` format) to ``--out`` every time val
+improves, so an interrupted run still leaves a usable file.
+
+Windowing is the Social-GAN protocol of the Rust evaluator: per file, sorted
+distinct frame ids; every run of 20 consecutive distinct frames (stride 1) is a
+window (T_obs 8, T_pred 12); slots are the agents seen in the 8 observed
+frames ordered by first detection in the window, ties by smaller id, at most
+N_max (the rest are dropped and counted). Targets are each slot's 12 future
+positions with a future mask (agent has a row at that step).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+import types
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from streetcross_ref import IATCNN, IATCNNConfig, MotionLoss  # noqa: E402
+from streetcross_ref.files import load_weights, stored_weights, write_weights  # noqa: E402
+from streetcross_ref.ia_tcnn import CausalConv1d  # noqa: E402
+
+SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
+T_OBS, T_PRED = 8, 12
+SEQ = T_OBS + T_PRED
+REPO = Path(__file__).resolve().parent.parent
+
+
+# --------------------------------------------------------------------------
+# data
+
+
+def read_table(path: Path) -> np.ndarray:
+    """[rows, 4] float64: frame, ped, x, y (every column parsed as a float)."""
+    table = np.loadtxt(path, dtype=np.float64, ndmin=2)
+    if table.shape[1] != 4:
+        raise ValueError(f"{path}: expected 4 columns, got {table.shape[1]}")
+    return table
+
+
+@dataclass
+class Windows:
+    """Stacked windows: inputs, targets, and which agents are scored."""
+
+    window: np.ndarray  # [W, N, T_obs, 2] raw world metres, 0 where masked
+    mask: np.ndarray  # [W, N, T_obs] 0/1
+    future: np.ndarray  # [W, N, T_pred, 2]
+    future_mask: np.ndarray  # [W, N, T_pred]
+    seen: np.ndarray  # [W] agents seen in the observed frames (before dropping)
+
+    def __len__(self) -> int:
+        return len(self.window)
+
+    @property
+    def scored(self) -> np.ndarray:
+        """[W, N]: present in all 20 frames."""
+        return (self.mask > 0.5).all(-1) & (self.future_mask > 0.5).all(-1)
+
+    @property
+    def dropped(self) -> np.ndarray:
+        return np.maximum(self.seen - self.window.shape[1], 0)
+
+    def subset(self, keep: np.ndarray) -> Windows:
+        return Windows(self.window[keep], self.mask[keep], self.future[keep], self.future_mask[keep], self.seen[keep])
+
+    @staticmethod
+    def concat(parts: list[Windows], n_max: int) -> Windows:
+        if not parts:
+            z = np.zeros
+            return Windows(z((0, n_max, T_OBS, 2), np.float32), z((0, n_max, T_OBS), np.float32),
+                           z((0, n_max, T_PRED, 2), np.float32), z((0, n_max, T_PRED), np.float32),
+                           z((0,), np.int64))
+        return Windows(*(np.concatenate([getattr(p, f) for p in parts]) for f in
+                         ("window", "mask", "future", "future_mask", "seen")))
+
+
+def make_windows(table: np.ndarray, n_max: int) -> Windows:
+    """Every Social-GAN window of one file's table (windows with no observed agent are skipped)."""
+    frames, frame_idx = np.unique(table[:, 0], return_inverse=True)
+    peds, ped_idx = np.unique(table[:, 1], return_inverse=True)  # ascending ids
+    present = np.zeros((len(frames), len(peds)), dtype=bool)
+    xy = np.zeros((len(frames), len(peds), 2), dtype=np.float64)
+    present[frame_idx, ped_idx] = True
+    xy[frame_idx, ped_idx] = table[:, 2:4]
+    out = []
+    for s in range(len(frames) - SEQ + 1):
+        pres = present[s : s + SEQ]  # [20, P]
+        obs = pres[:T_OBS]
+        seen = np.flatnonzero(obs.any(0))  # ascending id order
+        if len(seen) == 0:
+            continue
+        first = obs[:, seen].argmax(0)
+        order = seen[np.argsort(first, kind="stable")]  # first detection, ties: smaller id
+        slots = order[:n_max]
+        k = len(slots)
+        w = np.zeros((n_max, SEQ, 2), np.float32)
+        m = np.zeros((n_max, SEQ), np.float32)
+        m[:k] = pres[:, slots].T
+        w[:k] = np.where(m[:k, :, None] > 0.5, xy[s : s + SEQ, slots].transpose(1, 0, 2), 0.0)
+        out.append((w, m, len(seen)))
+    if not out:
+        return Windows.concat([], n_max)
+    w = np.stack([o[0] for o in out])
+    m = np.stack([o[1] for o in out])
+    return Windows(w[:, :, :T_OBS], m[:, :, :T_OBS], w[:, :, T_OBS:], m[:, :, T_OBS:],
+                   np.array([o[2] for o in out], np.int64))
+
+
+def load_split(folder: Path, n_max: int) -> Windows:
+    files = sorted(folder.glob("*.txt"))
+    if not files:
+        raise FileNotFoundError(f"no *.txt in {folder}")
+    return Windows.concat([make_windows(read_table(f), n_max) for f in files], n_max)
+
+
+def default_data_root() -> Path:
+    env = os.environ.get("STREETCROSS_DATA")
+    if env:
+        return Path(env)
+    beside = REPO.parent / "shared" / "data"
+    return beside if beside.exists() else Path("/work/shared/data")
+
+
+# --------------------------------------------------------------------------
+# model
+
+
+def _fast_causal_forward(self: CausalConv1d, x: torch.Tensor) -> torch.Tensor:
+    """The same causal conv, skipping the taps that only ever see the zero padding.
+
+    Tap j of a kernel k, dilation d looks (k-1-j)*d steps back; with L steps
+    only lags <= L-1 can reach real input, so the others contribute exactly 0
+    (and get exactly zero gradient). Identical result, 2-3x less work at L=20.
+    """
+    k, d = self.kernel_size[0], self.dilation[0]
+    taps = min(k, (x.shape[-1] - 1) // d + 1)
+    weight = self.weight[:, :, k - taps :]
+    return F.conv1d(F.pad(x, ((taps - 1) * d, 0)), weight, self.bias, dilation=d)
+
+
+def speed_up(model: IATCNN) -> IATCNN:
+    """Per-instance patch of every causal conv (the class itself is untouched)."""
+    for module in model.modules():
+        if isinstance(module, CausalConv1d):
+            module.forward = types.MethodType(_fast_causal_forward, module)
+    return model
+
+
+def init_scaled(model: IATCNN, seed: int) -> IATCNN:
+    """Variance-preserving init for the taps that see data; the head starts at zero.
+
+    torch's default conv init divides by the full fan-in (C_in * k), but at L = 20
+    most of a dilated kernel 30 only ever sees the zero padding, so every block
+    shrinks the signal (the last block's output is ~0.05) and training crawls.
+    Here each conv gets U(-b, b), b = sqrt(3 / (C_in * taps that reach data)),
+    zero bias; the head is zero, so the untrained model predicts "stay put"
+    with sigma 1 / input_scale.
+    """
+    g = torch.Generator().manual_seed(seed)
+    length = model.config.length
+    with torch.no_grad():
+        for module in model.modules():
+            if isinstance(module, CausalConv1d):
+                k, d = module.kernel_size[0], module.dilation[0]
+                taps = min(k, (length - 1) // d + 1)
+                bound = math.sqrt(3.0 / (module.in_channels * taps))
+                module.weight.copy_((torch.rand(module.weight.shape, generator=g) * 2 - 1) * bound)
+                module.bias.zero_()
+        model.head.weight.zero_()
+        model.head.bias.zero_()
+    return model
+
+
+def to_tensors(data: Windows, index: np.ndarray | slice) -> tuple[torch.Tensor, ...]:
+    return tuple(torch.from_numpy(np.ascontiguousarray(getattr(data, f)[index]))
+                 for f in ("window", "mask", "future", "future_mask"))
+
+
+def rotate(window: torch.Tensor, future: torch.Tensor, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """Whole-scene random rotation and x-flip per batch element (masked entries stay 0)."""
+    b = window.shape[0]
+    theta = torch.rand(b, generator=generator) * 2 * math.pi
+    flip = torch.where(torch.rand(b, generator=generator) < 0.5, -1.0, 1.0)
+    c, s = torch.cos(theta), torch.sin(theta)
+    rot = torch.stack([torch.stack([c * flip, -s], -1), torch.stack([s * flip, c], -1)], -2)  # [B,2,2]
+    return (torch.einsum("bij,bntj->bnti", rot, window), torch.einsum("bij,bntj->bnti", rot, future))
+
+
+@torch.no_grad()
+def evaluate(model: IATCNN, data: Windows, batch: int = 256, min_scored: int = 2) -> dict[str, float]:
+    """ADE / FDE (m) of the predicted means over agents present in all 20 frames.
+
+    Windows count only with at least ``min_scored`` such agents (the Social-GAN
+    rule the evaluator's reference counts use).
+    """
+    scored_all = data.scored
+    keep = np.flatnonzero(scored_all.sum(1) >= min_scored)
+    ade_sum = fde_sum = 0.0
+    agents = 0
+    for i in range(0, len(keep), batch):
+        idx = keep[i : i + batch]
+        window, mask, future, _ = to_tensors(data, idx)
+        mean = model(window, mask)["mean"][..., :2]
+        dist = torch.linalg.vector_norm(mean - future, dim=-1)  # [B, N, T]
+        scored = torch.from_numpy(scored_all[idx])
+        ade_sum += dist.mean(-1)[scored].sum().item()
+        fde_sum += dist[..., -1][scored].sum().item()
+        agents += int(scored.sum())
+    n = max(agents, 1)
+    return {"ade": ade_sum / n, "fde": fde_sum / n, "agents": agents, "windows": len(keep)}
+
+
+def train_step(model, loss_fn, optimizer, window, mask, future, future_mask, clip: float) -> float:
+    model.train()
+    out = model(window, mask)
+    loss = loss_fn(out, future, future_mask)["loss"]
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(list(model.parameters()) + list(loss_fn.parameters()), clip)
+    optimizer.step()
+    return loss.item()
+
+
+def export(model: IATCNN, path: Path, trained_on: str, dtype: str = "f16") -> None:
+    """Write the weight file (atomically: a reader never sees half a file)."""
+    config = _with_trained_on(model.config, trained_on)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    write_weights(tmp, config, stored_weights(model, dtype))
+    os.replace(tmp, path)
+
+
+def _with_trained_on(config: IATCNNConfig, trained_on: str) -> IATCNNConfig:
+    fields = {k: v for k, v in config.to_dict().items() if k not in ("format_version", "network")}
+    return IATCNNConfig(**{**fields, "trained_on": trained_on})
+
+
+# --------------------------------------------------------------------------
+# CLI
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--scene", required=True, choices=SCENES)
+    p.add_argument("--variant", default="ia_tcnn", choices=("ia_tcnn", "ia_linconv", "ia_drestcnn"))
+    p.add_argument("--epochs", type=int, default=1000, help="upper bound; --minutes usually stops first")
+    p.add_argument("--minutes", type=float, default=8.0, help="wall-clock training budget")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--n-max", type=int, default=32)
+    p.add_argument("--origin", default="centroid", choices=("centroid", "robot"))
+    p.add_argument("--batch", type=int, default=64)
+    p.add_argument("--lr", type=float, default=5e-4)
+    p.add_argument("--clip", type=float, default=1.0, help="gradient-norm clipping")
+    p.add_argument("--augment", default="none", choices=("none", "rot"),
+                   help="rot: random rotation + flip of whole scenes")
+    p.add_argument("--input-scale", type=float, default=1.0, help="config input_scale")
+    p.add_argument("--init", default="torch", choices=("scaled", "torch"),
+                   help="scaled: see init_scaled; torch: the modules' default init")
+    p.add_argument("--filters", type=int, default=128)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--data", type=Path, default=None, help="data root holding eth_ucy/ (default: shared data)")
+    p.add_argument("--out", type=Path, default=None, help="default weights/eth_ucy/<scene>/<variant>.safetensors")
+    args = p.parse_args(argv)
+    if args.out is None:
+        args.out = REPO / "weights" / "eth_ucy" / args.scene / f"{args.variant}.safetensors"
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    gen = torch.Generator().manual_seed(args.seed + 1)
+    root = (args.data or default_data_root()) / "eth_ucy" / args.scene
+
+    t0 = time.monotonic()
+    train = load_split(root / "train", args.n_max)
+    val = load_split(root / "val", args.n_max)
+    train = train.subset(train.future_mask.reshape(len(train), -1).any(1))  # something to predict
+    over = int((train.seen > args.n_max).sum())
+    print(f"{args.scene}: train {len(train)} windows ({over} over N_max {args.n_max}, "
+          f"max {int(train.seen.max())} agents, {int(train.dropped.sum())} agents dropped); "
+          f"val {len(val)} windows; loaded in {time.monotonic() - t0:.1f} s", flush=True)
+
+    config = IATCNNConfig(profile="xy", n_max=args.n_max, t_obs=T_OBS, t_pred=T_PRED, variant=args.variant,
+                          filters=args.filters, origin=args.origin, input_scale=args.input_scale, residual=True)
+    model = speed_up(IATCNN(config))
+    if args.init == "scaled":
+        init_scaled(model, args.seed)
+    loss_fn = MotionLoss("xy")
+    optimizer = torch.optim.Adam(list(model.parameters()) + list(loss_fn.parameters()), lr=args.lr)
+
+    best = evaluate(model.eval(), val)
+    print(f"epoch 0: val ADE {best['ade']:.4f} FDE {best['fde']:.4f} "
+          f"({best['agents']} agents, {best['windows']} windows)", flush=True)
+    best_ade, best_epoch, best_state = math.inf, 0, None
+    budget = args.minutes * 60.0
+    start = time.monotonic()
+    epoch = 0
+    out_of_time = False
+    while epoch < args.epochs and not out_of_time:
+        epoch += 1
+        order = rng.permutation(len(train))
+        losses = []
+        for i in range(0, len(order), args.batch):
+            window, mask, future, future_mask = to_tensors(train, order[i : i + args.batch])
+            if args.augment == "rot":
+                window, future = rotate(window, future, gen)
+            losses.append(train_step(model, loss_fn, optimizer, window, mask, future, future_mask, args.clip))
+            if time.monotonic() - start > budget:
+                out_of_time = True
+                break
+        metrics = evaluate(model.eval(), val)
+        improved = metrics["ade"] < best_ade
+        partial = " (partial epoch)" if out_of_time and i + args.batch < len(order) else ""
+        print(f"epoch {epoch}{partial}: train loss {np.mean(losses):.4f}  val ADE {metrics['ade']:.4f} "
+              f"FDE {metrics['fde']:.4f}  s_p {loss_fn.s_p.item():.3f}  "
+              f"{time.monotonic() - start:.0f} s{'  *' if improved else ''}", flush=True)
+        if improved:
+            best_ade, best_fde, best_epoch = metrics["ade"], metrics["fde"], epoch
+            best_state = {k: v.clone() for k, v in model.state_dict().items()}
+            trained_on = (f"eth_ucy leave-one-out, held-out scene {args.scene}: trained on {args.scene}/train "
+                          f"({len(train)} windows), selected on {args.scene}/val; epoch {epoch} of "
+                          f"{epoch if out_of_time else args.epochs} max, val ADE {best_ade:.4f} m "
+                          f"FDE {best_fde:.4f} m (f32); seed {args.seed}, augment {args.augment}, "
+                          f"batch {args.batch}, lr {args.lr}")
+            export(model, args.out, trained_on)
+    total = time.monotonic() - start
+    if best_state is not None:
+        # Final trained_on with the epoch count actually run; check the f16 file on val.
+        model.load_state_dict(best_state)
+        trained_on = (f"eth_ucy leave-one-out, held-out scene {args.scene}: trained on {args.scene}/train "
+                      f"({len(train)} windows), selected on {args.scene}/val; best epoch {best_epoch} of "
+                      f"{epoch} run ({total / 60:.1f} min), val ADE {best_ade:.4f} m FDE {best_fde:.4f} m (f32); "
+                      f"seed {args.seed}, augment {args.augment}, batch {args.batch}, lr {args.lr}")
+        export(model, args.out, trained_on)
+        half = evaluate(speed_up(load_weights(args.out)).eval(), val)
+        print(f"best epoch {best_epoch}: val ADE {best_ade:.4f} FDE {best_fde:.4f} (f32); "
+              f"f16 file val ADE {half['ade']:.4f} FDE {half['fde']:.4f}", flush=True)
+    print(f"wrote {args.out} ({args.out.stat().st_size} bytes); training time {total:.0f} s "
+          f"({total / 60:.1f} min), {epoch} epochs", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
