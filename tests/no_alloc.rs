@@ -5,9 +5,6 @@
 
 mod common;
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-
 use common::{first_of_batch, isas_to_test, read_io};
 use streetcross::crossing::{CrossingPredictor, Mode};
 use streetcross::io::image::Rgb;
@@ -16,32 +13,10 @@ use streetcross::nets::attenet::Attenet;
 use streetcross::nets::ia_tcnn::IaTcnn;
 use streetcross::nets::tracker::FrameDetection;
 
-struct Counting;
+#[path = "common/counting_alloc.rs"]
+mod counting_alloc;
 
-static COUNTING: AtomicBool = AtomicBool::new(false);
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: defers to the system allocator unchanged; only counts calls.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+use counting_alloc::{Counting, allocations_during};
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
@@ -65,14 +40,12 @@ fn forward_allocates_nothing_after_the_first_call() {
                     let mut ws = net.workspace(batch);
                     net.forward(&pool, &window, &mask, &mut ws).unwrap();
 
-                    ALLOCATIONS.store(0, Ordering::Relaxed);
-                    COUNTING.store(true, Ordering::Relaxed);
-                    for _ in 0..50 {
-                        let p = net.forward(&pool, &window, &mask, &mut ws).unwrap();
-                        std::hint::black_box(p);
-                    }
-                    COUNTING.store(false, Ordering::Relaxed);
-                    let n = ALLOCATIONS.load(Ordering::Relaxed);
+                    let n = allocations_during(|| {
+                        for _ in 0..50 {
+                            let p = net.forward(&pool, &window, &mask, &mut ws).unwrap();
+                            std::hint::black_box(p);
+                        }
+                    });
                     assert_eq!(
                         n, 0,
                         "{case} [{isa}, {threads} threads, B={batch}]: {n} allocations in 50 calls"
@@ -92,13 +65,11 @@ fn forward_allocates_nothing_after_the_first_call() {
                     let mut ws = net.workspace(batch);
                     net.forward(&pool, &image, &mut ws).unwrap();
 
-                    ALLOCATIONS.store(0, Ordering::Relaxed);
-                    COUNTING.store(true, Ordering::Relaxed);
-                    for _ in 0..10 {
-                        std::hint::black_box(net.forward(&pool, &image, &mut ws).unwrap());
-                    }
-                    COUNTING.store(false, Ordering::Relaxed);
-                    let n = ALLOCATIONS.load(Ordering::Relaxed);
+                    let n = allocations_during(|| {
+                        for _ in 0..10 {
+                            std::hint::black_box(net.forward(&pool, &image, &mut ws).unwrap());
+                        }
+                    });
                     assert_eq!(
                         n, 0,
                         "{case} [{isa}, {threads} threads, B={batch}]: {n} allocations in 10 calls"
@@ -139,29 +110,21 @@ fn forward_allocates_nothing_after_the_first_call() {
         let camera = (k % 2 == 0).then_some(&image);
         robot.decide(camera, tracks.window().unwrap(), t);
     }
-    ALLOCATIONS.store(0, Ordering::Relaxed);
-    COUNTING.store(true, Ordering::Relaxed);
-    for k in 10..60 {
-        let t = tick(&mut tracks, k);
-        let camera = (k % 2 == 0).then_some(&image);
-        let d = robot.decide(camera, tracks.window().unwrap(), t);
-        assert!(
-            matches!(d.mode, Mode::Full | Mode::MotionOnly),
-            "{}",
-            d.reason
-        );
-    }
-    COUNTING.store(false, Ordering::Relaxed);
-    let n = ALLOCATIONS.load(Ordering::Relaxed);
+    let n = allocations_during(|| {
+        for k in 10..60 {
+            let t = tick(&mut tracks, k);
+            let camera = (k % 2 == 0).then_some(&image);
+            let d = robot.decide(camera, tracks.window().unwrap(), t);
+            assert!(
+                matches!(d.mode, Mode::Full | Mode::MotionOnly),
+                "{}",
+                d.reason
+            );
+        }
+    });
     assert_eq!(n, 0, "robot loop: {n} allocations in 50 ticks");
 
     // The counter itself works: a Vec allocates.
-    COUNTING.store(true, Ordering::Relaxed);
-    let v = std::hint::black_box(vec![1u8; 64]);
-    COUNTING.store(false, Ordering::Relaxed);
-    drop(v);
-    assert!(
-        ALLOCATIONS.load(Ordering::Relaxed) > 0,
-        "the counting allocator counts nothing"
-    );
+    let n = allocations_during(|| drop(std::hint::black_box(vec![1u8; 64])));
+    assert!(n > 0, "the counting allocator counts nothing");
 }

@@ -3,44 +3,12 @@
 //! ticks. One test in this binary, so no other test allocates at the same
 //! time.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-
 use streetcross::nets::tracker::{FrameDetection, TrackerWindow};
 
-struct Counting;
+#[path = "common/counting_alloc.rs"]
+mod counting_alloc;
 
-static COUNTING: AtomicBool = AtomicBool::new(false);
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-// SAFETY: defers to the system allocator unchanged; only counts calls.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc_zeroed(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if COUNTING.load(Ordering::Relaxed) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
+use counting_alloc::{Counting, allocations_during};
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
@@ -86,22 +54,20 @@ fn push_and_window_allocate_nothing_after_warm_up() {
     tr.window().unwrap();
 
     let (mut over, mut dropped, mut slots) = (0, 0, 0);
-    ALLOCATIONS.store(0, Ordering::Relaxed);
-    COUNTING.store(true, Ordering::Relaxed);
-    for tick in 8..1008 {
-        if tick == 500 {
-            tr.clear(); // short windows after a clear allocate nothing either
+    let n = allocations_during(|| {
+        for tick in 8..1008 {
+            if tick == 500 {
+                tr.clear(); // short windows after a clear allocate nothing either
+            }
+            let n = scene(tick, &mut frame);
+            let r = tr.push_frame(tick as f64 * 0.1, &frame[..n]).unwrap();
+            let w = tr.window().unwrap();
+            over += r.over_capacity;
+            dropped += w.dropped.len();
+            slots += w.slots.iter().flatten().count();
+            std::hint::black_box(tr.slot_classes());
         }
-        let n = scene(tick, &mut frame);
-        let r = tr.push_frame(tick as f64 * 0.1, &frame[..n]).unwrap();
-        let w = tr.window().unwrap();
-        over += r.over_capacity;
-        dropped += w.dropped.len();
-        slots += w.slots.iter().flatten().count();
-        std::hint::black_box(tr.slot_classes());
-    }
-    COUNTING.store(false, Ordering::Relaxed);
-    let n = ALLOCATIONS.load(Ordering::Relaxed);
+    });
     assert_eq!(n, 0, "{n} allocations in 1000 ticks of push_frame + window");
     // The ticks did exercise over-capacity frames and dropped agents.
     assert!(over > 0 && dropped > 0 && slots > 0);

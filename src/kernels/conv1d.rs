@@ -20,7 +20,7 @@
 
 use std::ops::Range;
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Problems, Result};
 use crate::kernels::isa::Isa;
 use crate::kernels::parallel::{SendPtr, ThreadPool};
 use crate::kernels::simd::Simd;
@@ -278,7 +278,7 @@ pub fn conv1d(pool: &ThreadPool, conv: &PackedConv1d, args: Conv1dArgs<'_>) -> R
 fn check_args(conv: &PackedConv1d, a: &Conv1dArgs<'_>) -> Result<()> {
     let s = conv.shape;
     let (mr, _, _) = tile_of(conv.isa);
-    let mut bad = Vec::new();
+    let mut bad = Problems::new();
     if a.in_layout.channels != s.c_in {
         bad.push(format!(
             "input has {} channels, conv wants {}",
@@ -292,42 +292,35 @@ fn check_args(conv: &PackedConv1d, a: &Conv1dArgs<'_>) -> Result<()> {
         ));
     }
     if a.out_layout.batch != a.in_layout.batch {
-        bad.push("input and output batch differ".into());
+        bad.push("input and output batch differ");
     }
     if a.out_start + a.out_layout.len > a.in_layout.len {
-        bad.push("output steps run past the input".into());
+        bad.push("output steps run past the input");
     }
     if a.in_valid > a.in_layout.len {
-        bad.push("in_valid is past the input length".into());
+        bad.push("in_valid is past the input length");
     }
     if s.kernel > 1 && a.in_layout.pad + 1 < mr {
         bad.push(format!("input needs at least {} padding rows", mr - 1));
     }
     if a.input.len() < a.in_layout.buffer_len() {
-        bad.push("input buffer shorter than its layout".into());
+        bad.push("input buffer shorter than its layout");
     }
     if a.output.len() < a.out_layout.buffer_len() {
-        bad.push("output buffer shorter than its layout".into());
+        bad.push("output buffer shorter than its layout");
     }
     if let Some((r, l)) = a.residual {
         if l.channels != s.c_out
             || l.batch != a.in_layout.batch
             || l.len < a.out_start + a.out_layout.len
         {
-            bad.push("residual layout does not match the output".into());
+            bad.push("residual layout does not match the output");
         }
         if r.len() < l.buffer_len() {
-            bad.push("residual buffer shorter than its layout".into());
+            bad.push("residual buffer shorter than its layout");
         }
     }
-    if bad.is_empty() {
-        Ok(())
-    } else {
-        Err(Error::Invalid {
-            what: "conv1d call".into(),
-            problems: bad,
-        })
-    }
+    bad.into_result("conv1d call")
 }
 
 /// Everything a parallel item needs, as raw pointers checked by `check_args`.

@@ -15,7 +15,7 @@
 
 use std::ops::Range;
 
-use crate::error::{Error, Result};
+use crate::error::{Error, Problems, Result};
 use crate::kernels::isa::Isa;
 use crate::kernels::parallel::{SendPtr, ThreadPool};
 use crate::kernels::simd::Simd;
@@ -275,7 +275,7 @@ pub fn conv2d(pool: &ThreadPool, conv: &PackedConv2d, args: Conv2dArgs<'_>) -> R
 fn check_args(conv: &PackedConv2d, a: &Conv2dArgs<'_>) -> Result<()> {
     let s = conv.shape;
     let (i, o) = (a.in_layout, a.out_layout);
-    let mut bad = Vec::new();
+    let mut bad = Problems::new();
     if i.c != s.c_in {
         bad.push(format!("input has {} channels, conv wants {}", i.c, s.c_in));
     }
@@ -286,7 +286,7 @@ fn check_args(conv: &PackedConv2d, a: &Conv2dArgs<'_>) -> Result<()> {
         ));
     }
     if i.batch != o.batch {
-        bad.push("input and output batch differ".into());
+        bad.push("input and output batch differ");
     }
     match s.out_size(i.h, i.w) {
         Some(size) if size == (o.h, o.w) => {}
@@ -302,25 +302,18 @@ fn check_args(conv: &PackedConv2d, a: &Conv2dArgs<'_>) -> Result<()> {
         ));
     }
     if a.input.len() < i.buffer_len() {
-        bad.push("input buffer shorter than its layout".into());
+        bad.push("input buffer shorter than its layout");
     }
     if a.output.len() < o.buffer_len() {
-        bad.push("output buffer shorter than its layout".into());
+        bad.push("output buffer shorter than its layout");
     }
     if a.row_sums
         .as_ref()
         .is_some_and(|sums| sums.len() < o.batch * o.h * s.c_out)
     {
-        bad.push("row_sums shorter than [batch][out_h][c_out]".into());
+        bad.push("row_sums shorter than [batch][out_h][c_out]");
     }
-    if bad.is_empty() {
-        Ok(())
-    } else {
-        Err(Error::Invalid {
-            what: "conv2d call".into(),
-            problems: bad,
-        })
-    }
+    bad.into_result("conv2d call")
 }
 
 /// Everything a parallel item needs, as raw pointers checked by `check_args`.

@@ -10,7 +10,7 @@
 //!   (the next unit's `elu(bn1(y))`, or `elu(bn_final(y))` for F5), writing
 //!   `y` only when someone reads it.
 
-use crate::error::{Error, Result};
+use crate::error::{Problems, Result};
 use crate::kernels::conv2d::ImageLayout;
 use crate::kernels::isa::Isa;
 use crate::kernels::parallel::{SendPtr, ThreadPool};
@@ -31,18 +31,7 @@ fn chunks<S: Simd>(c: usize) -> impl Iterator<Item = (usize, usize)> {
     (0..c.div_ceil(S::LANES)).map(move |i| (i * S::LANES, (c - i * S::LANES).min(S::LANES)))
 }
 
-fn invalid(what: &str, problems: Vec<String>) -> Result<()> {
-    if problems.is_empty() {
-        Ok(())
-    } else {
-        Err(Error::Invalid {
-            what: what.into(),
-            problems,
-        })
-    }
-}
-
-fn check_buffer(bad: &mut Vec<String>, name: &str, len: usize, layout: ImageLayout) {
+fn check_buffer(bad: &mut Problems, name: &str, len: usize, layout: ImageLayout) {
     if len < layout.buffer_len() {
         bad.push(format!("{name} buffer shorter than its layout"));
     }
@@ -58,7 +47,7 @@ pub fn max_pool_3x3_s2(
     out_layout: ImageLayout,
 ) -> Result<()> {
     let isa = isa.require()?;
-    let mut bad = Vec::new();
+    let mut bad = Problems::new();
     if (out_layout.h, out_layout.w) != max_pool_out(in_layout.h, in_layout.w)
         || out_layout.c != in_layout.c
         || out_layout.batch != in_layout.batch
@@ -71,7 +60,7 @@ pub fn max_pool_3x3_s2(
     }
     check_buffer(&mut bad, "input", input.len(), in_layout);
     check_buffer(&mut bad, "output", output.len(), out_layout);
-    invalid("max_pool call", bad)?;
+    bad.into_result("max_pool call")?;
     let job = MaxPool {
         input: input.as_ptr(),
         il: in_layout,
@@ -130,15 +119,15 @@ pub fn global_avg_pool(
     output: &mut [f32],
 ) -> Result<()> {
     let isa = isa.require()?;
-    let mut bad = Vec::new();
+    let mut bad = Problems::new();
     check_buffer(&mut bad, "input", input.len(), layout);
     if output.len() < layout.batch * layout.c {
-        bad.push("output shorter than [batch][channels]".into());
+        bad.push("output shorter than [batch][channels]");
     }
     if layout.h * layout.w == 0 {
-        bad.push("empty image".into());
+        bad.push("empty image");
     }
-    invalid("global_avg_pool call", bad)?;
+    bad.into_result("global_avg_pool call")?;
     let job = AvgPool {
         input: input.as_ptr(),
         layout,
@@ -204,7 +193,7 @@ pub fn se_residual(pool: &ThreadPool, isa: Isa, args: SeResidualArgs<'_>) -> Res
     let isa = isa.require()?;
     let rl = args.r.1;
     let same = |l: ImageLayout| l.batch == rl.batch && l.h == rl.h && l.w == rl.w && l.c == rl.c;
-    let mut bad = Vec::new();
+    let mut bad = Problems::new();
     for (name, len, l) in [
         ("r", args.r.0.len(), rl),
         ("shortcut", args.shortcut.0.len(), args.shortcut.1),
@@ -222,9 +211,9 @@ pub fn se_residual(pool: &ThreadPool, isa: Isa, args: SeResidualArgs<'_>) -> Res
         check_buffer(&mut bad, "y", y.len(), *l);
     }
     if args.z.len() < rl.batch * rl.c || args.scale.len() < rl.c || args.shift.len() < rl.c {
-        bad.push("z, scale or shift shorter than the channels".into());
+        bad.push("z, scale or shift shorter than the channels");
     }
-    invalid("se_residual call", bad)?;
+    bad.into_result("se_residual call")?;
     let job = SeResidual {
         r: (args.r.0.as_ptr(), rl),
         shortcut: (args.shortcut.0.as_ptr(), args.shortcut.1),
@@ -302,7 +291,7 @@ pub fn affine_activation(
     out_layout: ImageLayout,
 ) -> Result<()> {
     let isa = isa.require()?;
-    let mut bad = Vec::new();
+    let mut bad = Problems::new();
     let same = (in_layout.batch, in_layout.h, in_layout.w, in_layout.c)
         == (out_layout.batch, out_layout.h, out_layout.w, out_layout.c);
     if !same {
@@ -313,9 +302,9 @@ pub fn affine_activation(
     check_buffer(&mut bad, "input", input.len(), in_layout);
     check_buffer(&mut bad, "output", output.len(), out_layout);
     if scale.len() < in_layout.c || shift.len() < in_layout.c {
-        bad.push("scale or shift shorter than the channels".into());
+        bad.push("scale or shift shorter than the channels");
     }
-    invalid("affine_activation call", bad)?;
+    bad.into_result("affine_activation call")?;
     let job = Affine {
         input: input.as_ptr(),
         il: in_layout,
