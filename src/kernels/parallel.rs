@@ -165,6 +165,33 @@ impl ThreadPool {
     }
 }
 
+impl ThreadPool {
+    /// Runs `func(i, chunks)` for every `i` in `0..items`, where `chunks[k]`
+    /// is the `i`-th of `items` equal parts of `parts[k]` (part `i` of a
+    /// slice of length `n` is `i*n/items .. (i+1)*n/items`). The safe way for
+    /// code outside the kernels to fill per-scene parts of several buffers
+    /// in parallel: the parts of different items never overlap.
+    pub fn run_split<const K: usize>(
+        &self,
+        items: usize,
+        parts: [&mut [f32]; K],
+        func: &(dyn Fn(usize, [&mut [f32]; K]) + Sync),
+    ) {
+        let bases: [(SendPtr, usize); K] = parts.map(|p| (SendPtr(p.as_mut_ptr()), p.len()));
+        self.run(items, &|i| {
+            let chunks = std::array::from_fn(|k| {
+                let (base, len) = bases[k];
+                let (start, end) = (i * len / items, (i + 1) * len / items);
+                // SAFETY: `parts[k]` is borrowed mutably for this whole call,
+                // `start <= end <= len`, and the ranges of distinct items are
+                // disjoint, so no element is reachable from two chunks.
+                unsafe { std::slice::from_raw_parts_mut(base.0.add(start), end - start) }
+            });
+            func(i, chunks)
+        });
+    }
+}
+
 impl Drop for ThreadPool {
     fn drop(&mut self) {
         lock(&self.shared.state).shutdown = true;
@@ -283,6 +310,33 @@ mod tests {
             count.fetch_add(1, Ordering::Relaxed);
         });
         assert_eq!(count.load(Ordering::Relaxed), 10);
+    }
+
+    #[test]
+    fn run_split_hands_each_item_its_own_parts() {
+        for threads in 1..=3 {
+            let pool = ThreadPool::new(threads).unwrap();
+            for items in [1usize, 2, 3, 7] {
+                let mut a = vec![0.0f32; 3 * items];
+                let mut b = vec![0.0f32; 10];
+                let mut empty: Vec<f32> = Vec::new();
+                pool.run_split(items, [&mut a, &mut b, &mut empty], &|i, [a, b, e]| {
+                    assert_eq!(a.len(), 3);
+                    assert!(e.is_empty());
+                    a.iter_mut()
+                        .chain(b.iter_mut())
+                        .for_each(|v| *v += i as f32 + 1.0);
+                });
+                for (j, v) in a.iter().enumerate() {
+                    assert_eq!(*v, (j / 3) as f32 + 1.0);
+                }
+                // Every element of the uneven slice was written exactly once.
+                for (j, v) in b.iter().enumerate() {
+                    let owner = (0..items).find(|&i| (i + 1) * 10 / items > j).unwrap();
+                    assert_eq!(*v, owner as f32 + 1.0);
+                }
+            }
+        }
     }
 
     #[test]

@@ -236,8 +236,27 @@ impl IaTcnn {
         for e in pack_errors {
             take.problem(e);
         }
+        // The head's outputs are packed parameter-major (`[P][N]`, SPEC's
+        // order is slot-major `[N][P]`), so that each parameter of every slot
+        // is one contiguous run the vector exp, tanh and sigmoid map in place.
+        let params = config.profile.head_params();
+        let to_param_major = |x: &[f32], per_row: usize| {
+            let mut out = vec![0.0f32; x.len()];
+            for (o, row) in x.chunks_exact(per_row).enumerate() {
+                let (slot, k) = (o / params, o % params);
+                let at = (k * config.n_max + slot) * per_row;
+                out[at..at + per_row].copy_from_slice(row);
+            }
+            out
+        };
         let head = match (head_w, head_b) {
-            (Some(w), Some(b)) => match PackedConv1d::pack_linear(isa, filters, head_out, w, b) {
+            (Some(w), Some(b)) => match PackedConv1d::pack_linear(
+                isa,
+                filters,
+                head_out,
+                &to_param_major(w, filters),
+                &to_param_major(b, 1),
+            ) {
                 Ok(h) => Some(h),
                 Err(e) => {
                     take.problem(format!("head: {e}"));
@@ -375,7 +394,7 @@ impl IaTcnn {
         let c = &self.config;
         let batch = ws.batch;
         self.check_inputs(window, mask, ws)?;
-        self.build_input(window, mask, ws);
+        self.build_input(pool, window, mask, ws);
         if let Some(t) = trace.as_deref_mut() {
             record_seq(t, "trace.input", &ws.x0, ws.x0_layout);
             t.tensors
@@ -455,9 +474,16 @@ impl IaTcnn {
             },
         )?;
         if let Some(t) = trace {
-            record_seq(t, "trace.head", &ws.raw, ws.raw_layout);
+            // Back to SPEC's slot-major order for the comparison.
+            let (n, params) = (c.n_max, c.profile.head_params());
+            let slot_major: Vec<f32> = ws
+                .raw
+                .chunks_exact(n * params)
+                .flat_map(|row| (0..n * params).map(move |o| row[(o % params) * n + o / params]))
+                .collect();
+            record_seq(t, "trace.head", &slot_major, ws.raw_layout);
         }
-        self.transform_head(ws)
+        self.transform_head(pool, ws)
     }
 
     /// Runs conv layer `conv` from `src` into hidden buffer `dst`, adding
@@ -591,174 +617,252 @@ impl IaTcnn {
         problems.into_result("ia_tcnn input")
     }
 
-    /// Origin, normalisation, masking and slot-major channels into `x0`.
-    fn build_input(&self, window: &[f32], mask: &[f32], ws: &mut IaTcnnWorkspace) {
+    /// Origin, normalisation, masking and slot-major channels into `x0`,
+    /// and each slot's residual base; one scene per parallel item.
+    fn build_input(
+        &self,
+        pool: &ThreadPool,
+        window: &[f32],
+        mask: &[f32],
+        ws: &mut IaTcnnWorkspace,
+    ) {
+        let c = &self.config;
+        let (n, t_obs, f) = (c.n_max, c.t_obs, c.features());
+        let scene_layout = SeqLayout {
+            batch: 1,
+            ..ws.x0_layout
+        };
+        pool.run_split(
+            ws.batch,
+            [&mut ws.x0, &mut ws.origin, &mut ws.residual_base],
+            &|b, [x0, origin, base]| {
+                let scene = &window[b * n * t_obs * f..(b + 1) * n * t_obs * f];
+                let scene_mask = &mask[b * n * t_obs..(b + 1) * n * t_obs];
+                self.build_scene(scene, scene_mask, scene_layout, x0, origin, base);
+            },
+        );
+    }
+
+    /// [`Self::build_input`] for one scene: `x0` laid out by `layout`
+    /// (batch 1), `origin [2]`, `base [N][RESIDUAL_BASE_VALUES]`.
+    fn build_scene(
+        &self,
+        scene: &[f32],
+        scene_mask: &[f32],
+        layout: SeqLayout,
+        x0: &mut [f32],
+        origin_out: &mut [f32],
+        residual_base: &mut [f32],
+    ) {
         let c = &self.config;
         let (n, t_obs, f) = (c.n_max, c.t_obs, c.features());
         let scale = c.input_scale;
         let stride = if c.mask_channel { f + 1 } else { f };
-        for b in 0..ws.batch {
-            let scene = &window[b * n * t_obs * f..(b + 1) * n * t_obs * f];
-            let scene_mask = &mask[b * n * t_obs..(b + 1) * n * t_obs];
-            let last_frame = |slot: usize| {
-                (0..t_obs)
-                    .rev()
-                    .find(|&t| scene_mask[slot * t_obs + t] == 1.0)
-            };
-            let origin = match c.origin {
-                Origin::Robot => [0.0f32, 0.0],
-                Origin::Centroid => {
-                    let (mut sx, mut sy, mut count) = (0.0f64, 0.0f64, 0usize);
-                    for slot in 0..n {
-                        if let Some(t) = last_frame(slot) {
-                            let at = (slot * t_obs + t) * f;
-                            sx += scene[at] as f64;
-                            sy += scene[at + 1] as f64;
-                            count += 1;
-                        }
-                    }
-                    if count == 0 {
-                        [0.0, 0.0]
-                    } else {
-                        [(sx / count as f64) as f32, (sy / count as f64) as f32]
+        let last_frame = |slot: usize| {
+            (0..t_obs)
+                .rev()
+                .find(|&t| scene_mask[slot * t_obs + t] == 1.0)
+        };
+        let origin = match c.origin {
+            Origin::Robot => [0.0f32, 0.0],
+            Origin::Centroid => {
+                let (mut sx, mut sy, mut count) = (0.0f64, 0.0f64, 0usize);
+                for slot in 0..n {
+                    if let Some(t) = last_frame(slot) {
+                        let at = (slot * t_obs + t) * f;
+                        sx += scene[at] as f64;
+                        sy += scene[at + 1] as f64;
+                        count += 1;
                     }
                 }
-            };
-            ws.origin[b * 2..b * 2 + 2].copy_from_slice(&origin);
-            for slot in 0..n {
-                // (frame, normalised position) of the last two valid frames.
-                let mut last: Option<(usize, [f32; 2])> = None;
-                let mut prev: Option<(usize, [f32; 2])> = None;
-                let mut held = [0.0f32; 3];
-                for t in 0..t_obs {
-                    let valid = scene_mask[slot * t_obs + t] == 1.0;
-                    let obs = &scene[(slot * t_obs + t) * f..(slot * t_obs + t + 1) * f];
-                    let row = ws.x0_layout.index(b, t, slot * stride);
-                    let dst = &mut ws.x0[row..row + stride];
-                    if valid {
-                        dst[0] = (obs[0] - origin[0]) * scale;
-                        dst[1] = (obs[1] - origin[1]) * scale;
-                        if f == 5 {
-                            dst[2] = obs[2] * scale;
-                            dst[3] = obs[3];
-                            dst[4] = obs[4];
-                        }
-                        prev = last;
-                        last = Some((t, [dst[0], dst[1]]));
-                        if f == 5 {
-                            held.copy_from_slice(&dst[2..5]);
-                        }
-                    } else {
-                        dst[..f].fill(0.0);
-                    }
-                    if c.mask_channel {
-                        dst[f] = if valid { 1.0 } else { 0.0 };
-                    }
+                if count == 0 {
+                    [0.0, 0.0]
+                } else {
+                    [(sx / count as f64) as f32, (sy / count as f64) as f32]
                 }
-                let base = &mut ws.residual_base[(b * n + slot) * RESIDUAL_BASE_VALUES
-                    ..(b * n + slot + 1) * RESIDUAL_BASE_VALUES];
-                base.fill(0.0);
-                if let Some((t_last, p_last)) = last {
-                    base[..2].copy_from_slice(&p_last);
-                    base[4] = (t_obs - t_last) as f32;
-                    if let (ResidualBase::ConstantVelocity, Some((t_prev, p_prev))) =
-                        (c.residual_base, prev)
-                    {
-                        let gap = (t_last - t_prev) as f32;
-                        base[2] = (p_last[0] - p_prev[0]) / gap;
-                        base[3] = (p_last[1] - p_prev[1]) / gap;
+            }
+        };
+        origin_out.copy_from_slice(&origin);
+        for (slot, base) in residual_base
+            .chunks_exact_mut(RESIDUAL_BASE_VALUES)
+            .enumerate()
+        {
+            // (frame, normalised position) of the last two valid frames.
+            let mut last: Option<(usize, [f32; 2])> = None;
+            let mut prev: Option<(usize, [f32; 2])> = None;
+            let mut held = [0.0f32; 3];
+            for t in 0..t_obs {
+                let valid = scene_mask[slot * t_obs + t] == 1.0;
+                let obs = &scene[(slot * t_obs + t) * f..(slot * t_obs + t + 1) * f];
+                let row = layout.index(0, t, slot * stride);
+                let dst = &mut x0[row..row + stride];
+                if valid {
+                    dst[0] = (obs[0] - origin[0]) * scale;
+                    dst[1] = (obs[1] - origin[1]) * scale;
+                    if f == 5 {
+                        dst[2] = obs[2] * scale;
+                        dst[3] = obs[3];
+                        dst[4] = obs[4];
                     }
-                    if c.residual_base == ResidualBase::ConstantVelocity {
-                        base[5..8].copy_from_slice(&held);
+                    prev = last;
+                    last = Some((t, [dst[0], dst[1]]));
+                    if f == 5 {
+                        held.copy_from_slice(&dst[2..5]);
                     }
+                } else {
+                    dst[..f].fill(0.0);
+                }
+                if c.mask_channel {
+                    dst[f] = if valid { 1.0 } else { 0.0 };
+                }
+            }
+            base.fill(0.0);
+            if let Some((t_last, p_last)) = last {
+                base[..2].copy_from_slice(&p_last);
+                base[4] = (t_obs - t_last) as f32;
+                if let (ResidualBase::ConstantVelocity, Some((t_prev, p_prev))) =
+                    (c.residual_base, prev)
+                {
+                    let gap = (t_last - t_prev) as f32;
+                    base[2] = (p_last[0] - p_prev[0]) / gap;
+                    base[3] = (p_last[1] - p_prev[1]) / gap;
+                }
+                if c.residual_base == ResidualBase::ConstantVelocity {
+                    base[5..8].copy_from_slice(&held);
                 }
             }
         }
     }
 
-    /// Raw head outputs to Gaussians in the caller's frame.
-    fn transform_head(&self, ws: &mut IaTcnnWorkspace) -> Result<()> {
+    /// Raw head outputs to Gaussians in the caller's frame, and G; one
+    /// scene per parallel item.
+    fn transform_head(&self, pool: &ThreadPool, ws: &mut IaTcnnWorkspace) -> Result<()> {
+        let (origin, residual_base) = (&ws.origin, &ws.residual_base);
+        let per_scene = self.config.n_max * RESIDUAL_BASE_VALUES;
+        let pred = &mut ws.prediction;
+        // The vector maths can only fail for a path this CPU lacks, which
+        // packing already ruled out; the first failure is kept all the same.
+        let failure = std::sync::Mutex::new(None);
+        pool.run_split(
+            ws.batch,
+            [
+                &mut ws.raw,
+                &mut pred.mean,
+                &mut pred.sigma,
+                &mut pred.rho,
+                &mut pred.p_valid,
+                &mut pred.quat,
+                &mut ws.fusion_input,
+            ],
+            &|b, [raw, mean, sigma, rho, p_valid, quat, fusion]| {
+                let decoded = self.decode_scene(
+                    raw,
+                    [origin[b * 2], origin[b * 2 + 1]],
+                    &residual_base[b * per_scene..(b + 1) * per_scene],
+                    [mean, sigma, rho, p_valid, quat, fusion],
+                );
+                if let Err(e) = decoded {
+                    failure
+                        .lock()
+                        .unwrap_or_else(|e| e.into_inner())
+                        .get_or_insert(e);
+                }
+            },
+        );
+        match failure.into_inner().unwrap_or_else(|e| e.into_inner()) {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
+    }
+
+    /// [`Self::transform_head`] for one scene: `raw [T_pred][P*N]` (mapped
+    /// in place), and the scene's part of mean, sigma, rho, p_valid, quat
+    /// and G.
+    fn decode_scene(
+        &self,
+        raw: &mut [f32],
+        origin: [f32; 2],
+        residual_base: &[f32],
+        [mean, sigma, rho, p_valid, quat, fusion]: [&mut [f32]; 6],
+    ) -> Result<()> {
         let c = &self.config;
-        let (n, t_pred) = (c.n_max, c.t_pred);
+        let t_pred = c.t_pred;
         let p = c.profile.head_params();
+        let row_len = c.n_max * p;
         let inv_scale = 1.0 / c.input_scale;
         let pose = c.profile == Profile::Pose;
         let dims = c.profile.mean_dims();
-        let pred = &mut ws.prediction;
         let gv = gaussian_values(c.profile);
-        // The head's log-sigma, rho and validity columns go into the
-        // prediction's buffers first and are mapped there by the vector exp,
-        // tanh and sigmoid: as scalar libm calls they took a seventh of an
-        // xy forward.
-        let (log_sigma, rho, valid) = if pose { (3, 6, 9) } else { (2, 4, 5) };
-        for b in 0..ws.batch {
-            for slot in 0..n {
-                for step in 0..t_pred {
-                    let at = ws.raw_layout.index(b, step, slot * p);
-                    let raw = &ws.raw[at..at + p];
-                    let o = (b * n + slot) * t_pred + step;
-                    pred.sigma[o * dims..(o + 1) * dims]
-                        .copy_from_slice(&raw[log_sigma..log_sigma + dims]);
-                    pred.rho[o] = raw[rho];
-                    pred.p_valid[o] = raw[valid];
-                }
-            }
+        let n = c.n_max;
+        // Parameter `k` of every slot at `step` is `raw[step][k * n..(k + 1) * n]`
+        // (the head is packed parameter-major). Map sigma, rho and validity
+        // in place: contiguous runs, no gather.
+        let (log_sigma, rho_col, valid_col) = if pose { (3, 6, 9) } else { (2, 4, 5) };
+        for row in raw.chunks_exact_mut(row_len) {
+            vmath::exp_inplace(self.isa, &mut row[log_sigma * n..(log_sigma + dims) * n])?;
+            vmath::tanh_inplace(self.isa, &mut row[rho_col * n..(rho_col + 1) * n])?;
+            vmath::sigmoid_inplace(self.isa, &mut row[valid_col * n..(valid_col + 1) * n])?;
         }
-        vmath::exp_inplace(self.isa, &mut pred.sigma)?;
-        vmath::tanh_inplace(self.isa, &mut pred.rho)?;
-        vmath::sigmoid_inplace(self.isa, &mut pred.p_valid)?;
-        for b in 0..ws.batch {
-            let origin = [ws.origin[b * 2], ws.origin[b * 2 + 1]];
-            for slot in 0..n {
-                let base = &ws.residual_base[(b * n + slot) * RESIDUAL_BASE_VALUES
-                    ..(b * n + slot + 1) * RESIDUAL_BASE_VALUES];
-                for step in 0..t_pred {
-                    // (x, y, v, qw, qz) added to the head's outputs.
-                    let offset = if c.residual {
-                        let ahead = base[4] + step as f32;
-                        [
-                            base[0] + ahead * base[2],
-                            base[1] + ahead * base[3],
-                            base[5],
-                            base[6],
-                            base[7],
-                        ]
-                    } else {
-                        [0.0; 5]
-                    };
-                    let at = ws.raw_layout.index(b, step, slot * p);
-                    let raw = &ws.raw[at..at + p];
-                    let o = (b * n + slot) * t_pred + step;
-                    let mean = &mut pred.mean[o * dims..(o + 1) * dims];
-                    let sigma = &mut pred.sigma[o * dims..(o + 1) * dims];
-                    mean[0] = (raw[0] + offset[0]) * inv_scale + origin[0];
-                    mean[1] = (raw[1] + offset[1]) * inv_scale + origin[1];
-                    let g = &mut ws.fusion_input[o * gv..(o + 1) * gv];
-                    g[0] = raw[0] + offset[0];
-                    g[1] = raw[1] + offset[1];
-                    if pose {
-                        let mu_v = raw[2] + offset[2];
-                        mean[2] = mu_v * inv_scale;
-                        let s = [sigma[0], sigma[1], sigma[2]];
-                        sigma[0] = s[0] * inv_scale;
-                        sigma[1] = s[1] * inv_scale;
-                        sigma[2] = s[2] * inv_scale;
-                        let q = [raw[7] + offset[3], raw[8] + offset[4]];
-                        let norm = (q[0] * q[0] + q[1] * q[1]).sqrt().max(1e-12);
-                        pred.quat[o * 2] = q[0] / norm;
-                        pred.quat[o * 2 + 1] = q[1] / norm;
-                        g[2] = mu_v;
-                        g[3..6].copy_from_slice(&s);
-                        g[6] = pred.rho[o];
-                    } else {
-                        let s = [sigma[0], sigma[1]];
-                        sigma[0] = s[0] * inv_scale;
-                        sigma[1] = s[1] * inv_scale;
-                        g[2..4].copy_from_slice(&s);
-                        g[4] = pred.rho[o];
-                    }
-                    let p_valid = pred.p_valid[o];
-                    g.iter_mut().for_each(|v| *v *= p_valid);
+        let raw = &*raw;
+        for (slot, ((((m, s), g), r), pv)) in mean
+            .chunks_exact_mut(t_pred * dims)
+            .zip(sigma.chunks_exact_mut(t_pred * dims))
+            .zip(fusion.chunks_exact_mut(t_pred * gv))
+            .zip(rho.chunks_exact_mut(t_pred))
+            .zip(p_valid.chunks_exact_mut(t_pred))
+            .enumerate()
+        {
+            let base = &residual_base[slot * RESIDUAL_BASE_VALUES..][..RESIDUAL_BASE_VALUES];
+            for step in 0..t_pred {
+                let head = |k: usize| raw[step * row_len + k * n + slot];
+                // (x, y, v, qw, qz) added to the head's outputs.
+                let offset = if c.residual {
+                    let ahead = base[4] + step as f32;
+                    [
+                        base[0] + ahead * base[2],
+                        base[1] + ahead * base[3],
+                        base[5],
+                        base[6],
+                        base[7],
+                    ]
+                } else {
+                    [0.0; 5]
+                };
+                let (m, s, g) = (
+                    &mut m[step * dims..][..dims],
+                    &mut s[step * dims..][..dims],
+                    &mut g[step * gv..][..gv],
+                );
+                let (rho, p) = (head(rho_col), head(valid_col));
+                r[step] = rho;
+                pv[step] = p;
+                let (mu_x, mu_y) = (head(0) + offset[0], head(1) + offset[1]);
+                m[0] = mu_x * inv_scale + origin[0];
+                m[1] = mu_y * inv_scale + origin[1];
+                g[0] = mu_x * p;
+                g[1] = mu_y * p;
+                let (s_x, s_y) = (head(log_sigma), head(log_sigma + 1));
+                s[0] = s_x * inv_scale;
+                s[1] = s_y * inv_scale;
+                if pose {
+                    let mu_v = head(2) + offset[2];
+                    m[2] = mu_v * inv_scale;
+                    let s_v = head(log_sigma + 2);
+                    s[2] = s_v * inv_scale;
+                    let q = [head(7) + offset[3], head(8) + offset[4]];
+                    let norm = (q[0] * q[0] + q[1] * q[1]).sqrt().max(1e-12);
+                    let o = slot * t_pred + step;
+                    quat[o * 2] = q[0] / norm;
+                    quat[o * 2 + 1] = q[1] / norm;
+                    g[2] = mu_v * p;
+                    g[3] = s_x * p;
+                    g[4] = s_y * p;
+                    g[5] = s_v * p;
+                    g[6] = rho * p;
+                } else {
+                    g[2] = s_x * p;
+                    g[3] = s_y * p;
+                    g[4] = rho * p;
                 }
             }
         }
