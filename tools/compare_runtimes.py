@@ -16,7 +16,8 @@ rotated every round) so slow drift of the machine hits all of them alike:
                     with AMX / AVX-512 BF16: not an fp32 peer, shown for reference)
   engine            streetcross bench --network ... --weights W --batch B --threads T --iters N --json
 
-Each runtime is warmed up, then N calls are timed; a round gives a median and a
+Each runtime is warmed up, then N calls are timed (``--iters`` for IA-TCNN,
+``--cnn-iters`` for AtteNet and ARCP, whose calls are ~100x longer); a round gives a median and a
 p90 (ms), and the figures reported are the medians over the rounds of those.
 Every runtime's outputs on the same input are checked against PyTorch
 (max abs error per output, tolerance 1e-4*max(1,|want|)); the engine's through
@@ -26,7 +27,7 @@ Peers: pip install -r tools/requirements-bench.txt (into tools/.venv).
 
 Usage:
   compare_runtimes.py [--networks ia_tcnn_xy,ia_tcnn_pose,ia_tcnn_xy_b64,attenet50,arcp]
-                      [--threads 1,2] [--iters N] [--rounds R] [--json out.json]
+                      [--threads 1,2] [--iters N] [--cnn-iters N] [--rounds R] [--json out.json]
                       [--engine target/release/streetcross] [--workdir DIR]
 """
 
@@ -549,15 +550,19 @@ def measure(net: Network, case: Path, threads: int, args, log) -> dict:
     checks: dict[str, dict] = {}
     versions: dict[str, str] = {}
     load_start = loadavg()
+    # A CNN call takes ~100x an IA-TCNN call: fewer calls give the same
+    # stable median in a run that still ends in reasonable time.
+    iters = args.iters if net.kind == "ia_tcnn" else args.cnn_iters
+    warmup = args.warmup if args.warmup is not None else max(2, iters // 10)
     for r in range(args.rounds):
         order = RUNTIMES[r % len(RUNTIMES):] + RUNTIMES[: r % len(RUNTIMES)]  # rotate who goes first
         for rt in order:
             if rt in errors:
                 continue
             if rt == "engine":
-                res = run_engine_bench(args.engine, case, meta, threads, args.iters)
+                res = run_engine_bench(args.engine, case, meta, threads, iters)
             else:
-                res = run_worker(rt, case, threads, args.iters, args.warmup)
+                res = run_worker(rt, case, threads, iters, warmup)
             if "error" in res:
                 errors[rt] = res["error"]
                 log(f"  {net.name} T={threads} {rt}: {res['error']}")
@@ -608,6 +613,8 @@ def parse_args(argv):
     parser.add_argument("--networks", default=",".join(NETWORKS), help="comma list of %(default)s")
     parser.add_argument("--threads", default="1,2", help="comma list of thread counts (default: %(default)s)")
     parser.add_argument("--iters", type=int, default=200, help="timed calls per round (default: %(default)s)")
+    parser.add_argument("--cnn-iters", type=int, default=60,
+                        help="timed calls per round for attenet50 and arcp (default: %(default)s)")
     parser.add_argument("--warmup", type=int, default=None, help="untimed calls first (default: max(2, iters/10))")
     parser.add_argument("--rounds", type=int, default=3, help="fresh processes per runtime (default: %(default)s)")
     parser.add_argument("--json", type=Path, help="write the table as JSON here")
@@ -618,10 +625,8 @@ def parse_args(argv):
     parser.add_argument("--worker", choices=PEERS, help=argparse.SUPPRESS)
     parser.add_argument("--case", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    if args.iters < 1 or args.rounds < 1:
-        parser.error("--iters and --rounds must be >= 1")
-    if args.warmup is None:
-        args.warmup = max(2, args.iters // 10)
+    if args.iters < 1 or args.cnn_iters < 1 or args.rounds < 1:
+        parser.error("--iters, --cnn-iters and --rounds must be >= 1")
     return args
 
 
@@ -629,7 +634,8 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     if args.worker:
         threads = int(args.threads)
-        result = worker(args.worker, args.case, threads, args.iters, args.warmup)
+        warmup = args.warmup if args.warmup is not None else max(2, args.iters // 10)
+        result = worker(args.worker, args.case, threads, args.iters, warmup)
         print(RESULT_MARK + json.dumps(result), flush=True)
         return 0
     names = parse_list(args.networks)
@@ -670,6 +676,7 @@ def main(argv=None) -> int:
             "machine": {"cpu": cpu_model(), "cores": os.cpu_count(), "isa_flags": cpu_flags(),
                         "python": platform.python_version()},
             "iters": args.iters,
+            "cnn_iters": args.cnn_iters,
             "rounds": args.rounds,
             "tolerance": TOLERANCE,
             "rows": rows,

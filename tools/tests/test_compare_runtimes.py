@@ -151,3 +151,12 @@ def test_engine_run_output_is_checked_against_the_reference(tmp_path):
     check = cr.run_engine_check(engine, tmp_path, 2)
     assert not check["ok"] and check["outputs"]["p_cross"]["ok"]
     assert check["outputs"]["logits"]["max_abs"] == pytest.approx(0.1, rel=1e-5)
+
+
+def test_cnn_networks_take_their_own_call_count():
+    args = cr.parse_args(["--iters", "200"])
+    assert (args.iters, args.cnn_iters, args.warmup) == (200, 60, None)
+    args = cr.parse_args(["--iters", "50", "--cnn-iters", "7", "--warmup", "3"])
+    assert (args.iters, args.cnn_iters, args.warmup) == (50, 7, 3)
+    with pytest.raises(SystemExit):
+        cr.parse_args(["--cnn-iters", "0"])
