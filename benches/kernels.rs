@@ -12,7 +12,11 @@
 //!
 //! Conv2D at the ResNet-50 layer shapes (batch 1):
 //! `conv2d/{isa}/{kh}x{kw}[s{stride}]_{c_in}_{c_out}_{input size}/t{threads}`,
-//! on the best path this CPU has, and on the scalar path for one shape.
+//! on the best path this CPU has, and on the scalar path for one shape; the
+//! stride-1 3x3 ones also by Winograd F(4x4, 3x3) with the same ids,
+//! `winograd/{isa}/[f2_]3x3_{c_in}_{c_out}_{input size}/t{threads}` (F(4x4),
+//! or F(2x2) with `f2_`), counted in the direct conv's multiply-adds
+//! (effective GFLOP/s).
 
 #[path = "common/mod.rs"]
 mod common;
@@ -29,6 +33,7 @@ use streetcross::kernels::conv1d::{
 use streetcross::kernels::conv2d::{Conv2dArgs, Conv2dShape, ImageLayout, PackedConv2d, conv2d};
 use streetcross::kernels::isa::Isa;
 use streetcross::kernels::reference::conv1d::causal_conv1d_macs;
+use streetcross::kernels::winograd::{PackedWinograd, WinogradArgs, WinogradTile, winograd};
 use streetcross::nets::config::IaTcnnConfig;
 
 use common::{ConvLayer, SplitMix64};
@@ -232,12 +237,14 @@ fn check_head_against_faer(
 
 /// The ResNet-50 conv shapes the Conv2D bench runs: (id, shape, input
 /// size, input border).
-const RESNET50_CONVS: [(&str, Conv2dShape, usize, usize); 8] = [
+const RESNET50_CONVS: [(&str, Conv2dShape, usize, usize); 10] = [
     ("1x1_256_64_56", square(256, 64, 1, 1, 0), 56, 0),
     ("1x1_64_256_56", square(64, 256, 1, 1, 0), 56, 0),
     ("3x3_64_64_56", square(64, 64, 3, 1, 1), 56, 1),
     ("3x3s2_128_128_56", square(128, 128, 3, 2, 1), 56, 1),
+    ("3x3_128_128_28", square(128, 128, 3, 1, 1), 28, 1),
     ("3x3_256_256_14", square(256, 256, 3, 1, 1), 14, 1),
+    ("3x3_512_512_7", square(512, 512, 3, 1, 1), 7, 1),
     ("1x1_1024_256_14", square(1024, 256, 1, 1, 0), 14, 0),
     ("1x1_512_2048_7", square(512, 2048, 1, 1, 0), 7, 0),
     ("7x7s2_3_64_224", square(3, 64, 7, 2, 3), 224, 3),
@@ -323,9 +330,78 @@ fn bench_conv2d(c: &mut Criterion) {
     group.finish();
 }
 
+/// The stride-1 3x3 convs of ResNet-50 by Winograd F(4x4, 3x3), same ids
+/// and throughput (the direct conv's multiply-adds, so the GFLOP/s are
+/// effective ones, comparable with the `conv2d` group's).
+const WINOGRAD_CONVS: [(&str, usize, usize); 4] = [
+    ("3x3_64_64_56", 64, 56),
+    ("3x3_128_128_28", 128, 28),
+    ("3x3_256_256_14", 256, 14),
+    ("3x3_512_512_7", 512, 7),
+];
+
+fn bench_winograd(c: &mut Criterion) {
+    let pools: Vec<ThreadPool> = CONV_THREADS
+        .iter()
+        .map(|&t| ThreadPool::new(t).expect("thread pool"))
+        .collect();
+    let best = Isa::detect();
+    let mut group = c.benchmark_group("winograd");
+    group.sample_size(10);
+    group.warm_up_time(Duration::from_secs(1));
+    group.measurement_time(Duration::from_secs(2));
+    for (i, &(name, ch, size)) in WINOGRAD_CONVS.iter().enumerate() {
+        let shape = square(ch, ch, 3, 1, 1);
+        let mut rng = SplitMix64::new(300 + i as u64);
+        let bound = 1.0 / ((9 * ch) as f32).sqrt();
+        let weight = rng.vec(9 * ch * ch, bound);
+        let bias = rng.vec(ch, bound);
+        let in_layout = ImageLayout::bordered(1, size, size, ch, 1);
+        let out_layout = ImageLayout::dense(1, size, size, ch);
+        let mut input = vec![0.0f32; in_layout.buffer_len()];
+        for y in 0..size {
+            for x in 0..size {
+                for v in &mut input[in_layout.pixel(0, y, x)] {
+                    *v = rng.uniform(-1.0, 1.0);
+                }
+            }
+        }
+        let mut output = vec![0.0f32; out_layout.buffer_len()];
+        group.throughput(Throughput::Elements(shape.macs(size, size)));
+        for (tile, prefix) in [(WinogradTile::F4, ""), (WinogradTile::F2, "f2_")] {
+            let conv = PackedWinograd::pack_tiled(best, tile, shape, &weight, Some(&bias))
+                .expect("bench winograd shapes are valid");
+            let mut scratch = vec![0.0f32; conv.scratch_len(1, size, size)];
+            for pool in &pools {
+                let id =
+                    BenchmarkId::new(best.name(), format!("{prefix}{name}/t{}", pool.threads()));
+                group.bench_function(id, |bench| {
+                    bench.iter(|| {
+                        winograd(
+                            pool,
+                            &conv,
+                            WinogradArgs {
+                                input: black_box(&input),
+                                in_layout,
+                                output: &mut output,
+                                out_layout,
+                                activation: Activation::Elu,
+                                scratch: &mut scratch,
+                            },
+                        )
+                        .expect("valid winograd call");
+                        black_box(&output);
+                    })
+                });
+            }
+        }
+    }
+    group.finish();
+}
+
 criterion_group! {
     name = kernels;
     config = common::criterion();
-    targets = bench_conv, bench_head, bench_conv2d
+    targets = bench_conv, bench_head, bench_conv2d, bench_winograd
 }
 criterion_main!(kernels);

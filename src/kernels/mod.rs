@@ -14,6 +14,7 @@ pub mod reference;
 pub mod simd;
 pub mod tile;
 pub mod vmath;
+pub mod winograd;
 
 pub use isa::Isa;
 pub use parallel::ThreadPool;

@@ -23,6 +23,7 @@ use crate::kernels::pool::{
 };
 use crate::kernels::tile::Activation;
 use crate::kernels::vmath;
+use crate::kernels::winograd::{PackedWinograd, WinogradArgs, WinogradTile, winograd};
 use crate::nets::config::{AttenetConfig, NetworkConfig};
 use crate::nets::ia_tcnn::Trace;
 use crate::nets::layers::{build_from_file, take_linear};
@@ -66,6 +67,18 @@ fn take_conv(
     shape: Conv2dShape,
     bn: Option<&Affine>,
 ) -> Option<PackedConv2d> {
+    take_conv_with(take, isa, name, shape, bn, PackedConv2d::pack)
+}
+
+/// [`take_conv`] with the packing function `pack` (direct or Winograd).
+fn take_conv_with<P>(
+    take: &mut TensorTaker<'_>,
+    isa: Isa,
+    name: &str,
+    shape: Conv2dShape,
+    bn: Option<&Affine>,
+    pack: impl Fn(Isa, Conv2dShape, &[f32], Option<&[f32]>) -> Result<P>,
+) -> Option<P> {
     let w = take.get(
         &format!("{name}.weight"),
         &[shape.c_out, shape.c_in, shape.kh, shape.kw],
@@ -77,9 +90,9 @@ fn take_conv(
             for (o, row) in folded.chunks_mut(per_out).enumerate() {
                 row.iter_mut().for_each(|x| *x *= bn.scale[o]);
             }
-            PackedConv2d::pack(isa, shape, &folded, Some(&bn.shift))
+            pack(isa, shape, &folded, Some(&bn.shift))
         }
-        None => PackedConv2d::pack(isa, shape, w, None),
+        None => pack(isa, shape, w, None),
     };
     match packed {
         Ok(p) => Some(p),
@@ -87,6 +100,49 @@ fn take_conv(
             take.problem(format!("{name}: {e}"));
             None
         }
+    }
+}
+
+/// The 3x3 conv of a unit: Winograd where it runs (stride 1, see
+/// [`winograd_tile`]), the direct kernel otherwise.
+#[derive(Debug)]
+enum Conv3x3 {
+    Direct(PackedConv2d),
+    Winograd(PackedWinograd),
+}
+
+impl Conv3x3 {
+    fn shape(&self) -> Conv2dShape {
+        match self {
+            Conv3x3::Direct(c) => c.shape(),
+            Conv3x3::Winograd(c) => c.shape(),
+        }
+    }
+}
+
+/// The Winograd variant a unit's 3x3 conv of `shape` on `hw` maps runs
+/// with, `None` for the direct kernel.
+///
+/// Stride 1 runs by Winograd, stride 2 directly. Maps of at most 8x8 (the
+/// 512-plane 7x7 stage) take F(2x2): F(4x4) has only 4 tiles there, so
+/// each of its weights (4x the direct kernel's, 38 MB at 512 planes) serves
+/// 4 GEMM rows and the call is bound by memory bandwidth; larger maps take
+/// F(4x4). Measured with `cargo bench --bench kernels --
+/// "winograd/avx512/|conv2d/avx512/3x3_"` (median ms, 1 / 2 threads):
+///
+/// | planes @ map | direct      | F(4x4)      | F(2x2)      |
+/// |--------------|-------------|-------------|-------------|
+/// | 64 @ 56      | 2.13 / 1.25 | 0.89 / 0.44 | 1.20 / 0.79 |
+/// | 128 @ 28     | 2.11 / 1.08 | 0.64 / 0.33 | 1.02 / 0.57 |
+/// | 256 @ 14     | 2.03 / 1.09 | 0.78 / 0.58 | 1.00 / 0.64 |
+/// | 512 @ 7      | 2.03 / 1.09 | 1.94 / 1.15 | 1.38 / 0.77 |
+fn winograd_tile(shape: Conv2dShape, hw: (usize, usize)) -> Option<WinogradTile> {
+    if !PackedWinograd::supports(shape) {
+        None
+    } else if hw.0 <= 8 && hw.1 <= 8 {
+        Some(WinogradTile::F2)
+    } else {
+        Some(WinogradTile::F4)
     }
 }
 
@@ -100,7 +156,7 @@ struct Unit {
     c_in: usize,
     planes: usize,
     conv1: PackedConv2d,
-    conv2: PackedConv2d,
+    conv2: Conv3x3,
     conv3: PackedConv2d,
     se_fc1: PackedConv1d,
     se_fc2: PackedConv1d,
@@ -170,6 +226,8 @@ pub struct AttenetWorkspace {
     /// conv1 outputs, one per distinct layout, with a zero border for the 3x3.
     t1: Vec<(ImageLayout, Vec<f32>)>,
     t2: Vec<f32>,
+    /// Scratch of the Winograd 3x3 convs.
+    winograd: Vec<f32>,
     r: Vec<f32>,
     shortcut: Vec<f32>,
     row_sums: Vec<f32>,
@@ -259,13 +317,20 @@ impl Attenet {
                     Conv2dShape::square(c_in, planes, 1, 1, 0),
                     bn2.as_ref(),
                 );
-                let conv2 = take_conv(
-                    take,
-                    isa,
-                    &format!("{name}.conv2"),
-                    conv2_shape,
-                    bn3.as_ref(),
-                );
+                let conv2_name = format!("{name}.conv2");
+                let conv2 = match winograd_tile(conv2_shape, hw) {
+                    Some(tile) => take_conv_with(
+                        take,
+                        isa,
+                        &conv2_name,
+                        conv2_shape,
+                        bn3.as_ref(),
+                        |isa, shape, w, b| PackedWinograd::pack_tiled(isa, tile, shape, w, b),
+                    )
+                    .map(Conv3x3::Winograd),
+                    None => take_conv(take, isa, &conv2_name, conv2_shape, bn3.as_ref())
+                        .map(Conv3x3::Direct),
+                };
                 let conv3 = take_conv(
                     take,
                     isa,
@@ -383,6 +448,7 @@ impl Attenet {
         let dense = |h: usize, w: usize, c: usize| batch * h * w * c;
         let mut xa = dense(ph, pw, stem_c);
         let (mut t2, mut r, mut sc, mut sums, mut chans, mut hidden) = (0, 0, 0, 0, 0, 0);
+        let mut wino = 0;
         let mut t1: Vec<(ImageLayout, Vec<f32>)> = Vec::new();
         for u in &self.units {
             let (h, w) = u.in_hw;
@@ -392,6 +458,9 @@ impl Attenet {
                 t1.push((layout, vec![0.0; layout.buffer_len()]));
             }
             t2 = t2.max(dense(oh, ow, u.planes));
+            if let Conv3x3::Winograd(c) = &u.conv2 {
+                wino = wino.max(c.scratch_len(batch, h, w));
+            }
             r = r.max(dense(oh, ow, u.c_out()));
             sc = sc.max(dense(oh, ow, u.c_out()));
             xa = xa.max(dense(oh, ow, u.c_out()));
@@ -410,6 +479,7 @@ impl Attenet {
             a: [vec![0.0; xa], vec![0.0; xa]],
             t1,
             t2: vec![0.0; t2],
+            winograd: vec![0.0; wino],
             r: vec![0.0; r],
             shortcut: vec![0.0; sc],
             row_sums: vec![0.0; sums],
@@ -611,18 +681,32 @@ impl Attenet {
                 row_sums: None,
             },
         )?;
-        conv2d(
-            pool,
-            &u.conv2,
-            Conv2dArgs {
-                input: t1,
-                in_layout: t1_l,
-                output: &mut ws.t2,
-                out_layout: t2_l,
-                activation: Activation::Elu,
-                row_sums: None,
-            },
-        )?;
+        match &u.conv2 {
+            Conv3x3::Direct(conv) => conv2d(
+                pool,
+                conv,
+                Conv2dArgs {
+                    input: t1,
+                    in_layout: t1_l,
+                    output: &mut ws.t2,
+                    out_layout: t2_l,
+                    activation: Activation::Elu,
+                    row_sums: None,
+                },
+            )?,
+            Conv3x3::Winograd(conv) => winograd(
+                pool,
+                conv,
+                WinogradArgs {
+                    input: t1,
+                    in_layout: t1_l,
+                    output: &mut ws.t2,
+                    out_layout: t2_l,
+                    activation: Activation::Elu,
+                    scratch: &mut ws.winograd,
+                },
+            )?,
+        }
         conv2d(
             pool,
             &u.conv3,
