@@ -803,66 +803,59 @@ impl IaTcnn {
             vmath::tanh_inplace(self.isa, &mut row[rho_col * n..(rho_col + 1) * n])?;
             vmath::sigmoid_inplace(self.isa, &mut row[valid_col * n..(valid_col + 1) * n])?;
         }
-        let raw = &*raw;
-        for (slot, ((((m, s), g), r), pv)) in mean
-            .chunks_exact_mut(t_pred * dims)
-            .zip(sigma.chunks_exact_mut(t_pred * dims))
-            .zip(fusion.chunks_exact_mut(t_pred * gv))
-            .zip(rho.chunks_exact_mut(t_pred))
-            .zip(p_valid.chunks_exact_mut(t_pred))
-            .enumerate()
-        {
-            let base = &residual_base[slot * RESIDUAL_BASE_VALUES..][..RESIDUAL_BASE_VALUES];
-            for step in 0..t_pred {
-                let head = |k: usize| raw[step * row_len + k * n + slot];
-                // (x, y, v, qw, qz) added to the head's outputs.
-                let offset = if c.residual {
+        // Step by step, every slot: each parameter is read from its
+        // contiguous run of the head's row.
+        for (step, row) in raw.chunks_exact(row_len).enumerate() {
+            let param = |k: usize| &row[k * n..(k + 1) * n];
+            let (mu_x, mu_y) = (param(0), param(1));
+            let (s_x, s_y) = (param(log_sigma), param(log_sigma + 1));
+            let (rho_k, valid_k) = (param(rho_col), param(valid_col));
+            for slot in 0..n {
+                let base = &residual_base[slot * RESIDUAL_BASE_VALUES..][..RESIDUAL_BASE_VALUES];
+                let o = slot * t_pred + step;
+                // (x, y) added to the head's outputs: the last observed
+                // position, moved on by the velocity of a constant-velocity base.
+                let (off_x, off_y) = if c.residual {
                     let ahead = base[4] + step as f32;
-                    [
-                        base[0] + ahead * base[2],
-                        base[1] + ahead * base[3],
-                        base[5],
-                        base[6],
-                        base[7],
-                    ]
+                    (base[0] + ahead * base[2], base[1] + ahead * base[3])
                 } else {
-                    [0.0; 5]
+                    (0.0, 0.0)
                 };
-                let (m, s, g) = (
-                    &mut m[step * dims..][..dims],
-                    &mut s[step * dims..][..dims],
-                    &mut g[step * gv..][..gv],
-                );
-                let (rho, p) = (head(rho_col), head(valid_col));
-                r[step] = rho;
-                pv[step] = p;
-                let (mu_x, mu_y) = (head(0) + offset[0], head(1) + offset[1]);
-                m[0] = mu_x * inv_scale + origin[0];
-                m[1] = mu_y * inv_scale + origin[1];
-                g[0] = mu_x * p;
-                g[1] = mu_y * p;
-                let (s_x, s_y) = (head(log_sigma), head(log_sigma + 1));
-                s[0] = s_x * inv_scale;
-                s[1] = s_y * inv_scale;
+                let (x, y) = (mu_x[slot] + off_x, mu_y[slot] + off_y);
+                let (sx, sy) = (s_x[slot], s_y[slot]);
+                let (r, p) = (rho_k[slot], valid_k[slot]);
+                rho[o] = r;
+                p_valid[o] = p;
+                let m = &mut mean[o * dims..][..dims];
+                m[0] = x * inv_scale + origin[0];
+                m[1] = y * inv_scale + origin[1];
+                let sg = &mut sigma[o * dims..][..dims];
+                sg[0] = sx * inv_scale;
+                sg[1] = sy * inv_scale;
+                let g = &mut fusion[o * gv..][..gv];
                 if pose {
-                    let mu_v = head(2) + offset[2];
-                    m[2] = mu_v * inv_scale;
-                    let s_v = head(log_sigma + 2);
-                    s[2] = s_v * inv_scale;
-                    let q = [head(7) + offset[3], head(8) + offset[4]];
+                    let held = if c.residual {
+                        [base[5], base[6], base[7]]
+                    } else {
+                        [0.0; 3]
+                    };
+                    let v = param(2)[slot] + held[0];
+                    let sv = param(log_sigma + 2)[slot];
+                    m[2] = v * inv_scale;
+                    sg[2] = sv * inv_scale;
+                    let q = [param(7)[slot] + held[1], param(8)[slot] + held[2]];
                     let norm = (q[0] * q[0] + q[1] * q[1]).sqrt().max(1e-12);
-                    let o = slot * t_pred + step;
                     quat[o * 2] = q[0] / norm;
                     quat[o * 2 + 1] = q[1] / norm;
-                    g[2] = mu_v * p;
-                    g[3] = s_x * p;
-                    g[4] = s_y * p;
-                    g[5] = s_v * p;
-                    g[6] = rho * p;
+                    // Element by element: `copy_from_slice` of a runtime
+                    // length is a memcpy call per step and slot.
+                    for (dst, v) in g.iter_mut().zip([x, y, v, sx, sy, sv, r]) {
+                        *dst = v * p;
+                    }
                 } else {
-                    g[2] = s_x * p;
-                    g[3] = s_y * p;
-                    g[4] = rho * p;
+                    for (dst, v) in g.iter_mut().zip([x, y, sx, sy, r]) {
+                        *dst = v * p;
+                    }
                 }
             }
         }
