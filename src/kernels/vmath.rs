@@ -158,7 +158,29 @@ pub fn relu_v<S: Simd>(s: S, x: S::V) -> S::V {
 #[inline(always)]
 pub fn elu_v<S: Simd>(s: S, x: S::V) -> S::V {
     // `0 < x` is false for NaN, which then takes `expm1(NaN)` = NaN.
-    s.select_lt(s.splat(0.0), x, x, expm1_v(s, x))
+    s.select_lt(s.splat(0.0), x, x, expm1_nonpositive_v(s, x))
+}
+
+/// `e^x - 1` for `x <= 0` (positive lanes give garbage), NaN gives NaN.
+///
+/// ELU runs after most convs of AtteNet, so it has its own path at about
+/// half the cost of [`expm1_v`] (which evaluates a series and a full `exp`
+/// and selects): with `x = n ln2 + r`, `|r| <= ln2 / 2`, and Cephes'
+/// `q = e^r - 1 = r + r^2 P(r)`, `e^x - 1 = 2^n q + (2^n - 1)` in one fused
+/// multiply-add. `n = 0` near 0, where `q` is accurate relative to itself;
+/// for `n < 0` the result is at least `1 - e^-0.34 = 0.29` in magnitude, so
+/// the rounding of both terms stays within an ulp or two of it.
+#[inline(always)]
+fn expm1_nonpositive_v<S: Simd>(s: S, x: S::V) -> S::V {
+    // Clamp to [EXP_LO, 0] (input second: NaN survives) so `n` is in
+    // [-126, 0], where `pow2i` is exact; below EXP_LO the result is -1.
+    let xc = s.max(s.splat(EXP_LO), s.min(s.splat(0.0), x));
+    let n = s.round(s.mul(xc, s.splat(LOG2E)));
+    let r = s.mul_add(n, s.splat(-LN2_HI), xc);
+    let r = s.mul_add(n, s.splat(-LN2_LO), r);
+    let q = s.mul_add(s.mul(r, r), horner(s, r, &EXP_P), r);
+    let scale = s.pow2i(n);
+    s.mul_add(scale, q, s.sub(scale, s.splat(1.0)))
 }
 
 /// An element function, as a type so the `#[target_feature]` entry points
