@@ -371,7 +371,7 @@ fn bench_winograd(c: &mut Criterion) {
         for (tile, prefix) in [(WinogradTile::F4, ""), (WinogradTile::F2, "f2_")] {
             let conv = PackedWinograd::pack_tiled(best, tile, shape, &weight, Some(&bias))
                 .expect("bench winograd shapes are valid");
-            let mut scratch = vec![0.0f32; conv.scratch_len(1, size, size)];
+            let mut scratch = vec![0.0f32; conv.scratch_len(1, size, size, 2)];
             for pool in &pools {
                 let id =
                     BenchmarkId::new(best.name(), format!("{prefix}{name}/t{}", pool.threads()));

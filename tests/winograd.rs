@@ -90,7 +90,9 @@ fn run_case(isa: Isa, pools: &[ThreadPool], case: Case, rng: &mut Rng) -> f64 {
             data,
         });
     }
-    let mut scratch = vec![f32::NAN; packed.scratch_len(case.batch, case.h, case.w)];
+    // Scratch for one slot on odd heights: two threads then take turns.
+    let slots = 2 - case.h % 2;
+    let mut scratch = vec![f32::NAN; packed.scratch_len(case.batch, case.h, case.w, slots)];
     let mut results = Vec::new();
     for pool in pools {
         let what = format!("{isa} t{} {case:?}", pool.threads());
@@ -280,7 +282,7 @@ fn bad_shapes_and_calls_are_errors() {
     let ol = ImageLayout::dense(1, 6, 6, 5);
     let input = vec![0.0; il.buffer_len()];
     let mut output = vec![0.0; ol.buffer_len()];
-    let need = packed.scratch_len(1, 6, 6);
+    let need = packed.scratch_len(1, 6, 6, 1);
     let mut scratch = vec![0.0; need];
     let call = |input: &[f32], il, output: &mut [f32], ol, scratch: &mut [f32]| {
         winograd(

@@ -46,11 +46,15 @@
 //!
 //! Inputs outside the image read as zero whatever the input's border, so the
 //! padding is implicit. The scratch belongs to the caller
-//! ([`PackedWinograd::scratch_len`]), so a call allocates nothing, and
-//! since every output is computed by the same operations in the same order
-//! whichever item holds it, results do not depend on the thread count.
+//! ([`PackedWinograd::scratch_len`]), so a call allocates nothing: the
+//! shared `V` and one slot per thread for the items' own `V` and `M`, which
+//! an item claims when it starts and frees when done (so each thread keeps
+//! reusing memory already in its L2). Since every output is computed by the
+//! same operations in the same order whichever item and slot hold it,
+//! results do not depend on the thread count.
 
 use std::ops::Range;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::error::{Error, Problems, Result};
 use crate::kernels::conv2d::{Conv2dShape, ImageLayout};
@@ -128,6 +132,9 @@ const FUSED_CHANNELS: usize = 128;
 /// Floats of an item's `M` per transform point: 36 points of 2048 floats
 /// are 288 KB, in L2 (1 MB) next to the weight panels streaming through.
 const M_BUDGET: usize = 2048;
+
+/// Most scratch slots of the second pass (bits of one `AtomicU64`).
+const MAX_SLOTS: usize = 64;
 
 /// Floats of a block's `V` per transform point, read once per panel of the
 /// chunk: 16384 floats are 64 KB.
@@ -239,9 +246,10 @@ impl PackedWinograd {
         self.tile
     }
 
-    /// Scratch floats a call on `batch` images of `h x w` needs.
-    pub fn scratch_len(&self, batch: usize, h: usize, w: usize) -> usize {
-        Plan::new(self, batch, h, w).scratch_len()
+    /// Scratch floats a call on `batch` images of `h x w` needs to run on
+    /// up to `threads` threads at once (more threads wait for a slot).
+    pub fn scratch_len(&self, batch: usize, h: usize, w: usize, threads: usize) -> usize {
+        Plan::new(self, batch, h, w).scratch_len(threads)
     }
 }
 
@@ -365,9 +373,15 @@ impl Plan {
     }
 
     /// The scratch: a zero pixel (what a patch reads outside the image),
-    /// the shared `V`, then each second-pass item's own.
-    fn scratch_len(&self) -> usize {
-        self.cin_pad + self.v_len() + self.items() * self.item_len()
+    /// the shared `V`, then `slots` (at most `items`, at least 1, at most
+    /// [`MAX_SLOTS`]) regions for the second-pass items' own.
+    fn scratch_len(&self, slots: usize) -> usize {
+        self.cin_pad + self.v_len() + self.slots(slots) * self.item_len()
+    }
+
+    /// Slots for `wanted` concurrent items.
+    fn slots(&self, wanted: usize) -> usize {
+        wanted.min(self.items()).clamp(1, MAX_SLOTS)
     }
 
     /// `(image, tile row, tile column)` of tile `t`.
@@ -429,11 +443,11 @@ pub fn winograd(pool: &ThreadPool, conv: &PackedWinograd, args: WinogradArgs<'_>
     if args.output.len() < o.buffer_len() {
         bad.push("output buffer shorter than its layout");
     }
-    if args.scratch.len() < plan.scratch_len() {
+    if args.scratch.len() < plan.scratch_len(1) {
         bad.push(format!(
-            "scratch holds {} floats, the call needs {}",
+            "scratch holds {} floats, the call needs at least {}",
             args.scratch.len(),
-            plan.scratch_len()
+            plan.scratch_len(1)
         ));
     }
     bad.into_result("winograd conv call")?;
@@ -443,6 +457,7 @@ pub fn winograd(pool: &ThreadPool, conv: &PackedWinograd, args: WinogradArgs<'_>
     let (zero, rest) = args.scratch.split_at_mut(plan.cin_pad);
     zero.fill(0.0);
     let (v, own) = rest.split_at_mut(plan.v_len());
+    let slots = plan.slots(own.len() / plan.item_len().max(1));
     let job = Job {
         conv,
         plan,
@@ -454,6 +469,8 @@ pub fn winograd(pool: &ThreadPool, conv: &PackedWinograd, args: WinogradArgs<'_>
         zero: zero.as_ptr(),
         v: SendPtr(v.as_mut_ptr()),
         own: SendPtr(own.as_mut_ptr()),
+        slots,
+        busy: AtomicU64::new(0),
     };
     if !plan.fused {
         let transform = InputPass(&job);
@@ -475,9 +492,44 @@ struct Job<'a> {
     activation: Activation,
     /// `cin_pad` zeros.
     zero: *const f32,
-    /// The shared `V` (empty when fused), then the items' own scratch.
+    /// The shared `V` (empty when fused), then `slots` regions of
+    /// `item_len` for the second-pass items' own scratch.
     v: SendPtr,
     own: SendPtr,
+    slots: usize,
+    /// Bit `i` set while an item uses slot `i`.
+    busy: AtomicU64,
+}
+
+impl Job<'_> {
+    /// A free slot, marked busy. Items run at most one per thread at a
+    /// time, so with as many slots as threads one is always free; with
+    /// fewer, an item waits for one. Which slot an item gets changes only
+    /// where its scratch lives, never its results; reusing the few slots
+    /// keeps them in the threads' L2 instead of touching new memory per
+    /// item.
+    fn claim_slot(&self) -> usize {
+        loop {
+            let busy = self.busy.load(Ordering::Relaxed);
+            let free = (!busy).trailing_zeros() as usize;
+            if free < self.slots {
+                let bit = 1u64 << free;
+                if self
+                    .busy
+                    .compare_exchange_weak(busy, busy | bit, Ordering::Acquire, Ordering::Relaxed)
+                    .is_ok()
+                {
+                    return free;
+                }
+            } else {
+                std::thread::yield_now();
+            }
+        }
+    }
+
+    fn release_slot(&self, slot: usize) {
+        self.busy.fetch_and(!(1u64 << slot), Ordering::Release);
+    }
 }
 
 /// Where the transformed input of tiles `first..` lives: tile `t`'s row of
@@ -530,11 +582,13 @@ impl TiledKernel for GemmPass<'_> {
         }
         let first = chunk * plan.chunk_panels;
         let panels = first..(first + plan.chunk_panels).min(job.conv.panels);
-        // SAFETY: `winograd` checked the scratch holds `items` of
-        // `item_len` floats after the shared `V`; this item alone uses the
-        // `item`-th, its own `V` (when fused) then its `M`.
+        let slot = job.claim_slot();
+        // SAFETY: `winograd` sized `slots` so the scratch holds that many
+        // regions of `item_len` floats after the shared `V`; this item alone
+        // uses slot `slot` until it releases it: its own `V` (when fused),
+        // then its `M`.
         let (own_v, m) = unsafe {
-            let own = job.own.0.add(item * plan.item_len());
+            let own = job.own.0.add(slot * plan.item_len());
             (own, own.add(plan.own_v_len()))
         };
         let v = if plan.fused {
@@ -560,6 +614,7 @@ impl TiledKernel for GemmPass<'_> {
             WinogradTile::F2 => job.output_transform::<S, 4>(s, tiles, panels.start, m),
             WinogradTile::F4 => job.output_transform::<S, 6>(s, tiles, panels.start, m),
         }
+        job.release_slot(slot);
     }
 }
 

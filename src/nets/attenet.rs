@@ -449,6 +449,9 @@ impl Attenet {
         let mut xa = dense(ph, pw, stem_c);
         let (mut t2, mut r, mut sc, mut sums, mut chans, mut hidden) = (0, 0, 0, 0, 0, 0);
         let mut wino = 0;
+        // Winograd scratch slots: one per hardware thread (a pool with more
+        // threads still runs, its items waiting for a slot).
+        let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
         let mut t1: Vec<(ImageLayout, Vec<f32>)> = Vec::new();
         for u in &self.units {
             let (h, w) = u.in_hw;
@@ -459,7 +462,7 @@ impl Attenet {
             }
             t2 = t2.max(dense(oh, ow, u.planes));
             if let Conv3x3::Winograd(c) = &u.conv2 {
-                wino = wino.max(c.scratch_len(batch, h, w));
+                wino = wino.max(c.scratch_len(batch, h, w, threads));
             }
             r = r.max(dense(oh, ow, u.c_out()));
             sc = sc.max(dense(oh, ow, u.c_out()));
