@@ -236,19 +236,32 @@ fn check_head_against_faer(
 }
 
 /// The ResNet-50 conv shapes the Conv2D bench runs: (id, shape, input
-/// size, input border).
-const RESNET50_CONVS: [(&str, Conv2dShape, usize, usize); 10] = [
-    ("1x1_256_64_56", square(256, 64, 1, 1, 0), 56, 0),
-    ("1x1_64_256_56", square(64, 256, 1, 1, 0), 56, 0),
-    ("3x3_64_64_56", square(64, 64, 3, 1, 1), 56, 1),
-    ("3x3s2_128_128_56", square(128, 128, 3, 2, 1), 56, 1),
-    ("3x3_128_128_28", square(128, 128, 3, 1, 1), 28, 1),
-    ("3x3_256_256_14", square(256, 256, 3, 1, 1), 14, 1),
-    ("3x3_512_512_7", square(512, 512, 3, 1, 1), 7, 1),
-    ("1x1_1024_256_14", square(1024, 256, 1, 1, 0), 14, 0),
-    ("1x1_512_2048_7", square(512, 2048, 1, 1, 0), 7, 0),
-    ("7x7s2_3_64_224", square(3, 64, 7, 2, 3), 224, 3),
+/// size, input border, epilogue as AtteNet runs it). Every conv ends in
+/// ELU except a unit's 1x1 expansion (conv3), which stores the plain sum
+/// and its per-row channel sums for squeeze-excitation.
+const RESNET50_CONVS: [(&str, Conv2dShape, usize, usize, Epilogue); 10] = [
+    ("1x1_256_64_56", square(256, 64, 1, 1, 0), 56, 0, ELU),
+    ("1x1_64_256_56", square(64, 256, 1, 1, 0), 56, 0, SUMS),
+    ("3x3_64_64_56", square(64, 64, 3, 1, 1), 56, 1, ELU),
+    ("3x3s2_128_128_56", square(128, 128, 3, 2, 1), 56, 1, ELU),
+    ("3x3_128_128_28", square(128, 128, 3, 1, 1), 28, 1, ELU),
+    ("3x3_256_256_14", square(256, 256, 3, 1, 1), 14, 1, ELU),
+    ("3x3_512_512_7", square(512, 512, 3, 1, 1), 7, 1, ELU),
+    ("1x1_1024_256_14", square(1024, 256, 1, 1, 0), 14, 0, ELU),
+    ("1x1_512_2048_7", square(512, 2048, 1, 1, 0), 7, 0, SUMS),
+    ("7x7s2_3_64_224", square(3, 64, 7, 2, 3), 224, 3, ELU),
 ];
+
+/// What a conv does when it stores its outputs.
+#[derive(Clone, Copy, PartialEq)]
+enum Epilogue {
+    /// Bias, then ELU.
+    Elu,
+    /// Bias only, plus the per-row channel sums.
+    RowSums,
+}
+const ELU: Epilogue = Epilogue::Elu;
+const SUMS: Epilogue = Epilogue::RowSums;
 
 /// The one shape also benched on the scalar path.
 const SCALAR_CONV2D: &str = "1x1_256_64_56";
@@ -277,7 +290,7 @@ fn bench_conv2d(c: &mut Criterion) {
     group.sample_size(10);
     group.warm_up_time(Duration::from_secs(1));
     group.measurement_time(Duration::from_secs(2));
-    for (i, &(name, shape, size, border)) in RESNET50_CONVS.iter().enumerate() {
+    for (i, &(name, shape, size, border, epilogue)) in RESNET50_CONVS.iter().enumerate() {
         let mut rng = SplitMix64::new(200 + i as u64);
         let fan_in = shape.c_in * shape.kh * shape.kw;
         let bound = 1.0 / (fan_in as f32).sqrt();
@@ -295,6 +308,11 @@ fn bench_conv2d(c: &mut Criterion) {
             }
         }
         let mut output = vec![0.0f32; out_layout.buffer_len()];
+        let mut row_sums = vec![0.0f32; oh * shape.c_out];
+        let activation = match epilogue {
+            Epilogue::Elu => Activation::Elu,
+            Epilogue::RowSums => Activation::None,
+        };
         // Elements = multiply-adds; 2 flops per MAC, so GFLOP/s = 2 x Gelem/s.
         group.throughput(Throughput::Elements(shape.macs(size, size)));
         let mut isas = vec![best];
@@ -316,8 +334,9 @@ fn bench_conv2d(c: &mut Criterion) {
                                 in_layout,
                                 output: &mut output,
                                 out_layout,
-                                activation: Activation::Elu,
-                                row_sums: None,
+                                activation,
+                                row_sums: (epilogue == Epilogue::RowSums)
+                                    .then_some(&mut row_sums[..]),
                             },
                         )
                         .expect("valid conv2d call");
