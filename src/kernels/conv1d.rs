@@ -32,8 +32,8 @@ use crate::kernels::parallel::{SendPtr, ThreadPool};
 use crate::kernels::simd::Simd;
 pub use crate::kernels::tile::Activation;
 use crate::kernels::tile::{
-    Operands, RowTiles, TiledKernel, accumulate, activate, load_partial, panel_width, run_on,
-    store_partial, with_rows,
+    Operands, RowTiles, TiledKernel, accumulate, activate, load_partial, padded_bias, panel_width,
+    run_on, store_partial, with_rows,
 };
 
 /// Shape of one causal conv layer.
@@ -169,15 +169,13 @@ impl PackedConv1d {
                 }
             }
         }
-        let mut padded_bias = vec![0.0f32; panels * nr];
-        padded_bias[..c_out].copy_from_slice(bias);
         Ok(PackedConv1d {
             shape,
             isa,
             nr,
             panels,
             weights: packed,
-            bias: padded_bias,
+            bias: padded_bias(Some(bias), panels, nr),
         })
     }
 

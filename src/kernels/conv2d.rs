@@ -20,8 +20,8 @@ use crate::kernels::isa::Isa;
 use crate::kernels::parallel::{SendPtr, ThreadPool};
 use crate::kernels::simd::Simd;
 use crate::kernels::tile::{
-    Activation, Operands, RowTiles, TiledKernel, accumulate, activate, panel_width, run_on,
-    store_partial, tile_of, with_rows,
+    Activation, Operands, RowTiles, TiledKernel, accumulate, activate, padded_bias, panel_width,
+    run_on, store_partial, tile_of, with_rows,
 };
 
 /// Shape of one NHWC convolution.
@@ -208,17 +208,13 @@ impl PackedConv2d {
                 }
             }
         }
-        let mut padded_bias = vec![0.0f32; panels * nr];
-        if let Some(b) = bias {
-            padded_bias[..c_out].copy_from_slice(b);
-        }
         Ok(PackedConv2d {
             shape,
             isa,
             nr,
             panels,
             weights: packed,
-            bias: padded_bias,
+            bias: padded_bias(bias, panels, nr),
         })
     }
 

@@ -57,6 +57,17 @@ pub(crate) const fn panel_width(isa: Isa) -> usize {
     nv * lanes
 }
 
+/// A bias as the kernels read it: `panels * nr` values, zero past the
+/// `bias.len()` real output channels (and all zero without a bias), so a
+/// panel's last vector can be loaded whole.
+pub(crate) fn padded_bias(bias: Option<&[f32]>, panels: usize, nr: usize) -> Vec<f32> {
+    let mut padded = vec![0.0f32; panels * nr];
+    if let Some(b) = bias {
+        padded[..b.len()].copy_from_slice(b);
+    }
+    padded
+}
+
 /// Splits `len` rows into tiles of at most `mr` rows, as even as possible
 /// (20 rows with MR 6 become 5+5+5+5, not 6+6+6+2).
 #[derive(Clone, Copy, Debug)]

@@ -62,8 +62,8 @@ use crate::kernels::isa::Isa;
 use crate::kernels::parallel::{SendPtr, ThreadPool};
 use crate::kernels::simd::Simd;
 use crate::kernels::tile::{
-    Activation, Operands, RowTiles, TiledKernel, accumulate, activate, load_partial, panel_width,
-    run_on, store_partial, tile_of, with_rows,
+    Activation, Operands, RowTiles, TiledKernel, accumulate, activate, load_partial, padded_bias,
+    panel_width, run_on, store_partial, tile_of, with_rows,
 };
 
 /// Which Winograd variant a conv is packed for.
@@ -216,10 +216,6 @@ impl PackedWinograd {
                 }
             }
         }
-        let mut padded_bias = vec![0.0f32; panels * nr];
-        if let Some(b) = bias {
-            padded_bias[..c_out].copy_from_slice(b);
-        }
         Ok(PackedWinograd {
             shape,
             isa,
@@ -227,7 +223,7 @@ impl PackedWinograd {
             nr,
             panels,
             weights: packed,
-            bias: padded_bias,
+            bias: padded_bias(bias, panels, nr),
         })
     }
 
