@@ -10,7 +10,7 @@
 
 mod common;
 
-use common::{Rng, assert_close, isas_to_test};
+use common::{Rng, assert_close, isas_to_test, random_images};
 use streetcross::Isa;
 use streetcross::kernels::ThreadPool;
 use streetcross::kernels::conv2d::{Conv2dArgs, Conv2dShape, ImageLayout, PackedConv2d, conv2d};
@@ -18,7 +18,6 @@ use streetcross::kernels::pool::{
     SeResidualArgs, global_avg_pool, max_pool_3x3_s2, max_pool_out, se_residual,
 };
 use streetcross::kernels::reference;
-use streetcross::kernels::reference::conv2d::Image;
 use streetcross::kernels::tile::Activation;
 
 /// What every output element holds before a kernel runs: a NaN with a
@@ -52,31 +51,6 @@ fn activate1(act: Activation, x: f32) -> f32 {
     let mut v = [x];
     activate(act, &mut v);
     v[0]
-}
-
-/// A batch of random images in `layout` (zero border), values
-/// `offset + U[-1, 1)`, and the same images dense for the reference.
-fn random_images(layout: ImageLayout, offset: f32, rng: &mut Rng) -> (Vec<f32>, Vec<Image>) {
-    let mut buf = vec![0.0f32; layout.buffer_len()];
-    let mut images = Vec::new();
-    for b in 0..layout.batch {
-        let mut data = Vec::with_capacity(layout.h * layout.w * layout.c);
-        for y in 0..layout.h {
-            for x in 0..layout.w {
-                for v in &mut buf[layout.pixel(b, y, x)] {
-                    *v = offset + rng.unit();
-                    data.push(*v);
-                }
-            }
-        }
-        images.push(Image {
-            h: layout.h,
-            w: layout.w,
-            c: layout.c,
-            data,
-        });
-    }
-    (buf, images)
 }
 
 /// An output buffer for `layout`: all sentinel, with a guard past the end.
@@ -140,7 +114,7 @@ fn run_case(isa: Isa, pools: &[ThreadPool], case: &Case, rng: &mut Rng) {
     let bias = case.bias.then(|| rng.vec(s.c_out));
     let packed = PackedConv2d::pack(isa, s, &weight, bias.as_deref()).unwrap();
     let in_layout = ImageLayout::bordered(case.batch, case.h, case.w, s.c_in, case.in_border);
-    let (input, images) = random_images(in_layout, 0.0, rng);
+    let (input, images) = random_images(in_layout, 0.0, 0.0, rng);
     let (oh, ow) = s.out_size(case.h, case.w).expect("cases have a valid size");
     let out_layout = ImageLayout::bordered(case.batch, oh, ow, s.c_out, case.out_border);
     let sums_len = case.batch * oh * s.c_out;
@@ -520,7 +494,7 @@ fn max_pool_matches_the_reference() {
                     (33, 1, 2),
                 ] {
                     let il = ImageLayout::bordered(2, h, w, c, in_border);
-                    let (input, images) = random_images(il, -2.0, &mut rng);
+                    let (input, images) = random_images(il, -2.0, 0.0, &mut rng);
                     let (oh, ow) = max_pool_out(h, w);
                     let ol = ImageLayout::bordered(2, oh, ow, c, out_border);
                     let want: Vec<f32> = images
@@ -563,7 +537,7 @@ fn global_avg_pool_matches_the_reference() {
             (7, 7, 2048, 0),
         ] {
             let layout = ImageLayout::bordered(3, h, w, c, border);
-            let (input, images) = random_images(layout, 0.5, &mut rng);
+            let (input, images) = random_images(layout, 0.5, 0.0, &mut rng);
             let want: Vec<f32> = images
                 .iter()
                 .flat_map(reference::conv2d::global_avg_pool)
@@ -600,8 +574,8 @@ fn se_residual_matches_a_plain_loop() {
                 let sl = ImageLayout::bordered(batch, h, w, c, 1);
                 let yl = ImageLayout::bordered(batch, h, w, c, 2);
                 let al = ImageLayout::bordered(batch, h, w, c, 1 + i % 2);
-                let (r, r_img) = random_images(rl, 0.0, &mut rng);
-                let (sc, sc_img) = random_images(sl, 0.0, &mut rng);
+                let (r, r_img) = random_images(rl, 0.0, 0.0, &mut rng);
+                let (sc, sc_img) = random_images(sl, 0.0, 0.0, &mut rng);
                 // z in (0, 1) as a sigmoid makes it; scale and shift as a
                 // folded batch norm.
                 let z: Vec<f32> = (0..batch * c).map(|_| 0.5 + 0.5 * rng.unit()).collect();

@@ -11,7 +11,7 @@
 
 mod common;
 
-use common::{Rng, isas_to_test};
+use common::{Rng, isas_to_test, random_images};
 use streetcross::Isa;
 use streetcross::kernels::ThreadPool;
 use streetcross::kernels::conv2d::{Conv2dShape, ImageLayout};
@@ -71,25 +71,7 @@ fn run_case(isa: Isa, pools: &[ThreadPool], case: Case, rng: &mut Rng) -> f64 {
     let il = ImageLayout::bordered(case.batch, case.h, case.w, case.c_in, case.in_border);
     let ol = ImageLayout::bordered(case.batch, case.h, case.w, case.c_out, case.out_border);
     // Poison the input border too: the kernel must not read it.
-    let mut input = vec![f32::NAN; il.buffer_len()];
-    let mut images = Vec::new();
-    for b in 0..case.batch {
-        let mut data = Vec::new();
-        for y in 0..case.h {
-            for x in 0..case.w {
-                for v in &mut input[il.pixel(b, y, x)] {
-                    *v = rng.unit();
-                    data.push(*v);
-                }
-            }
-        }
-        images.push(Image {
-            h: case.h,
-            w: case.w,
-            c: case.c_in,
-            data,
-        });
-    }
+    let (input, images) = random_images(il, 0.0, f32::NAN, rng);
     // Scratch for one slot on odd heights: two threads then take turns.
     let slots = 2 - case.h % 2;
     let mut scratch = vec![f32::NAN; packed.scratch_len(case.batch, case.h, case.w, slots)];

@@ -7,6 +7,8 @@ use std::process::{Command, Output};
 
 use streetcross::Isa;
 use streetcross::io::weights::Tensor;
+use streetcross::kernels::conv2d::ImageLayout;
+use streetcross::kernels::reference::conv2d::Image;
 
 /// Runs the `streetcross` binary with `args` from the crate's root.
 pub fn streetcross(args: &[&str]) -> Output {
@@ -113,4 +115,36 @@ impl Rng {
     pub fn vec(&mut self, n: usize) -> Vec<f32> {
         (0..n).map(|_| self.unit()).collect()
     }
+}
+
+/// A batch of random images in `layout`, values `offset + U[-1, 1)`, every
+/// border element set to `border` (zero where a kernel reads it as padding,
+/// NaN where it must not read it at all), and the same images dense for the
+/// reference.
+pub fn random_images(
+    layout: ImageLayout,
+    offset: f32,
+    border: f32,
+    rng: &mut Rng,
+) -> (Vec<f32>, Vec<Image>) {
+    let mut buf = vec![border; layout.buffer_len()];
+    let mut images = Vec::new();
+    for b in 0..layout.batch {
+        let mut data = Vec::with_capacity(layout.h * layout.w * layout.c);
+        for y in 0..layout.h {
+            for x in 0..layout.w {
+                for v in &mut buf[layout.pixel(b, y, x)] {
+                    *v = offset + rng.unit();
+                    data.push(*v);
+                }
+            }
+        }
+        images.push(Image {
+            h: layout.h,
+            w: layout.w,
+            c: layout.c,
+            data,
+        });
+    }
+    (buf, images)
 }
