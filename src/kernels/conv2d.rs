@@ -141,6 +141,42 @@ impl ImageLayout {
     }
 }
 
+/// Checks PyTorch Conv2d weights `[c_out, c_in, kh, kw]` and an optional
+/// `bias [c_out]` against `shape` before a packer (`what`) reads them.
+pub(crate) fn check_weights(
+    what: &str,
+    shape: Conv2dShape,
+    weight: &[f32],
+    bias: Option<&[f32]>,
+) -> Result<()> {
+    let Conv2dShape {
+        c_in,
+        c_out,
+        kh,
+        kw,
+        stride,
+        ..
+    } = shape;
+    if c_in == 0 || c_out == 0 || kh == 0 || kw == 0 || stride == 0 {
+        return Err(Error::invalid(what, format!("degenerate shape {shape:?}")));
+    }
+    let want = [c_out, c_in, kh, kw]
+        .iter()
+        .try_fold(1usize, |n, &d| n.checked_mul(d))
+        .ok_or_else(|| Error::invalid(what, format!("shape {shape:?} overflows")))?;
+    if weight.len() != want || bias.is_some_and(|b| b.len() != c_out) {
+        return Err(Error::invalid(
+            what,
+            format!(
+                "weight has {} values and bias {:?}, shape {shape:?} needs {want} and {c_out}",
+                weight.len(),
+                bias.map(<[f32]>::len)
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// A conv's weights packed for one kernel path.
 #[derive(Clone, Debug)]
 pub struct PackedConv2d {
@@ -164,34 +200,14 @@ impl PackedConv2d {
         bias: Option<&[f32]>,
     ) -> Result<Self> {
         let isa = isa.require()?;
+        check_weights("conv2d", shape, weight, bias)?;
         let Conv2dShape {
             c_in,
             c_out,
             kh,
             kw,
-            stride,
             ..
         } = shape;
-        if c_in == 0 || c_out == 0 || kh == 0 || kw == 0 || stride == 0 {
-            return Err(Error::invalid(
-                "conv2d",
-                format!("degenerate shape {shape:?}"),
-            ));
-        }
-        let want = [c_out, c_in, kh, kw]
-            .iter()
-            .try_fold(1usize, |n, &d| n.checked_mul(d))
-            .ok_or_else(|| Error::invalid("conv2d", format!("shape {shape:?} overflows")))?;
-        if weight.len() != want || bias.is_some_and(|b| b.len() != c_out) {
-            return Err(Error::invalid(
-                "conv2d",
-                format!(
-                    "weight has {} values and bias {:?}, shape {shape:?} needs {want} and {c_out}",
-                    weight.len(),
-                    bias.map(<[f32]>::len)
-                ),
-            ));
-        }
         let nr = panel_width(isa);
         let panels = c_out.div_ceil(nr);
         let per_panel = kh * kw * c_in * nr;

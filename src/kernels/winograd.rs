@@ -57,7 +57,7 @@ use std::ops::Range;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::error::{Error, Problems, Result};
-use crate::kernels::conv2d::{Conv2dShape, ImageLayout};
+use crate::kernels::conv2d::{Conv2dShape, ImageLayout, check_weights};
 use crate::kernels::isa::Isa;
 use crate::kernels::parallel::{SendPtr, ThreadPool};
 use crate::kernels::simd::Simd;
@@ -182,27 +182,14 @@ impl PackedWinograd {
         bias: Option<&[f32]>,
     ) -> Result<Self> {
         let isa = isa.require()?;
-        let Conv2dShape { c_in, c_out, .. } = shape;
-        if !Self::supports(shape) || c_in == 0 || c_out == 0 {
+        if !Self::supports(shape) {
             return Err(Error::invalid(
                 "winograd conv",
                 format!("shape {shape:?} is not a 3x3 stride-1 pad-1 conv"),
             ));
         }
-        let want = c_out
-            .checked_mul(c_in)
-            .and_then(|n| n.checked_mul(9))
-            .ok_or_else(|| Error::invalid("winograd conv", format!("{shape:?} overflows")))?;
-        if weight.len() != want || bias.is_some_and(|b| b.len() != c_out) {
-            return Err(Error::invalid(
-                "winograd conv",
-                format!(
-                    "weight has {} values and bias {:?}, shape {shape:?} needs {want} and {c_out}",
-                    weight.len(),
-                    bias.map(<[f32]>::len)
-                ),
-            ));
-        }
+        check_weights("winograd conv", shape, weight, bias)?;
+        let Conv2dShape { c_in, c_out, .. } = shape;
         let nr = panel_width(isa);
         let panels = c_out.div_ceil(nr);
         let per_point = panels * c_in * nr;
