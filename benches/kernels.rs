@@ -26,7 +26,6 @@ use std::time::Duration;
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use faer::{Accum, MatMut, MatRef, Par};
-use streetcross::kernels::ThreadPool;
 use streetcross::kernels::conv1d::{
     Activation, Conv1dArgs, Conv1dShape, PackedConv1d, SeqLayout, conv1d,
 };
@@ -34,6 +33,7 @@ use streetcross::kernels::conv2d::{Conv2dArgs, Conv2dShape, ImageLayout, PackedC
 use streetcross::kernels::isa::Isa;
 use streetcross::kernels::reference::conv1d::causal_conv1d_macs;
 use streetcross::kernels::winograd::{PackedWinograd, WinogradArgs, WinogradTile, winograd};
+use streetcross::kernels::{AlignedBuffer, ThreadPool};
 use streetcross::nets::config::IaTcnnConfig;
 
 use common::{ConvLayer, SplitMix64};
@@ -41,10 +41,10 @@ use common::{ConvLayer, SplitMix64};
 /// Thread counts of the conv benches.
 const CONV_THREADS: [usize; 2] = [1, 2];
 
-/// A conv input buffer: random in steps `0..in_valid`, zero in the padding
-/// rows and after.
-fn conv_input(layout: SeqLayout, in_valid: usize, rng: &mut SplitMix64) -> Vec<f32> {
-    let mut input = vec![0.0f32; layout.buffer_len()];
+/// A conv input buffer (cache-line aligned, as the networks' are): random in
+/// steps `0..in_valid`, zero in the padding rows and after.
+fn conv_input(layout: SeqLayout, in_valid: usize, rng: &mut SplitMix64) -> AlignedBuffer {
+    let mut input = AlignedBuffer::zeros(layout.buffer_len());
     for b in 0..layout.batch {
         for t in 0..in_valid {
             for v in &mut input[layout.row(b, t)] {
@@ -79,7 +79,7 @@ fn bench_conv(c: &mut Criterion) {
             let in_layout = SeqLayout::dense(1, layer.len, layer.shape.c_in);
             let out_layout = SeqLayout::dense(1, layer.len - layer.out_start, layer.shape.c_out);
             let input = conv_input(in_layout, layer.in_valid, &mut SplitMix64::new(i as u64));
-            let mut output = vec![0.0f32; out_layout.buffer_len()];
+            let mut output = AlignedBuffer::zeros(out_layout.buffer_len());
             group.throughput(Throughput::Elements(layer.macs()));
             for isa in Isa::available() {
                 let conv = common::random_packed_conv(isa, layer.shape, 100 + i as u64);
@@ -128,7 +128,7 @@ fn bench_head(c: &mut Criterion) {
         let in_layout = SeqLayout::dense(1, config.seq_len(), c_in);
         let input = conv_input(in_layout, config.seq_len(), &mut rng);
         let out_layout = SeqLayout::dense(1, rows, c_out);
-        let mut output = vec![0.0f32; out_layout.buffer_len()];
+        let mut output = AlignedBuffer::zeros(out_layout.buffer_len());
         let param = format!("c{c_in}_n{c_out}_r{rows}/t1");
         group.throughput(Throughput::Elements(causal_conv1d_macs(shape, rows, rows)));
 
@@ -299,7 +299,7 @@ fn bench_conv2d(c: &mut Criterion) {
         let in_layout = ImageLayout::bordered(1, size, size, shape.c_in, border);
         let (oh, ow) = shape.out_size(size, size).expect("ResNet-50 shapes fit");
         let out_layout = ImageLayout::dense(1, oh, ow, shape.c_out);
-        let mut input = vec![0.0f32; in_layout.buffer_len()];
+        let mut input = AlignedBuffer::zeros(in_layout.buffer_len());
         for y in 0..size {
             for x in 0..size {
                 for v in &mut input[in_layout.pixel(0, y, x)] {
@@ -307,7 +307,7 @@ fn bench_conv2d(c: &mut Criterion) {
                 }
             }
         }
-        let mut output = vec![0.0f32; out_layout.buffer_len()];
+        let mut output = AlignedBuffer::zeros(out_layout.buffer_len());
         let mut row_sums = vec![0.0f32; oh * shape.c_out];
         let activation = match epilogue {
             Epilogue::Elu => Activation::Elu,
@@ -377,7 +377,7 @@ fn bench_winograd(c: &mut Criterion) {
         let bias = rng.vec(ch, bound);
         let in_layout = ImageLayout::bordered(1, size, size, ch, 1);
         let out_layout = ImageLayout::dense(1, size, size, ch);
-        let mut input = vec![0.0f32; in_layout.buffer_len()];
+        let mut input = AlignedBuffer::zeros(in_layout.buffer_len());
         for y in 0..size {
             for x in 0..size {
                 for v in &mut input[in_layout.pixel(0, y, x)] {
@@ -385,12 +385,12 @@ fn bench_winograd(c: &mut Criterion) {
                 }
             }
         }
-        let mut output = vec![0.0f32; out_layout.buffer_len()];
+        let mut output = AlignedBuffer::zeros(out_layout.buffer_len());
         group.throughput(Throughput::Elements(shape.macs(size, size)));
         for (tile, prefix) in [(WinogradTile::F4, ""), (WinogradTile::F2, "f2_")] {
             let conv = PackedWinograd::pack_tiled(best, tile, shape, &weight, Some(&bias))
                 .expect("bench winograd shapes are valid");
-            let mut scratch = vec![0.0f32; conv.scratch_len(1, size, size, 2)];
+            let mut scratch = AlignedBuffer::zeros(conv.scratch_len(1, size, size, 2));
             for pool in &pools {
                 let id =
                     BenchmarkId::new(best.name(), format!("{prefix}{name}/t{}", pool.threads()));

@@ -27,6 +27,7 @@
 use std::ops::Range;
 
 use crate::error::{Error, Problems, Result};
+use crate::kernels::buffer::AlignedBuffer;
 use crate::kernels::isa::Isa;
 use crate::kernels::parallel::{SendPtr, ThreadPool};
 use crate::kernels::simd::Simd;
@@ -121,9 +122,9 @@ pub struct PackedConv1d {
     nr: usize,
     panels: usize,
     /// `[panel][tap][c_in][nr]`, zero past `c_out`.
-    weights: Vec<f32>,
+    weights: AlignedBuffer,
     /// `[panel * nr]`, zero past `c_out`.
-    bias: Vec<f32>,
+    bias: AlignedBuffer,
 }
 
 impl PackedConv1d {
@@ -159,7 +160,7 @@ impl PackedConv1d {
         }
         let nr = panel_width(isa);
         let panels = c_out.div_ceil(nr);
-        let mut packed = vec![0.0f32; panels * kernel * c_in * nr];
+        let mut packed = AlignedBuffer::zeros(panels * kernel * c_in * nr);
         for o in 0..c_out {
             let (p, n) = (o / nr, o % nr);
             for i in 0..c_in {

@@ -16,6 +16,7 @@
 use std::ops::Range;
 
 use crate::error::{Error, Problems, Result};
+use crate::kernels::buffer::AlignedBuffer;
 use crate::kernels::isa::Isa;
 use crate::kernels::parallel::{SendPtr, ThreadPool};
 use crate::kernels::simd::Simd;
@@ -185,9 +186,9 @@ pub struct PackedConv2d {
     nr: usize,
     panels: usize,
     /// `[panel][ky][kx][c_in][nr]`, zero past `c_out`.
-    weights: Vec<f32>,
+    weights: AlignedBuffer,
     /// `[panels * nr]`, zero past `c_out`.
-    bias: Vec<f32>,
+    bias: AlignedBuffer,
 }
 
 impl PackedConv2d {
@@ -211,7 +212,7 @@ impl PackedConv2d {
         let nr = panel_width(isa);
         let panels = c_out.div_ceil(nr);
         let per_panel = kh * kw * c_in * nr;
-        let mut packed = vec![0.0f32; panels * per_panel];
+        let mut packed = AlignedBuffer::zeros(panels * per_panel);
         for o in 0..c_out {
             let (p, n) = (o / nr, o % nr);
             for i in 0..c_in {

@@ -5,6 +5,7 @@
 //! weights are packed for one path at load time and the packed data records
 //! which.
 
+pub mod buffer;
 pub mod conv1d;
 pub mod conv2d;
 pub mod isa;
@@ -16,5 +17,6 @@ pub mod tile;
 pub mod vmath;
 pub mod winograd;
 
+pub use buffer::AlignedBuffer;
 pub use isa::Isa;
 pub use parallel::ThreadPool;

@@ -9,6 +9,7 @@
 //! segment is one tap (`run = c_in`); for an NHWC Conv2D it is one kernel
 //! row (`run = kw * c_in`, contiguous in NHWC).
 
+use crate::kernels::buffer::AlignedBuffer;
 use crate::kernels::isa::Isa;
 #[cfg(target_arch = "x86_64")]
 use crate::kernels::simd::{Avx2, Avx512};
@@ -60,8 +61,8 @@ pub(crate) const fn panel_width(isa: Isa) -> usize {
 /// A bias as the kernels read it: `panels * nr` values, zero past the
 /// `bias.len()` real output channels (and all zero without a bias), so a
 /// panel's last vector can be loaded whole.
-pub(crate) fn padded_bias(bias: Option<&[f32]>, panels: usize, nr: usize) -> Vec<f32> {
-    let mut padded = vec![0.0f32; panels * nr];
+pub(crate) fn padded_bias(bias: Option<&[f32]>, panels: usize, nr: usize) -> AlignedBuffer {
+    let mut padded = AlignedBuffer::zeros(panels * nr);
     if let Some(b) = bias {
         padded[..b.len()].copy_from_slice(b);
     }

@@ -57,6 +57,7 @@ use std::ops::Range;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use crate::error::{Error, Problems, Result};
+use crate::kernels::buffer::AlignedBuffer;
 use crate::kernels::conv2d::{Conv2dShape, ImageLayout, check_weights};
 use crate::kernels::isa::Isa;
 use crate::kernels::parallel::{SendPtr, ThreadPool};
@@ -150,9 +151,9 @@ pub struct PackedWinograd {
     nr: usize,
     panels: usize,
     /// `[point][panel][c_in][nr]`, zero past `c_out`.
-    weights: Vec<f32>,
+    weights: AlignedBuffer,
     /// `[panels * nr]`, zero past `c_out`.
-    bias: Vec<f32>,
+    bias: AlignedBuffer,
 }
 
 impl PackedWinograd {
@@ -193,7 +194,7 @@ impl PackedWinograd {
         let nr = panel_width(isa);
         let panels = c_out.div_ceil(nr);
         let per_point = panels * c_in * nr;
-        let mut packed = vec![0.0f32; tile.points() * per_point];
+        let mut packed = AlignedBuffer::zeros(tile.points() * per_point);
         for o in 0..c_out {
             let (p, n) = (o / nr, o % nr);
             for i in 0..c_in {

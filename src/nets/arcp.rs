@@ -12,11 +12,11 @@ use std::time::Instant;
 
 use crate::error::{Error, Result};
 use crate::io::weights::{TensorTaker, WeightFile};
-use crate::kernels::ThreadPool;
 use crate::kernels::conv1d::{Conv1dArgs, PackedConv1d, SeqLayout, conv1d};
 use crate::kernels::isa::Isa;
 use crate::kernels::tile::Activation;
 use crate::kernels::vmath;
+use crate::kernels::{AlignedBuffer, ThreadPool};
 use crate::nets::attenet::{Attenet, AttenetWorkspace, LightState};
 use crate::nets::config::{ArcpConfig, FusionPool, NetworkConfig};
 use crate::nets::ia_tcnn::{IaTcnn, IaTcnnWorkspace, Prediction, Trace};
@@ -48,7 +48,7 @@ pub struct ArcpWorkspace {
     tcnn: Option<IaTcnnWorkspace>,
     attenet: Option<AttenetWorkspace>,
     /// `[B, H*W*C_m]` the motion map.
-    m: Vec<f32>,
+    m: AlignedBuffer,
     /// `[B, in]` the classifier input.
     f: Vec<f32>,
     hidden: Vec<f32>,
@@ -207,7 +207,7 @@ impl Arcp {
             batch,
             tcnn: self.tcnn.as_ref().map(|t| t.workspace(batch)),
             attenet: self.attenet.as_ref().map(|a| a.workspace(batch)),
-            m: vec![0.0; batch * h * w * self.motion_channels()],
+            m: AlignedBuffer::zeros(batch * h * w * self.motion_channels()),
             f: vec![0.0; batch * self.fc1.shape().c_in],
             hidden: vec![0.0; batch * HIDDEN],
             logits: vec![0.0; batch * 2],
@@ -370,7 +370,7 @@ impl Arcp {
                 t.tensors
                     .push(("trace.g".into(), vec![batch, g.len() / batch], g.to_vec()));
                 t.tensors
-                    .push(("trace.m".into(), vec![batch, h, w, c_m], ws.m.clone()));
+                    .push(("trace.m".into(), vec![batch, h, w, c_m], ws.m.to_vec()));
             }
             t.tensors
                 .push(("trace.f".into(), vec![batch, fc_in], ws.f.clone()));

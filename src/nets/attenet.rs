@@ -14,7 +14,6 @@
 
 use crate::error::{Error, Result};
 use crate::io::weights::{TensorTaker, WeightFile};
-use crate::kernels::ThreadPool;
 use crate::kernels::conv1d::{Conv1dArgs, PackedConv1d, SeqLayout, conv1d};
 use crate::kernels::conv2d::{Conv2dArgs, Conv2dShape, ImageLayout, PackedConv2d, conv2d};
 use crate::kernels::isa::Isa;
@@ -24,6 +23,7 @@ use crate::kernels::pool::{
 use crate::kernels::tile::Activation;
 use crate::kernels::vmath;
 use crate::kernels::winograd::{PackedWinograd, WinogradArgs, WinogradTile, winograd};
+use crate::kernels::{AlignedBuffer, ThreadPool};
 use crate::nets::config::{AttenetConfig, NetworkConfig};
 use crate::nets::ia_tcnn::Trace;
 use crate::nets::layers::{build_from_file, take_linear};
@@ -216,20 +216,20 @@ impl LightState {
 #[derive(Debug)]
 pub struct AttenetWorkspace {
     batch: usize,
-    image: (Vec<f32>, ImageLayout),
-    stem: Vec<f32>,
+    image: (AlignedBuffer, ImageLayout),
+    stem: AlignedBuffer,
     /// The max-pool output: the first unit's x.
-    pooled_stem: Vec<f32>,
+    pooled_stem: AlignedBuffer,
     /// Ping-pong unit inputs x and pre-activations a.
-    x: [Vec<f32>; 2],
-    a: [Vec<f32>; 2],
+    x: [AlignedBuffer; 2],
+    a: [AlignedBuffer; 2],
     /// conv1 outputs, one per distinct layout, with a zero border for the 3x3.
-    t1: Vec<(ImageLayout, Vec<f32>)>,
-    t2: Vec<f32>,
+    t1: Vec<(ImageLayout, AlignedBuffer)>,
+    t2: AlignedBuffer,
     /// Scratch of the Winograd 3x3 convs.
-    winograd: Vec<f32>,
-    r: Vec<f32>,
-    shortcut: Vec<f32>,
+    winograd: AlignedBuffer,
+    r: AlignedBuffer,
+    shortcut: AlignedBuffer,
     row_sums: Vec<f32>,
     means: Vec<f32>,
     se_hidden: Vec<f32>,
@@ -452,13 +452,13 @@ impl Attenet {
         // Winograd scratch slots: one per hardware thread (a pool with more
         // threads still runs, its items waiting for a slot).
         let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
-        let mut t1: Vec<(ImageLayout, Vec<f32>)> = Vec::new();
+        let mut t1: Vec<(ImageLayout, AlignedBuffer)> = Vec::new();
         for u in &self.units {
             let (h, w) = u.in_hw;
             let (oh, ow) = u.out_hw;
             let layout = ImageLayout::bordered(batch, h, w, u.planes, 1);
             if !t1.iter().any(|(l, _)| *l == layout) {
-                t1.push((layout, vec![0.0; layout.buffer_len()]));
+                t1.push((layout, AlignedBuffer::zeros(layout.buffer_len())));
             }
             t2 = t2.max(dense(oh, ow, u.planes));
             if let Conv3x3::Winograd(c) = &u.conv2 {
@@ -475,16 +475,16 @@ impl Attenet {
         let classes = self.config.classes.len();
         AttenetWorkspace {
             batch,
-            image: (vec![0.0; image.buffer_len()], image),
-            stem: vec![0.0; dense(self.stem_hw.0, self.stem_hw.1, stem_c)],
-            pooled_stem: vec![0.0; dense(ph, pw, stem_c)],
-            x: [vec![0.0; xa], vec![0.0; xa]],
-            a: [vec![0.0; xa], vec![0.0; xa]],
+            image: (AlignedBuffer::zeros(image.buffer_len()), image),
+            stem: AlignedBuffer::zeros(dense(self.stem_hw.0, self.stem_hw.1, stem_c)),
+            pooled_stem: AlignedBuffer::zeros(dense(ph, pw, stem_c)),
+            x: [AlignedBuffer::zeros(xa), AlignedBuffer::zeros(xa)],
+            a: [AlignedBuffer::zeros(xa), AlignedBuffer::zeros(xa)],
             t1,
-            t2: vec![0.0; t2],
-            winograd: vec![0.0; wino],
-            r: vec![0.0; r],
-            shortcut: vec![0.0; sc],
+            t2: AlignedBuffer::zeros(t2),
+            winograd: AlignedBuffer::zeros(wino),
+            r: AlignedBuffer::zeros(r),
+            shortcut: AlignedBuffer::zeros(sc),
             row_sums: vec![0.0; sums],
             means: vec![0.0; chans],
             se_hidden: vec![0.0; hidden],

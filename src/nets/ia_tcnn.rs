@@ -13,12 +13,12 @@
 
 use crate::error::{Error, Problems, Result};
 use crate::io::weights::{TensorTaker, WeightFile};
-use crate::kernels::ThreadPool;
 use crate::kernels::conv1d::{
     Activation, Conv1dArgs, Conv1dShape, PackedConv1d, SeqLayout, conv1d,
 };
 use crate::kernels::isa::Isa;
 use crate::kernels::vmath;
+use crate::kernels::{AlignedBuffer, ThreadPool};
 use crate::nets::config::{IaTcnnConfig, NetworkConfig, Origin, Profile, ResidualBase, Variant};
 use crate::nets::layers::build_from_file;
 
@@ -93,13 +93,13 @@ impl Prediction {
 #[derive(Debug)]
 pub struct IaTcnnWorkspace {
     batch: usize,
-    x0: Vec<f32>,
+    x0: AlignedBuffer,
     x0_layout: SeqLayout,
     /// Three `filters`-wide buffers: ping, pong, and the residual block's
     /// intermediate.
-    hidden: [Vec<f32>; 3],
+    hidden: [AlignedBuffer; 3],
     hidden_layout: SeqLayout,
-    raw: Vec<f32>,
+    raw: AlignedBuffer,
     raw_layout: SeqLayout,
     /// `[B][2]` origin in the caller's frame.
     origin: Vec<f32>,
@@ -327,11 +327,11 @@ impl IaTcnn {
         let dims = c.profile.mean_dims();
         IaTcnnWorkspace {
             batch,
-            x0: vec![0.0; x0_layout.buffer_len()],
+            x0: AlignedBuffer::zeros(x0_layout.buffer_len()),
             x0_layout,
-            hidden: std::array::from_fn(|_| vec![0.0; hidden_layout.buffer_len()]),
+            hidden: std::array::from_fn(|_| AlignedBuffer::zeros(hidden_layout.buffer_len())),
             hidden_layout,
-            raw: vec![0.0; raw_layout.buffer_len()],
+            raw: AlignedBuffer::zeros(raw_layout.buffer_len()),
             raw_layout,
             origin: vec![0.0; batch * 2],
             residual_base: vec![0.0; batch * c.n_max * RESIDUAL_BASE_VALUES],
