@@ -3,8 +3,19 @@
 //! Inference at batch 1 is a few hundred microseconds split into a handful
 //! of kernel calls, so the pool is built for that: `threads - 1` workers that
 //! spin briefly and then sleep on a condition variable, the calling thread
-//! taking part, items handed out by one atomic counter, and no heap
-//! allocation per call (a general-purpose pool's injector queue allocates).
+//! taking part, and no heap allocation per call (a general-purpose pool's
+//! injector queue allocates).
+//!
+//! Items are handed out by atomic counters, one per thread: thread `t` first
+//! takes items from its own share, the `t`-th of `threads` equal ranges, in
+//! order, then helps the others with what they have left. So when one call
+//! writes an image row by row and the next reads it, each thread mostly
+//! reads the rows it wrote itself, from its own cache, while a thread slowed
+//! down by the machine still gets its share done for it.
+//! The caller also spins before it sleeps while the workers finish their
+//! last items, and wakes sleeping workers only when there are some: a
+//! forward makes about a hundred calls, and a futex sleep and wake-up
+//! costs tens of microseconds on a virtual machine.
 //! Each item writes its own part of the output, so results are identical for
 //! any thread count.
 
@@ -44,8 +55,10 @@ unsafe impl Send for Job {}
 struct Shared {
     /// Bumped for every job; workers wait for it to change.
     generation: AtomicU64,
-    /// Next item to hand out.
-    next: AtomicUsize,
+    /// Per thread (the caller is 0): the next item of its share.
+    next: Box<[ShareCounter]>,
+    /// Workers still working on the current job.
+    working: AtomicUsize,
     state: Mutex<State>,
     wake: Condvar,
     done: Condvar,
@@ -53,8 +66,8 @@ struct Shared {
 
 struct State {
     job: Option<Job>,
-    /// Workers still working on the current job.
-    busy: usize,
+    /// Workers asleep on `wake`.
+    sleeping: usize,
     panicked: Option<Box<dyn std::any::Any + Send>>,
     shutdown: bool,
     /// Workers whose thread has started.
@@ -73,10 +86,11 @@ impl ThreadPool {
         }
         let shared = Arc::new(Shared {
             generation: AtomicU64::new(0),
-            next: AtomicUsize::new(0),
+            next: (0..threads).map(|_| ShareCounter::default()).collect(),
+            working: AtomicUsize::new(0),
             state: Mutex::new(State {
                 job: None,
-                busy: 0,
+                sleeping: 0,
                 panicked: None,
                 shutdown: false,
                 started: 0,
@@ -89,7 +103,7 @@ impl ThreadPool {
             let shared = Arc::clone(&shared);
             let handle = std::thread::Builder::new()
                 .name(format!("streetcross-{index}"))
-                .spawn(move || worker_loop(&shared))
+                .spawn(move || worker_loop(&shared, index))
                 .map_err(|e| {
                     Error::invalid("thread pool", format!("cannot start a worker: {e}"))
                 })?;
@@ -128,29 +142,42 @@ impl ThreadPool {
         let _one_at_a_time = self.call.lock().unwrap_or_else(|e| e.into_inner());
         let shared = &*self.shared;
         // SAFETY: only the lifetime is erased. The workers dereference `func`
-        // only while `busy > 0`, and this function does not return before
-        // `busy` is back to zero, so `func` outlives every use.
+        // only before they decrement `working`, and this function does not
+        // return before `working` is back to zero, so `func` outlives every
+        // use.
         let func_static: *const (dyn Fn(usize) + Sync) = unsafe {
             std::mem::transmute::<*const (dyn Fn(usize) + Sync + '_), *const (dyn Fn(usize) + Sync)>(
                 func,
             )
         };
-        {
+        let any_asleep = {
             let mut state = lock(&shared.state);
             state.job = Some(Job {
                 func: func_static,
                 items,
             });
-            state.busy = self.workers.len();
-            shared.next.store(0, Ordering::Relaxed);
+            shared.working.store(self.workers.len(), Ordering::Relaxed);
+            for (t, next) in shared.next.iter().enumerate() {
+                next.0
+                    .store(share(t, self.threads, items).start, Ordering::Relaxed);
+            }
             shared.generation.fetch_add(1, Ordering::Release);
+            state.sleeping > 0
+        };
+        if any_asleep {
+            shared.wake.notify_all();
         }
-        shared.wake.notify_all();
 
-        let mine = catch_unwind(AssertUnwindSafe(|| drain(shared, items, func)));
+        let mine = catch_unwind(AssertUnwindSafe(|| drain(shared, 0, items, func)));
 
+        let spin_until = Instant::now() + SPIN;
+        while shared.working.load(Ordering::Acquire) > 0 && Instant::now() < spin_until {
+            std::hint::spin_loop();
+        }
         let mut state = lock(&shared.state);
-        while state.busy > 0 {
+        // A worker that brings `working` to zero takes this lock before it
+        // notifies, so it cannot notify between this check and the wait.
+        while shared.working.load(Ordering::Acquire) > 0 {
             state = shared.done.wait(state).unwrap_or_else(|e| e.into_inner());
         }
         state.job = None;
@@ -215,18 +242,34 @@ fn lock(m: &Mutex<State>) -> std::sync::MutexGuard<'_, State> {
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-/// Takes items from the shared counter until none are left.
-fn drain(shared: &Shared, items: usize, func: &(dyn Fn(usize) + Sync)) {
-    loop {
-        let i = shared.next.fetch_add(1, Ordering::Relaxed);
-        if i >= items {
-            break;
+/// A thread's next item, alone on its cache line so that claiming from
+/// one's own share does not contend with the other threads.
+#[derive(Default)]
+#[repr(align(64))]
+struct ShareCounter(AtomicUsize);
+
+/// Thread `t`'s share of `items`: the `t`-th of `threads` equal ranges.
+fn share(t: usize, threads: usize, items: usize) -> std::ops::Range<usize> {
+    (t * items / threads)..((t + 1) * items / threads)
+}
+
+/// Runs the items of thread `me`'s share, then those left in the others'
+/// (each share's counter only grows, so every item is claimed once).
+fn drain(shared: &Shared, me: usize, items: usize, func: &(dyn Fn(usize) + Sync)) {
+    let threads = shared.next.len();
+    for t in (me..threads).chain(0..me) {
+        let end = share(t, threads, items).end;
+        loop {
+            let i = shared.next[t].0.fetch_add(1, Ordering::Relaxed);
+            if i >= end {
+                break;
+            }
+            func(i);
         }
-        func(i);
     }
 }
 
-fn worker_loop(shared: &Shared) {
+fn worker_loop(shared: &Shared, me: usize) {
     // Generation 0 is "no job yet"; reading the counter here instead could
     // miss a job submitted before this thread got to run.
     let mut seen = 0;
@@ -241,7 +284,9 @@ fn worker_loop(shared: &Shared) {
         let job = {
             let mut state = lock(&shared.state);
             while shared.generation.load(Ordering::Acquire) == seen && !state.shutdown {
+                state.sleeping += 1;
                 state = shared.wake.wait(state).unwrap_or_else(|e| e.into_inner());
+                state.sleeping -= 1;
             }
             if state.shutdown {
                 return;
@@ -250,16 +295,17 @@ fn worker_loop(shared: &Shared) {
             state.job
         };
         let Some(job) = job else { continue };
-        // SAFETY: `run` keeps the closure alive until `busy` drops to zero,
-        // which happens only after this worker reports below.
+        // SAFETY: `run` keeps the closure alive until `working` drops to
+        // zero, which happens only after this worker reports below.
         let func = unsafe { &*job.func };
-        let result = catch_unwind(AssertUnwindSafe(|| drain(shared, job.items, func)));
-        let mut state = lock(&shared.state);
+        let result = catch_unwind(AssertUnwindSafe(|| drain(shared, me, job.items, func)));
         if let Err(payload) = result {
-            state.panicked.get_or_insert(payload);
+            lock(&shared.state).panicked.get_or_insert(payload);
         }
-        state.busy -= 1;
-        if state.busy == 0 {
+        if shared.working.fetch_sub(1, Ordering::AcqRel) == 1 {
+            // Under the lock, so the caller is either before its check of
+            // `working` (and sees zero) or waiting (and is woken).
+            let _state = lock(&shared.state);
             shared.done.notify_one();
         }
     }
@@ -292,6 +338,27 @@ mod tests {
                 assert!(hits.iter().all(|h| h.load(Ordering::Relaxed) == 1));
             }
         }
+    }
+
+    #[test]
+    fn a_stalled_threads_share_is_done_by_the_others() {
+        let pool = ThreadPool::new(2).unwrap();
+        let done = AtomicUsize::new(0);
+        pool.run(8, &|i| {
+            if i == 0 {
+                // Item 0 opens the caller's share (0..4): it waits until the
+                // other thread has run all seven other items, its own 4..8
+                // and the rest of the stalled share.
+                let give_up = Instant::now() + Duration::from_secs(10);
+                while done.load(Ordering::Acquire) < 7 {
+                    assert!(Instant::now() < give_up, "the stalled share was not taken over");
+                    std::thread::yield_now();
+                }
+            } else {
+                done.fetch_add(1, Ordering::Release);
+            }
+        });
+        assert_eq!(done.load(Ordering::Relaxed), 7);
     }
 
     #[test]
