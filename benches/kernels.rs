@@ -17,6 +17,9 @@
 //! `winograd/{isa}/[f2_]3x3_{c_in}_{c_out}_{input size}/t{threads}` (F(4x4),
 //! or F(2x2) with `f2_`), counted in the direct conv's multiply-adds
 //! (effective GFLOP/s).
+//!
+//! The squeeze-excitation residual pass that ends each bottleneck unit,
+//! `se_residual/{isa}/{channels}_{size}/t{threads}`, in bytes moved.
 
 #[path = "common/mod.rs"]
 mod common;
@@ -31,6 +34,7 @@ use streetcross::kernels::conv1d::{
 };
 use streetcross::kernels::conv2d::{Conv2dArgs, Conv2dShape, ImageLayout, PackedConv2d, conv2d};
 use streetcross::kernels::isa::Isa;
+use streetcross::kernels::pool::{SeResidualArgs, se_residual};
 use streetcross::kernels::reference::conv1d::causal_conv1d_macs;
 use streetcross::kernels::winograd::{PackedWinograd, WinogradArgs, WinogradTile, winograd};
 use streetcross::kernels::{AlignedBuffer, ThreadPool};
@@ -418,9 +422,66 @@ fn bench_winograd(c: &mut Criterion) {
     group.finish();
 }
 
+/// Each ResNet-50 stage's unit output size `(channels, size)`, for the
+/// squeeze-excitation residual pass that ends every unit.
+const SE_RESIDUAL_SHAPES: [(usize, usize); 4] = [(256, 56), (512, 28), (1024, 14), (2048, 7)];
+
+/// The pass that ends a unit and starts the next (`y = shortcut + r * z`,
+/// `a = elu(y * scale + shift)`, both stored, as in an identity unit):
+/// memory-bound, so its throughput is in bytes moved (r and the shortcut
+/// read, y and a written).
+fn bench_se_residual(c: &mut Criterion) {
+    let pools: Vec<ThreadPool> = CONV_THREADS
+        .iter()
+        .map(|&t| ThreadPool::new(t).expect("thread pool"))
+        .collect();
+    let best = Isa::detect();
+    let mut group = c.benchmark_group("se_residual");
+    group.sample_size(20);
+    group.warm_up_time(Duration::from_secs(1));
+    group.measurement_time(Duration::from_secs(2));
+    for (i, &(ch, size)) in SE_RESIDUAL_SHAPES.iter().enumerate() {
+        let mut rng = SplitMix64::new(400 + i as u64);
+        let layout = ImageLayout::dense(1, size, size, ch);
+        let n = layout.buffer_len();
+        let r = AlignedBuffer::from_slice(&rng.vec(n, 1.0));
+        let shortcut = AlignedBuffer::from_slice(&rng.vec(n, 1.0));
+        let z: Vec<f32> = (0..ch).map(|_| rng.uniform(0.0, 1.0)).collect();
+        let scale = rng.vec(ch, 1.0);
+        let shift = rng.vec(ch, 1.0);
+        let mut y = AlignedBuffer::zeros(n);
+        let mut a = AlignedBuffer::zeros(n);
+        group.throughput(Throughput::Bytes((4 * n * size_of::<f32>()) as u64));
+        for pool in &pools {
+            let id = BenchmarkId::new(best.name(), format!("{ch}_{size}/t{}", pool.threads()));
+            group.bench_function(id, |bench| {
+                bench.iter(|| {
+                    se_residual(
+                        pool,
+                        best,
+                        SeResidualArgs {
+                            r: (black_box(&r), layout),
+                            shortcut: (&shortcut, layout),
+                            z: &z,
+                            scale: &scale,
+                            shift: &shift,
+                            activation: Activation::Elu,
+                            y: Some((&mut y, layout)),
+                            a: (&mut a, layout),
+                        },
+                    )
+                    .expect("valid se_residual call");
+                    black_box(&a);
+                })
+            });
+        }
+    }
+    group.finish();
+}
+
 criterion_group! {
     name = kernels;
     config = common::criterion();
-    targets = bench_conv, bench_head, bench_conv2d, bench_winograd
+    targets = bench_conv, bench_head, bench_conv2d, bench_winograd, bench_se_residual
 }
 criterion_main!(kernels);
