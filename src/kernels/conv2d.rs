@@ -22,7 +22,7 @@ use crate::kernels::parallel::{SendPtr, ThreadPool};
 use crate::kernels::simd::Simd;
 use crate::kernels::tile::{
     Activation, Operands, RowTiles, TiledKernel, accumulate, activate, padded_bias, panel_width,
-    run_on, store_partial, tile_of, with_rows,
+    prefetch_for_write, run_on, store_partial, tile_of, with_rows,
 };
 
 /// Shape of one NHWC convolution.
@@ -400,6 +400,15 @@ fn tile<S: Simd, const M: usize, const NV: usize>(
     // coordinates (>= 0 because border >= pad).
     let iy = oy * sh.stride + il.border - sh.pad;
     let ix = cols.start * sh.stride + il.border - sh.pad;
+    // The outputs' lines are fetched while the tile accumulates: an output
+    // bigger than L2 (56x56x256 is 3.2 MB) otherwise makes every store of
+    // the epilogue wait for its line.
+    for r in 0..M {
+        let out = ol.index(b, oy, cols.start + r, panel * nr);
+        for v in 0..NV {
+            prefetch_for_write(job.output.0.wrapping_add(out + v * S::LANES));
+        }
+    }
     let mut acc = [[s.splat(0.0); NV]; M];
     // SAFETY: `check_args` verified the input covers `in_layout` and that
     // the output size matches, so every tap of every pixel of the tile lies

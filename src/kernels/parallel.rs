@@ -351,7 +351,10 @@ mod tests {
                 // and the rest of the stalled share.
                 let give_up = Instant::now() + Duration::from_secs(10);
                 while done.load(Ordering::Acquire) < 7 {
-                    assert!(Instant::now() < give_up, "the stalled share was not taken over");
+                    assert!(
+                        Instant::now() < give_up,
+                        "the stalled share was not taken over"
+                    );
                     std::thread::yield_now();
                 }
             } else {

@@ -176,6 +176,22 @@ pub(crate) unsafe fn store_partial<S: Simd>(s: S, p: *mut f32, v: S::V, width: u
     }
 }
 
+/// Asks for the cache line holding `p` in a writable state, so that a store
+/// to it later does not wait for the line to be read first. A hint only: it
+/// never faults and does nothing off x86-64.
+#[inline(always)]
+pub(crate) fn prefetch_for_write(p: *const f32) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch reads and writes nothing architecturally and never
+    // faults, whatever the address; SSE is part of x86-64.
+    unsafe {
+        use std::arch::x86_64::{_MM_HINT_ET0, _mm_prefetch};
+        _mm_prefetch::<_MM_HINT_ET0>(p.cast::<i8>())
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
+}
+
 /// A kernel whose parallel items are written once, generic over the ISA
 /// and its register tile.
 pub(crate) trait TiledKernel: Sync {
