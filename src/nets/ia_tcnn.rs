@@ -803,16 +803,26 @@ impl IaTcnn {
             vmath::tanh_inplace(self.isa, &mut row[rho_col * n..(rho_col + 1) * n])?;
             vmath::sigmoid_inplace(self.isa, &mut row[valid_col * n..(valid_col + 1) * n])?;
         }
-        // Step by step, every slot: each parameter is read from its
-        // contiguous run of the head's row.
-        for (step, row) in raw.chunks_exact(row_len).enumerate() {
-            let param = |k: usize| &row[k * n..(k + 1) * n];
-            let (mu_x, mu_y) = (param(0), param(1));
-            let (s_x, s_y) = (param(log_sigma), param(log_sigma + 1));
-            let (rho_k, valid_k) = (param(rho_col), param(valid_col));
-            for slot in 0..n {
-                let base = &residual_base[slot * RESIDUAL_BASE_VALUES..][..RESIDUAL_BASE_VALUES];
-                let o = slot * t_pred + step;
+        // Slot by slot, step by step: the outputs are slot-major, so each
+        // slot's are one contiguous run of every output (the head's rows are
+        // read with a stride instead, which costs less than strided stores).
+        for slot in 0..n {
+            let base = &residual_base[slot * RESIDUAL_BASE_VALUES..][..RESIDUAL_BASE_VALUES];
+            let held = if c.residual {
+                [base[5], base[6], base[7]]
+            } else {
+                [0.0; 3]
+            };
+            let steps = slot * t_pred..(slot + 1) * t_pred;
+            let outputs = mean[steps.start * dims..steps.end * dims]
+                .chunks_exact_mut(dims)
+                .zip(sigma[steps.start * dims..steps.end * dims].chunks_exact_mut(dims))
+                .zip(&mut rho[steps.clone()])
+                .zip(&mut p_valid[steps.clone()])
+                .zip(fusion[steps.start * gv..steps.end * gv].chunks_exact_mut(gv));
+            for (step, ((((m, sg), rho_out), valid_out), g)) in outputs.enumerate() {
+                let row = &raw[step * row_len..][..row_len];
+                let param = |k: usize| row[k * n + slot];
                 // (x, y) added to the head's outputs: the last observed
                 // position, moved on by the velocity of a constant-velocity base.
                 let (off_x, off_y) = if c.residual {
@@ -821,32 +831,25 @@ impl IaTcnn {
                 } else {
                     (0.0, 0.0)
                 };
-                let (x, y) = (mu_x[slot] + off_x, mu_y[slot] + off_y);
-                let (sx, sy) = (s_x[slot], s_y[slot]);
-                let (r, p) = (rho_k[slot], valid_k[slot]);
-                rho[o] = r;
-                p_valid[o] = p;
-                let m = &mut mean[o * dims..][..dims];
+                let (x, y) = (param(0) + off_x, param(1) + off_y);
+                let (sx, sy) = (param(log_sigma), param(log_sigma + 1));
+                let (r, p) = (param(rho_col), param(valid_col));
+                *rho_out = r;
+                *valid_out = p;
                 m[0] = x * inv_scale + origin[0];
                 m[1] = y * inv_scale + origin[1];
-                let sg = &mut sigma[o * dims..][..dims];
                 sg[0] = sx * inv_scale;
                 sg[1] = sy * inv_scale;
-                let g = &mut fusion[o * gv..][..gv];
                 if pose {
-                    let held = if c.residual {
-                        [base[5], base[6], base[7]]
-                    } else {
-                        [0.0; 3]
-                    };
-                    let v = param(2)[slot] + held[0];
-                    let sv = param(log_sigma + 2)[slot];
+                    let v = param(2) + held[0];
+                    let sv = param(log_sigma + 2);
                     m[2] = v * inv_scale;
                     sg[2] = sv * inv_scale;
-                    let q = [param(7)[slot] + held[1], param(8)[slot] + held[2]];
+                    let q = [param(7) + held[1], param(8) + held[2]];
                     let norm = (q[0] * q[0] + q[1] * q[1]).sqrt().max(1e-12);
-                    quat[o * 2] = q[0] / norm;
-                    quat[o * 2 + 1] = q[1] / norm;
+                    let o = (steps.start + step) * 2;
+                    quat[o] = q[0] / norm;
+                    quat[o + 1] = q[1] / norm;
                     // Element by element: `copy_from_slice` of a runtime
                     // length is a memcpy call per step and slot.
                     for (dst, v) in g.iter_mut().zip([x, y, v, sx, sy, sv, r]) {
