@@ -193,6 +193,44 @@ fn tile_boundaries_match_the_reference() {
 }
 
 #[test]
+fn linear_layers_match_the_reference() {
+    // Kernel 1 with every input step live runs a tile straight from the bias
+    // to the epilogue; with a dead tail it takes the tap-by-tap path.
+    let pool = ThreadPool::new(2).unwrap();
+    for isa in isas_to_test() {
+        let mut rng = Rng(11);
+        for (i, activation) in [
+            Activation::None,
+            Activation::Tanh,
+            Activation::Relu,
+            Activation::Elu,
+            Activation::Sigmoid,
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            for (len, in_valid, out_start) in [(1, 1, 0), (12, 12, 0), (25, 25, 5), (20, 8, 0)] {
+                let case = Case {
+                    shape: Conv1dShape {
+                        c_in: 17 + i * 40,
+                        c_out: 33 + i * 50,
+                        kernel: 1,
+                        dilation: 1,
+                    },
+                    batch: 1 + i % 3,
+                    len,
+                    in_valid,
+                    out_start,
+                    residual: i % 2 == 0,
+                    activation,
+                };
+                run_case(isa, &pool, &case, &mut rng);
+            }
+        }
+    }
+}
+
+#[test]
 fn ia_tcnn_layer_shapes_match_the_reference() {
     let pool = ThreadPool::new(2).unwrap();
     for isa in isas_to_test() {

@@ -335,6 +335,23 @@ fn tap_by_tap<S: Simd, const MR: usize, const NV: usize>(
     let conv = job.conv;
     let shape = conv.shape;
     let len = job.out_layout.len;
+    if shape.kernel == 1 && job.out_start + len <= job.in_valid {
+        // One tap live on every row (a linear layer): each tile starts from
+        // the bias and ends in the epilogue, with no partial sums stored.
+        let tiles = RowTiles::new(len, MR);
+        for (b, i) in sequences.flat_map(|b| (0..tiles.count).map(move |i| (b, i))) {
+            let rows = tiles.get(i);
+            with_rows!(rows.len(), MR, |M| tap_tile::<S, M, NV, true>(
+                s,
+                job,
+                b,
+                panel,
+                0,
+                job.out_start + rows.start
+            ));
+        }
+        return;
+    }
     let columns = panel_columns::<S, NV>(conv, panel);
     for (b, r) in sequences
         .clone()
@@ -366,7 +383,7 @@ fn tap_by_tap<S: Simd, const MR: usize, const NV: usize>(
             .flat_map(|b| (0..tiles.count).map(move |i| (b, i)))
         {
             let rows = tiles.get(i);
-            with_rows!(rows.len(), MR, |M| tap_tile::<S, M, NV>(
+            with_rows!(rows.len(), MR, |M| tap_tile::<S, M, NV, false>(
                 s,
                 job,
                 b,
@@ -410,9 +427,11 @@ fn panel_columns<S: Simd, const NV: usize>(
 
 /// Adds tap `j` to `M` output rows from conv step `t0` on, all live for
 /// that tap: the rows' partial sums are loaded, the tap's `c_in` run is
-/// accumulated in registers, and they are stored back.
+/// accumulated in registers, and they are stored back. With `WHOLE` (the
+/// tap is the conv's only one) the sums start from the bias instead, and
+/// the residual and activation are applied before the one store.
 #[inline(always)]
-fn tap_tile<S: Simd, const M: usize, const NV: usize>(
+fn tap_tile<S: Simd, const M: usize, const NV: usize, const WHOLE: bool>(
     s: S,
     job: &Job<'_>,
     b: usize,
@@ -427,10 +446,16 @@ fn tap_tile<S: Simd, const M: usize, const NV: usize>(
     let mut acc = [[s.splat(0.0); NV]; M];
     for (r, acc_row) in acc.iter_mut().enumerate() {
         for ((col, width), slot) in panel_columns::<S, NV>(conv, panel).zip(acc_row.iter_mut()) {
-            // SAFETY: rows `t0 - out_start + r` are output rows of sequence
-            // `b` (the caller keeps them inside `[out_start, out_start + len)`),
-            // written by this item alone; `width` values from `col` are inside.
-            *slot = unsafe { load_partial(s, job.output.0.add(out_row(r) + col), width) };
+            *slot = if WHOLE {
+                // SAFETY: `bias` holds `panels * nr` values, `col < panels * nr`.
+                unsafe { s.load(conv.bias.as_ptr().add(col)) }
+            } else {
+                // SAFETY: rows `t0 - out_start + r` are output rows of
+                // sequence `b` (the caller keeps them inside `[out_start,
+                // out_start + len)`), written by this item alone; `width`
+                // values from `col` are inside.
+                unsafe { load_partial(s, job.output.0.add(out_row(r) + col), width) }
+            };
         }
     }
     // SAFETY: the caller keeps every source row `t0 + r - shift(j)` in
@@ -455,8 +480,19 @@ fn tap_tile<S: Simd, const M: usize, const NV: usize>(
     }
     for (r, acc_row) in acc.iter().enumerate() {
         for ((col, width), &sum) in panel_columns::<S, NV>(conv, panel).zip(acc_row.iter()) {
+            let mut y = sum;
+            if WHOLE {
+                if let Some((res, layout)) = job.residual {
+                    // SAFETY: `check_args` verified the residual covers its
+                    // layout, which holds step `t0 + r` of sequence `b`.
+                    y = s.add(y, unsafe {
+                        load_partial(s, res.add(layout.index(b, t0 + r, col)), width)
+                    });
+                }
+                y = activate(s, job.activation, y);
+            }
             // SAFETY: as for the loads above.
-            unsafe { store_partial(s, job.output.0.add(out_row(r) + col), sum, width) };
+            unsafe { store_partial(s, job.output.0.add(out_row(r) + col), y, width) };
         }
     }
 }
