@@ -27,7 +27,10 @@ mod common;
 use std::hint::black_box;
 use std::time::Duration;
 
-use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use criterion::measurement::WallTime;
+use criterion::{
+    BenchmarkGroup, BenchmarkId, Criterion, Throughput, criterion_group, criterion_main,
+};
 use faer::{Accum, MatMut, MatRef, Par};
 use streetcross::kernels::conv1d::{
     Activation, Conv1dArgs, Conv1dShape, PackedConv1d, SeqLayout, conv1d,
@@ -44,6 +47,21 @@ use common::{ConvLayer, SplitMix64};
 
 /// Thread counts of the conv benches.
 const CONV_THREADS: [usize; 2] = [1, 2];
+
+/// One second of warm-up and two of measurement: the layer-shape groups
+/// have many ids.
+fn short_timing(group: &mut BenchmarkGroup<'_, WallTime>) {
+    group.warm_up_time(Duration::from_secs(1));
+    group.measurement_time(Duration::from_secs(2));
+}
+
+/// One pool per entry of [`CONV_THREADS`].
+fn thread_pools() -> Vec<ThreadPool> {
+    CONV_THREADS
+        .iter()
+        .map(|&t| ThreadPool::new(t).expect("thread pool"))
+        .collect()
+}
 
 /// A conv input buffer (cache-line aligned, as the networks' are): random in
 /// steps `0..in_valid`, zero in the padding rows and after.
@@ -72,10 +90,7 @@ fn layer_id(layer: &ConvLayer) -> String {
 }
 
 fn bench_conv(c: &mut Criterion) {
-    let pools: Vec<ThreadPool> = CONV_THREADS
-        .iter()
-        .map(|&t| ThreadPool::new(t).expect("thread pool"))
-        .collect();
+    let pools = thread_pools();
     let configs: [IaTcnnConfig; 2] = [common::xy_config(), common::pose_config()];
     let mut group = c.benchmark_group("conv1d");
     for config in &configs {
@@ -283,17 +298,13 @@ const fn square(c_in: usize, c_out: usize, k: usize, stride: usize, pad: usize) 
 }
 
 fn bench_conv2d(c: &mut Criterion) {
-    let pools: Vec<ThreadPool> = CONV_THREADS
-        .iter()
-        .map(|&t| ThreadPool::new(t).expect("thread pool"))
-        .collect();
+    let pools = thread_pools();
     let best = Isa::detect();
     let mut group = c.benchmark_group("conv2d");
     // Some shapes take tens of milliseconds per call on the scalar path:
     // few samples keep the group to about two minutes.
     group.sample_size(10);
-    group.warm_up_time(Duration::from_secs(1));
-    group.measurement_time(Duration::from_secs(2));
+    short_timing(&mut group);
     for (i, &(name, shape, size, border, epilogue)) in RESNET50_CONVS.iter().enumerate() {
         let mut rng = SplitMix64::new(200 + i as u64);
         let fan_in = shape.c_in * shape.kh * shape.kw;
@@ -364,15 +375,11 @@ const WINOGRAD_CONVS: [(&str, usize, usize); 4] = [
 ];
 
 fn bench_winograd(c: &mut Criterion) {
-    let pools: Vec<ThreadPool> = CONV_THREADS
-        .iter()
-        .map(|&t| ThreadPool::new(t).expect("thread pool"))
-        .collect();
+    let pools = thread_pools();
     let best = Isa::detect();
     let mut group = c.benchmark_group("winograd");
     group.sample_size(10);
-    group.warm_up_time(Duration::from_secs(1));
-    group.measurement_time(Duration::from_secs(2));
+    short_timing(&mut group);
     for (i, &(name, ch, size)) in WINOGRAD_CONVS.iter().enumerate() {
         let shape = square(ch, ch, 3, 1, 1);
         let mut rng = SplitMix64::new(300 + i as u64);
@@ -431,15 +438,11 @@ const SE_RESIDUAL_SHAPES: [(usize, usize); 4] = [(256, 56), (512, 28), (1024, 14
 /// memory-bound, so its throughput is in bytes moved (r and the shortcut
 /// read, y and a written).
 fn bench_se_residual(c: &mut Criterion) {
-    let pools: Vec<ThreadPool> = CONV_THREADS
-        .iter()
-        .map(|&t| ThreadPool::new(t).expect("thread pool"))
-        .collect();
+    let pools = thread_pools();
     let best = Isa::detect();
     let mut group = c.benchmark_group("se_residual");
     group.sample_size(20);
-    group.warm_up_time(Duration::from_secs(1));
-    group.measurement_time(Duration::from_secs(2));
+    short_timing(&mut group);
     for (i, &(ch, size)) in SE_RESIDUAL_SHAPES.iter().enumerate() {
         let mut rng = SplitMix64::new(400 + i as u64);
         let layout = ImageLayout::dense(1, size, size, ch);
