@@ -10,7 +10,10 @@
 
 mod common;
 
-use common::{Rng, assert_close, isas_to_test, random_images};
+use common::{
+    GUARD, Rng, SENTINEL, assert_border_untouched, assert_close, isas_to_test, poisoned,
+    random_images,
+};
 use streetcross::Isa;
 use streetcross::kernels::ThreadPool;
 use streetcross::kernels::conv2d::{Conv2dArgs, Conv2dShape, ImageLayout, PackedConv2d, conv2d};
@@ -19,13 +22,6 @@ use streetcross::kernels::pool::{
 };
 use streetcross::kernels::reference;
 use streetcross::kernels::tile::Activation;
-
-/// What every output element holds before a kernel runs: a NaN with a
-/// payload no arithmetic produces, compared by bits.
-const SENTINEL: f32 = f32::from_bits(0x7fc0_5eed);
-
-/// Sentinel elements after the end of each output layout.
-const GUARD: usize = 19;
 
 const ACTIVATIONS: [Activation; 5] = [
     Activation::None,
@@ -53,11 +49,6 @@ fn activate1(act: Activation, x: f32) -> f32 {
     v[0]
 }
 
-/// An output buffer for `layout`: all sentinel, with a guard past the end.
-fn poisoned(layout: ImageLayout) -> Vec<f32> {
-    vec![SENTINEL; layout.buffer_len() + GUARD]
-}
-
 /// The interior of `buf` in dense `[batch][h][w][c]` order.
 fn interior(buf: &[f32], layout: ImageLayout) -> Vec<f32> {
     let mut out = Vec::with_capacity(layout.batch * layout.h * layout.w * layout.c);
@@ -69,26 +60,6 @@ fn interior(buf: &[f32], layout: ImageLayout) -> Vec<f32> {
         }
     }
     out
-}
-
-/// Every element of `buf` outside `layout`'s interior (the border and the
-/// guard) still holds the sentinel.
-fn assert_border_untouched(what: &str, buf: &[f32], layout: ImageLayout) {
-    let mut inside = vec![false; buf.len()];
-    for b in 0..layout.batch {
-        for y in 0..layout.h {
-            for x in 0..layout.w {
-                inside[layout.pixel(b, y, x)].fill(true);
-            }
-        }
-    }
-    for (i, v) in buf.iter().enumerate() {
-        assert!(
-            inside[i] || v.to_bits() == SENTINEL.to_bits(),
-            "{what}: element {i} outside the interior of {layout:?} (buffer {}) was overwritten with {v}",
-            buf.len()
-        );
-    }
 }
 
 /// One conv call.

@@ -11,7 +11,7 @@
 
 mod common;
 
-use common::{Rng, isas_to_test, random_images};
+use common::{Rng, assert_border_untouched, isas_to_test, poisoned, random_images};
 use streetcross::Isa;
 use streetcross::kernels::ThreadPool;
 use streetcross::kernels::conv2d::{Conv2dShape, ImageLayout};
@@ -19,9 +19,6 @@ use streetcross::kernels::reference;
 use streetcross::kernels::reference::conv2d::Image;
 use streetcross::kernels::tile::Activation;
 use streetcross::kernels::winograd::{PackedWinograd, WinogradArgs, WinogradTile, winograd};
-
-const SENTINEL: f32 = f32::from_bits(0x7fc0_5eed);
-const GUARD: usize = 19;
 
 /// Error allowed per output, as a fraction of `sum |w| |x| + |bias|` (the
 /// magnitude of the terms the output sums).
@@ -78,7 +75,7 @@ fn run_case(isa: Isa, pools: &[ThreadPool], case: Case, rng: &mut Rng) -> f64 {
     let mut results = Vec::new();
     for pool in pools {
         let what = format!("{isa} t{} {case:?}", pool.threads());
-        let mut output = vec![SENTINEL; ol.buffer_len() + GUARD];
+        let mut output = poisoned(ol);
         winograd(
             pool,
             &packed,
@@ -92,20 +89,7 @@ fn run_case(isa: Isa, pools: &[ThreadPool], case: Case, rng: &mut Rng) -> f64 {
             },
         )
         .unwrap_or_else(|e| panic!("{what}: {e}"));
-        let mut inside = vec![false; output.len()];
-        for b in 0..case.batch {
-            for y in 0..case.h {
-                for x in 0..case.w {
-                    inside[ol.pixel(b, y, x)].fill(true);
-                }
-            }
-        }
-        for (i, v) in output.iter().enumerate() {
-            assert!(
-                inside[i] || v.to_bits() == SENTINEL.to_bits(),
-                "{what}: element {i} outside the interior was overwritten with {v}"
-            );
-        }
+        assert_border_untouched(&what, &output, ol);
         results.push(output);
     }
     for (i, r) in results.iter().enumerate().skip(1) {

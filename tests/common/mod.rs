@@ -148,3 +148,35 @@ pub fn random_images(
     }
     (buf, images)
 }
+
+/// What every output element holds before a kernel runs: a NaN with a
+/// payload no arithmetic produces, compared by bits.
+pub const SENTINEL: f32 = f32::from_bits(0x7fc0_5eed);
+
+/// Sentinel elements after the end of each output layout.
+pub const GUARD: usize = 19;
+
+/// An output buffer for `layout`: all sentinel, with a guard past the end.
+pub fn poisoned(layout: ImageLayout) -> Vec<f32> {
+    vec![SENTINEL; layout.buffer_len() + GUARD]
+}
+
+/// Every element of `buf` outside `layout`'s interior (the border and the
+/// guard) still holds the sentinel.
+pub fn assert_border_untouched(what: &str, buf: &[f32], layout: ImageLayout) {
+    let mut inside = vec![false; buf.len()];
+    for b in 0..layout.batch {
+        for y in 0..layout.h {
+            for x in 0..layout.w {
+                inside[layout.pixel(b, y, x)].fill(true);
+            }
+        }
+    }
+    for (i, v) in buf.iter().enumerate() {
+        assert!(
+            inside[i] || v.to_bits() == SENTINEL.to_bits(),
+            "{what}: element {i} outside the interior of {layout:?} (buffer {}) was overwritten with {v}",
+            buf.len()
+        );
+    }
+}
