@@ -65,13 +65,6 @@ impl DerefMut for AlignedBuffer {
     }
 }
 
-impl FromIterator<f32> for AlignedBuffer {
-    fn from_iter<I: IntoIterator<Item = f32>>(iter: I) -> Self {
-        let values: Vec<f32> = iter.into_iter().collect();
-        AlignedBuffer::from_slice(&values)
-    }
-}
-
 impl fmt::Debug for AlignedBuffer {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("AlignedBuffer")
@@ -100,7 +93,5 @@ mod tests {
         }
         let values = [1.0, 2.0, 3.0];
         assert_eq!(&AlignedBuffer::from_slice(&values)[..], &values);
-        let collected: AlignedBuffer = values.iter().copied().collect();
-        assert_eq!(&collected[..], &values);
     }
 }
