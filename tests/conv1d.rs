@@ -1,7 +1,7 @@
-//! The packed causal conv kernel against the naive reference, on every
-//! kernel path this CPU has: seeded random shapes, dilations, lengths,
-//! known-zero tails, output windows, residuals and activations, plus the
-//! shapes around every register-tile boundary.
+//! The packed causal conv kernels (direct and Toom-Cook) against the naive
+//! reference, on every kernel path this CPU has: seeded random shapes,
+//! dilations, lengths, known-zero tails, output windows, residuals and
+//! activations, plus the shapes around every register-tile boundary.
 
 mod common;
 
@@ -12,6 +12,43 @@ use streetcross::kernels::conv1d::{
     Activation, Conv1dArgs, Conv1dShape, PackedConv1d, SeqLayout, conv1d,
 };
 use streetcross::kernels::reference::conv1d::causal_conv1d;
+use streetcross::kernels::toom_conv1d::{PackedToomConv1d, ToomCost, toom_conv1d};
+
+/// The two ways to run a causal conv layer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Algo {
+    Direct,
+    Toom,
+}
+
+const ALGOS: [Algo; 2] = [Algo::Direct, Algo::Toom];
+
+/// A conv packed for one algorithm, run the same way for both.
+enum Packed {
+    Direct(PackedConv1d),
+    Toom(Box<PackedToomConv1d>),
+}
+
+impl Packed {
+    fn new(algo: Algo, isa: Isa, shape: Conv1dShape, weight: &[f32], bias: &[f32]) -> Packed {
+        match algo {
+            Algo::Direct => Packed::Direct(PackedConv1d::pack(isa, shape, weight, bias).unwrap()),
+            Algo::Toom => Packed::Toom(Box::new(
+                PackedToomConv1d::pack(isa, shape, weight, bias).unwrap(),
+            )),
+        }
+    }
+
+    fn run(&self, pool: &ThreadPool, args: Conv1dArgs<'_>) {
+        match self {
+            Packed::Direct(p) => conv1d(pool, p, args).unwrap(),
+            Packed::Toom(p) => {
+                let mut scratch = p.scratch(args.in_layout.batch, args.in_layout.len);
+                toom_conv1d(pool, p, args, &mut scratch).unwrap()
+            }
+        }
+    }
+}
 
 /// One conv call and what the reference says it must produce.
 struct Case {
@@ -60,11 +97,11 @@ fn activate(a: Activation, x: f32) -> f32 {
     }
 }
 
-fn run_case(isa: Isa, pool: &ThreadPool, case: &Case, rng: &mut Rng) {
+fn run_case(algo: Algo, isa: Isa, pool: &ThreadPool, case: &Case, rng: &mut Rng) {
     let s = case.shape;
     let weight = rng.vec(s.c_out * s.c_in * s.kernel);
     let bias = rng.vec(s.c_out);
-    let packed = PackedConv1d::pack(isa, s, &weight, &bias).unwrap();
+    let packed = Packed::new(algo, isa, s, &weight, &bias);
 
     let in_layout = SeqLayout::dense(case.batch, case.len, s.c_in);
     let out_len = case.len - case.out_start;
@@ -86,9 +123,8 @@ fn run_case(isa: Isa, pool: &ThreadPool, case: &Case, rng: &mut Rng) {
     let residual: Vec<f32> = rng.vec(res_layout.buffer_len());
     // Poison the output so an element the kernel forgets to write shows.
     let mut output = vec![f32::NAN; out_layout.buffer_len()];
-    conv1d(
+    packed.run(
         pool,
-        &packed,
         Conv1dArgs {
             input: &input,
             in_layout,
@@ -99,8 +135,7 @@ fn run_case(isa: Isa, pool: &ThreadPool, case: &Case, rng: &mut Rng) {
             residual: case.residual.then_some((&residual[..], res_layout)),
             activation: case.activation,
         },
-    )
-    .unwrap();
+    );
 
     let mut want = Vec::with_capacity(output.len());
     for (b, seq) in dense_inputs.iter().enumerate() {
@@ -117,10 +152,12 @@ fn run_case(isa: Isa, pool: &ThreadPool, case: &Case, rng: &mut Rng) {
     }
     // Sums of up to kernel*c_in products of values in [-1, 1]: scale the
     // tolerance with the square root of the term count (f32 rounding grows
-    // like a random walk) relative to the 1e-4 golden bound.
+    // like a random walk) relative to the 1e-4 golden bound. Toom-Cook's
+    // interpolation weights (up to 2) grow the rounding a few times.
     let terms = (s.kernel * s.c_in) as f32;
-    let tol = 2e-6 * terms.sqrt().max(1.0);
-    assert_close(&format!("{isa} {case:?}"), &output, &want, tol);
+    let growth = if algo == Algo::Toom { 4.0 } else { 1.0 };
+    let tol = growth * 2e-6 * terms.sqrt().max(1.0);
+    assert_close(&format!("{algo:?} {isa} {case:?}"), &output, &want, tol);
 }
 
 #[test]
@@ -158,7 +195,7 @@ fn random_shapes_match_the_reference_on_every_path() {
                 activation: activations[rng.range(0, activations.len() - 1)],
             };
             let pool = if i % 2 == 0 { &pool1 } else { &pool2 };
-            run_case(isa, pool, &case, &mut rng);
+            run_case(ALGOS[i / 2 % 2], isa, pool, &case, &mut rng);
         }
     }
 }
@@ -186,7 +223,9 @@ fn tile_boundaries_match_the_reference() {
                     residual: c_out % 2 == 1,
                     activation: Activation::Tanh,
                 };
-                run_case(isa, &pool, &case, &mut rng);
+                for algo in ALGOS {
+                    run_case(algo, isa, &pool, &case, &mut rng);
+                }
             }
         }
     }
@@ -224,7 +263,9 @@ fn linear_layers_match_the_reference() {
                     residual: i % 2 == 0,
                     activation,
                 };
-                run_case(isa, &pool, &case, &mut rng);
+                for algo in ALGOS {
+                    run_case(algo, isa, &pool, &case, &mut rng);
+                }
             }
         }
     }
@@ -235,12 +276,16 @@ fn ia_tcnn_layer_shapes_match_the_reference() {
     let pool = ThreadPool::new(2).unwrap();
     for isa in isas_to_test() {
         let mut rng = Rng(7);
-        // xy, N_max 64: 192 inputs, 8 observed of 20 steps; then 128 -> 128.
-        for (c_in, len, in_valid, dilation) in [
-            (192, 20, 8, 1),
-            (128, 20, 20, 2),
-            (128, 20, 20, 3),
-            (240, 50, 25, 1),
+        // xy, N_max 64: 192 inputs, 8 observed of 20 steps; then 128 -> 128,
+        // the last layer only over the prediction steps. Pose, N_max 40: 240
+        // inputs, 25 observed of 50.
+        for (c_in, len, in_valid, dilation, out_start) in [
+            (192, 20, 8, 1, 0),
+            (128, 20, 20, 2, 0),
+            (128, 20, 20, 3, 8),
+            (240, 50, 25, 1, 0),
+            (128, 50, 50, 2, 0),
+            (128, 50, 50, 3, 25),
         ] {
             let case = Case {
                 shape: Conv1dShape {
@@ -252,18 +297,23 @@ fn ia_tcnn_layer_shapes_match_the_reference() {
                 batch: 1,
                 len,
                 in_valid,
-                out_start: 0,
+                out_start,
                 residual: false,
                 activation: Activation::Tanh,
             };
-            run_case(isa, &pool, &case, &mut rng);
+            for algo in ALGOS {
+                run_case(algo, isa, &pool, &case, &mut rng);
+            }
         }
     }
 }
 
 #[test]
 fn output_does_not_depend_on_future_inputs() {
-    // Causality: changing input step t0 changes no output before t0.
+    // Causality: changing input step t0 changes no output before t0. The
+    // direct conv never reads a later step. Toom-Cook's blocks mix steps up
+    // to two ahead whose terms cancel in exact arithmetic, so there only
+    // the rounding may change.
     let pool = ThreadPool::new(1).unwrap();
     for isa in isas_to_test() {
         let mut rng = Rng(9);
@@ -273,7 +323,7 @@ fn output_does_not_depend_on_future_inputs() {
             kernel: 30,
             dilation: 2,
         };
-        let packed = PackedConv1d::pack(isa, shape, &rng.vec(19 * 5 * 30), &rng.vec(19)).unwrap();
+        let (weight, bias) = (rng.vec(19 * 5 * 30), rng.vec(19));
         let layout = SeqLayout::dense(1, 24, 5);
         let out_layout = SeqLayout::dense(1, 24, 19);
         let mut input = vec![0.0f32; layout.buffer_len()];
@@ -282,36 +332,37 @@ fn output_does_not_depend_on_future_inputs() {
                 input[layout.index(0, t, c)] = rng.unit();
             }
         }
-        let run = |input: &[f32]| {
-            plain_conv(
-                &pool,
-                &packed,
-                input,
-                layout,
-                24,
-                out_layout,
-                Activation::None,
-            )
-        };
-        let before = run(&input);
-        for t0 in [0, 5, 17, 23] {
-            let mut changed = input.clone();
-            for t in t0..24 {
-                for c in 0..5 {
-                    changed[layout.index(0, t, c)] += 10.0;
+        for algo in ALGOS {
+            let packed = Packed::new(algo, isa, shape, &weight, &bias);
+            let run = |input: &[f32]| {
+                plain_conv(
+                    &pool,
+                    &packed,
+                    input,
+                    layout,
+                    24,
+                    out_layout,
+                    Activation::None,
+                )
+            };
+            let before = run(&input);
+            for t0 in [0, 5, 17, 23] {
+                let mut changed = input.clone();
+                for t in t0..24 {
+                    for c in 0..5 {
+                        changed[layout.index(0, t, c)] += 10.0;
+                    }
                 }
+                let after = run(&changed);
+                let what = format!("{algo:?} {isa}: output before step {t0}");
+                match algo {
+                    Algo::Direct => assert_eq!(&before[..t0 * 19], &after[..t0 * 19], "{what}"),
+                    Algo::Toom => assert_close(&what, &after[..t0 * 19], &before[..t0 * 19], 1e-4),
+                }
+                let (b, a) = (&before[t0 * 19..], &after[t0 * 19..]);
+                let moved = b.iter().zip(a).any(|(x, y)| (x - y).abs() > 1e-2);
+                assert!(moved, "{algo:?} {isa}: the change at {t0} had no effect");
             }
-            let after = run(&changed);
-            assert_eq!(
-                &before[..t0 * 19],
-                &after[..t0 * 19],
-                "{isa}: output before step {t0} changed"
-            );
-            assert_ne!(
-                &before[t0 * 19..],
-                &after[t0 * 19..],
-                "{isa}: the change had no effect"
-            );
         }
     }
 }
@@ -369,8 +420,7 @@ fn rows_outside_the_valid_input_are_never_read() {
                 kernel,
                 dilation,
             };
-            let packed =
-                PackedConv1d::pack(isa, shape, &rng.vec(37 * 7 * kernel), &rng.vec(37)).unwrap();
+            let (weight, bias) = (rng.vec(37 * 7 * kernel), rng.vec(37));
             let padded = SeqLayout {
                 pad: 9,
                 ..SeqLayout::dense(2, len, 7)
@@ -387,23 +437,27 @@ fn rows_outside_the_valid_input_are_never_read() {
                     }
                 }
             }
-            let run = |input: &[f32]| {
-                plain_conv(
-                    &pool,
-                    &packed,
-                    input,
-                    padded,
-                    in_valid,
-                    out_layout,
-                    Activation::Tanh,
-                )
-            };
-            let (want, got) = (run(&clean), run(&poisoned));
-            assert!(
-                got.iter().all(|v| v.is_finite()),
-                "{isa}: k {kernel} d {dilation}: a NaN outside [0, {in_valid}) reached the output"
-            );
-            assert_eq!(want, got, "{isa}: k {kernel} d {dilation}");
+            for algo in ALGOS {
+                let packed = Packed::new(algo, isa, shape, &weight, &bias);
+                let run = |input: &[f32]| {
+                    plain_conv(
+                        &pool,
+                        &packed,
+                        input,
+                        padded,
+                        in_valid,
+                        out_layout,
+                        Activation::Tanh,
+                    )
+                };
+                let (want, got) = (run(&clean), run(&poisoned));
+                assert!(
+                    got.iter().all(|v| v.is_finite()),
+                    "{algo:?} {isa}: k {kernel} d {dilation}: a NaN outside [0, {in_valid}) \
+                     reached the output"
+                );
+                assert_eq!(want, got, "{algo:?} {isa}: k {kernel} d {dilation}");
+            }
         }
     }
 }
@@ -411,7 +465,7 @@ fn rows_outside_the_valid_input_are_never_read() {
 /// `conv` on `input` from step 0, without residual: the output buffer.
 fn plain_conv(
     pool: &ThreadPool,
-    conv: &PackedConv1d,
+    conv: &Packed,
     input: &[f32],
     in_layout: SeqLayout,
     in_valid: usize,
@@ -419,9 +473,8 @@ fn plain_conv(
     activation: Activation,
 ) -> Vec<f32> {
     let mut out = vec![0.0f32; out_layout.buffer_len()];
-    conv1d(
+    conv.run(
         pool,
-        conv,
         Conv1dArgs {
             input,
             in_layout,
@@ -432,7 +485,36 @@ fn plain_conv(
             residual: None,
             activation,
         },
-    )
-    .unwrap();
+    );
     out
+}
+
+#[test]
+fn toom_cost_counts_live_block_pairs() {
+    // IA-TCNN's layers, as (c_in, len, in_valid, dilation, out_start), with
+    // the live taps of the direct conv and 5 x the live (block, chunk) pairs
+    // of Toom-Cook, per c_in * c_out; counted by hand from the geometry.
+    for ((c_in, len, in_valid, dilation, out_start), (direct, toom)) in [
+        ((192, 20, 8, 1, 0), (132, 90)),
+        ((128, 20, 20, 2, 0), (110, 100)),
+        ((128, 20, 20, 3, 8), (62, 90)),
+        ((240, 50, 25, 1, 0), (740, 445)),
+        ((128, 50, 50, 2, 0), (650, 450)),
+        ((128, 50, 50, 3, 25), (325, 270)),
+    ] {
+        let shape = Conv1dShape {
+            c_in,
+            c_out: 128,
+            kernel: 30,
+            dilation,
+        };
+        let cost = ToomCost::of(shape, len, in_valid, out_start);
+        let mac = (c_in * 128) as u64;
+        assert_eq!(
+            (cost.direct, cost.toom),
+            (direct * mac, toom * mac),
+            "{shape:?}"
+        );
+        assert_eq!(cost.prefers_toom(), direct * 100 >= toom * 115, "{shape:?}");
+    }
 }

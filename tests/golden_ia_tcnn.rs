@@ -6,6 +6,7 @@
 mod common;
 
 use common::{assert_close, first_of_batch, isas_to_test, read_io};
+use streetcross::Isa;
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::ia_tcnn::{IaTcnn, Prediction, Trace};
 
@@ -157,5 +158,21 @@ fn every_golden_file_is_covered() {
         {
             assert!(CASES.contains(&case), "golden case {case} has no test");
         }
+    }
+}
+
+/// The goldens run both conv algorithms: a Toom-Cook layer that drifted
+/// from the reference would fail the comparisons above.
+#[test]
+fn goldens_cover_direct_and_toom_cook_layers() {
+    let mut seen = Vec::new();
+    for case in CASES {
+        let net = IaTcnn::load(common::golden(&format!("{case}.safetensors")), Isa::Scalar)
+            .unwrap_or_else(|e| panic!("{case}: {e}"));
+        eprintln!("{case}: {:?}", net.conv_algorithms());
+        seen.extend(net.conv_algorithms());
+    }
+    for algo in ["direct", "toom-cook"] {
+        assert!(seen.contains(&algo), "no golden case runs a {algo} layer");
     }
 }

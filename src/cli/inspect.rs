@@ -26,6 +26,11 @@ pub fn inspect(mut args: Args) -> Result<()> {
             (t.0 + a, t.1 + a)
         }
     };
+    let algorithms = match &net {
+        Network::IaTcnn(n) => n.conv_algorithms(),
+        Network::Arcp(n) => n.tcnn().map_or(Vec::new(), |t| t.conv_algorithms()),
+        Network::Attenet(_) => Vec::new(),
+    };
     let tensors: Vec<Value> = file
         .infos()
         .iter()
@@ -41,6 +46,7 @@ pub fn inspect(mut args: Args) -> Result<()> {
             "bytes": file.file_bytes(),
             "macs_per_scene": macs.0,
             "macs_per_scene_dense": macs.1,
+            "conv_algorithms": algorithms,
         });
         println!("{}", serde_json::to_string_pretty(&out).unwrap_or_default());
         return Ok(());
@@ -60,9 +66,12 @@ pub fn inspect(mut args: Args) -> Result<()> {
         file.parameter_count() as f64 / 1e6,
         file.file_bytes() as f64 / (1024.0 * 1024.0)
     );
+    if !algorithms.is_empty() {
+        println!("IA-TCNN conv layers run: {}", algorithms.join(", "));
+    }
     match &net {
         Network::IaTcnn(_) => println!(
-            "multiply-adds per scene: {} computed, {} for a dense causal conv ({:.1}% skipped: padding taps and empty prediction frames)",
+            "multiply-adds per scene: {} computed, {} for a dense causal conv ({:.1}% fewer: padding taps and empty prediction frames skipped, Toom-Cook's 5 products for 9)",
             macs.0,
             macs.1,
             100.0 * (1.0 - macs.0 as f64 / macs.1 as f64)

@@ -233,25 +233,36 @@ const SEQUENCES_PER_ITEM: usize = 8;
 /// each output value is summed in the same order whatever the item, so any
 /// thread count gives identical results.
 pub fn conv1d(pool: &ThreadPool, conv: &PackedConv1d, args: Conv1dArgs<'_>) -> Result<()> {
-    check_args(conv, &args)?;
-    let job = Job {
-        conv,
-        input: args.input.as_ptr(),
-        in_layout: args.in_layout,
-        in_valid: args.in_valid,
-        output: SendPtr(args.output.as_mut_ptr()),
-        out_layout: args.out_layout,
-        out_start: args.out_start,
-        residual: args.residual.map(|(r, l)| (r.as_ptr(), l)),
-        activation: args.activation,
-    };
-    let items = args.in_layout.batch.div_ceil(SEQUENCES_PER_ITEM) * conv.panels;
-    pool.run(items, &|item| run_on(conv.isa, &job, item));
+    check_call(conv.shape, &args)?;
+    let job = Job::new(conv, args);
+    pool.run(job.items(), &|item| run_on(conv.isa, &job, item));
     Ok(())
 }
 
-fn check_args(conv: &PackedConv1d, a: &Conv1dArgs<'_>) -> Result<()> {
-    let s = conv.shape;
+/// Runs `N` independent conv calls as one parallel job, so that short calls
+/// (the Toom-Cook path's point convs) share one fork and join.
+pub(crate) fn conv1d_each<const N: usize>(
+    pool: &ThreadPool,
+    calls: [(&PackedConv1d, Conv1dArgs<'_>); N],
+) -> Result<()> {
+    for (conv, args) in &calls {
+        check_call(conv.shape, args)?;
+    }
+    let jobs = calls.map(|(conv, args)| Job::new(conv, args));
+    let items = jobs.each_ref().map(Job::items);
+    pool.run(items.iter().sum(), &|mut item| {
+        for (job, &n) in jobs.iter().zip(&items) {
+            if item < n {
+                return run_on(job.conv.isa, job, item);
+            }
+            item -= n;
+        }
+    });
+    Ok(())
+}
+
+/// Checks a call of a conv of `shape` against its buffers and layouts.
+pub(crate) fn check_call(s: Conv1dShape, a: &Conv1dArgs<'_>) -> Result<()> {
     let mut bad = Problems::new();
     if a.in_layout.channels != s.c_in {
         bad.push(format!(
@@ -294,7 +305,7 @@ fn check_args(conv: &PackedConv1d, a: &Conv1dArgs<'_>) -> Result<()> {
     bad.into_result("conv1d call")
 }
 
-/// Everything a parallel item needs, as raw pointers checked by `check_args`.
+/// Everything a parallel item needs, as raw pointers checked by `check_call`.
 struct Job<'a> {
     conv: &'a PackedConv1d,
     input: *const f32,
@@ -310,6 +321,28 @@ struct Job<'a> {
 // SAFETY: the pointers come from slices borrowed for the whole `conv1d`
 // call; items read shared inputs and write disjoint output regions.
 unsafe impl Sync for Job<'_> {}
+
+impl<'a> Job<'a> {
+    /// The job of a call `check_call` has accepted.
+    fn new(conv: &'a PackedConv1d, args: Conv1dArgs<'_>) -> Self {
+        Job {
+            conv,
+            input: args.input.as_ptr(),
+            in_layout: args.in_layout,
+            in_valid: args.in_valid,
+            output: SendPtr(args.output.as_mut_ptr()),
+            out_layout: args.out_layout,
+            out_start: args.out_start,
+            residual: args.residual.map(|(r, l)| (r.as_ptr(), l)),
+            activation: args.activation,
+        }
+    }
+
+    /// Parallel items: groups of sequences times panels.
+    fn items(&self) -> usize {
+        self.in_layout.batch.div_ceil(SEQUENCES_PER_ITEM) * self.conv.panels
+    }
+}
 
 impl TiledKernel for Job<'_> {
     /// All output rows of one panel for a group of sequences.
@@ -360,7 +393,7 @@ fn tap_by_tap<S: Simd, const MR: usize, const NV: usize>(
         let out_row = job.out_layout.index(b, r, 0);
         for (col, width) in columns.clone() {
             // SAFETY: `bias` holds `panels * nr` values and `col < panels * nr`;
-            // `check_args` verified the output covers `out_layout` and this
+            // `check_call` verified the output covers `out_layout` and this
             // item alone writes these sequences' columns of `panel`.
             unsafe {
                 let bias = s.load(conv.bias.as_ptr().add(col));
@@ -393,12 +426,15 @@ fn tap_by_tap<S: Simd, const MR: usize, const NV: usize>(
             ));
         }
     }
+    if job.residual.is_none() && job.activation == Activation::None {
+        return;
+    }
     for (b, r) in sequences.flat_map(|b| (0..len).map(move |r| (b, r))) {
         let t = job.out_start + r;
         let out_row = job.out_layout.index(b, r, 0);
         for (col, width) in columns.clone() {
             // SAFETY: as for the bias above; the residual buffer covers its
-            // layout (`check_args`) and `width` values from `col` are inside
+            // layout (`check_call`) and `width` values from `col` are inside
             // its row.
             unsafe {
                 let at = job.output.0.add(out_row + col);
@@ -459,7 +495,7 @@ fn tap_tile<S: Simd, const M: usize, const NV: usize, const WHOLE: bool>(
         }
     }
     // SAFETY: the caller keeps every source row `t0 + r - shift(j)` in
-    // `[0, in_valid)`, inside the input layout `check_args` verified; packed
+    // `[0, in_valid)`, inside the input layout `check_call` verified; packed
     // weights hold `kernel * c_in * nr` values per panel, `panel < panels`.
     unsafe {
         let op = Operands {
@@ -483,7 +519,7 @@ fn tap_tile<S: Simd, const M: usize, const NV: usize, const WHOLE: bool>(
             let mut y = sum;
             if WHOLE {
                 if let Some((res, layout)) = job.residual {
-                    // SAFETY: `check_args` verified the residual covers its
+                    // SAFETY: `check_call` verified the residual covers its
                     // layout, which holds step `t0 + r` of sequence `b`.
                     y = s.add(y, unsafe {
                         load_partial(s, res.add(layout.index(b, t0 + r, col)), width)

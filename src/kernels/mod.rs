@@ -14,6 +14,7 @@ pub mod pool;
 pub mod reference;
 pub mod simd;
 pub mod tile;
+pub mod toom_conv1d;
 pub mod vmath;
 pub mod winograd;
 

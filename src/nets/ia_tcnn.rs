@@ -17,6 +17,7 @@ use crate::kernels::conv1d::{
     Activation, Conv1dArgs, Conv1dShape, PackedConv1d, SeqLayout, conv1d,
 };
 use crate::kernels::isa::Isa;
+use crate::kernels::toom_conv1d::{PackedToomConv1d, ToomCost, ToomScratch, toom_conv1d};
 use crate::kernels::vmath;
 use crate::kernels::{AlignedBuffer, ThreadPool};
 use crate::nets::config::{IaTcnnConfig, NetworkConfig, Origin, Profile, ResidualBase, Variant};
@@ -28,9 +29,29 @@ use crate::nets::layers::build_from_file;
 pub struct IaTcnn {
     config: IaTcnnConfig,
     isa: Isa,
-    convs: Vec<PackedConv1d>,
+    convs: Vec<ConvLayer>,
     blocks: [Block; 3],
     head: PackedConv1d,
+}
+
+/// A conv layer packed for the algorithm that does fewer multiplies on
+/// this network's window (chosen at load time: the window's length, its
+/// known-zero prediction frames and the steps the head reads are fixed by
+/// the config).
+#[derive(Debug)]
+enum ConvLayer {
+    Direct(PackedConv1d),
+    /// Boxed: five packed point convs, a few hundred bytes of headers.
+    Toom(Box<PackedToomConv1d>),
+}
+
+impl ConvLayer {
+    fn shape(&self) -> Conv1dShape {
+        match self {
+            ConvLayer::Direct(c) => c.shape(),
+            ConvLayer::Toom(c) => c.shape(),
+        }
+    }
 }
 
 /// How conv layers (indices into `IaTcnn::convs`) form a causal block.
@@ -101,6 +122,8 @@ pub struct IaTcnnWorkspace {
     hidden_layout: SeqLayout,
     raw: AlignedBuffer,
     raw_layout: SeqLayout,
+    /// The Toom-Cook layers' transformed input and point products.
+    toom: ToomScratch,
     /// `[B][2]` origin in the caller's frame.
     origin: Vec<f32>,
     /// `[B][N][8]` what each slot's head outputs are added to: last observed
@@ -224,7 +247,15 @@ impl IaTcnn {
             let w = take.get(&format!("{name}.weight"), &[filters, c_in, config.kernel]);
             let bias = take.get(&format!("{name}.bias"), &[filters]);
             if let (Some(w), Some(bias)) = (w, bias) {
-                match PackedConv1d::pack(isa, shape, w, bias) {
+                let (in_valid, out_start) = window_of(&config, i, names.len());
+                let cost = ToomCost::of(shape, config.seq_len(), in_valid, out_start);
+                let layer = if cost.prefers_toom() {
+                    PackedToomConv1d::pack(isa, shape, w, bias)
+                        .map(|t| ConvLayer::Toom(Box::new(t)))
+                } else {
+                    PackedConv1d::pack(isa, shape, w, bias).map(ConvLayer::Direct)
+                };
+                match layer {
                     Ok(p) => convs.push(p),
                     Err(e) => pack_errors.push(format!("{name}: {e}")),
                 }
@@ -299,7 +330,8 @@ impl IaTcnn {
 
     /// Multiply-adds of one forward pass per scene, as the kernels run it
     /// (taps wholly in the causal padding or in the empty prediction frames
-    /// skipped), and as a dense conv would.
+    /// skipped, the last conv only over the steps the head reads, the
+    /// Toom-Cook layers' point products), and as a dense conv would.
     pub fn macs_per_scene(&self) -> (u64, u64) {
         let c = &self.config;
         let len = c.seq_len();
@@ -307,12 +339,35 @@ impl IaTcnn {
         let mut dense = 0u64;
         for (i, conv) in self.convs.iter().enumerate() {
             let s = conv.shape();
-            let valid = if i == 0 { c.t_obs } else { len };
-            done += crate::kernels::reference::conv1d::causal_conv1d_macs(s, len, valid);
+            let (in_valid, out_start) = self.window_of(i);
+            let cost = ToomCost::of(s, len, in_valid, out_start);
+            done += match conv {
+                ConvLayer::Direct(_) => cost.direct,
+                ConvLayer::Toom(_) => cost.toom,
+            };
             dense += (len * s.kernel * s.c_in * s.c_out) as u64;
         }
         let head = (c.t_pred * c.filters * self.head.shape().c_out) as u64;
         (done + head, dense + head)
+    }
+
+    /// The algorithm each conv layer runs, in order: `"direct"` or
+    /// `"toom-cook"`.
+    pub fn conv_algorithms(&self) -> Vec<&'static str> {
+        self.convs
+            .iter()
+            .map(|conv| match conv {
+                ConvLayer::Direct(_) => "direct",
+                ConvLayer::Toom(_) => "toom-cook",
+            })
+            .collect()
+    }
+
+    /// Conv layer `i`'s valid input steps and first computed step in a
+    /// forward pass: the first layer sees T_obs observed steps, the last is
+    /// computed only where the head reads.
+    fn window_of(&self, i: usize) -> (usize, usize) {
+        window_of(&self.config, i, self.convs.len())
     }
 
     /// A workspace for `batch` scenes (at least 1).
@@ -333,6 +388,14 @@ impl IaTcnn {
             hidden_layout,
             raw: AlignedBuffer::zeros(raw_layout.buffer_len()),
             raw_layout,
+            toom: self
+                .convs
+                .iter()
+                .filter_map(|conv| match conv {
+                    ConvLayer::Toom(t) => Some(t.scratch(batch, len)),
+                    ConvLayer::Direct(_) => None,
+                })
+                .fold(ToomScratch::default(), ToomScratch::max),
             origin: vec![0.0; batch * 2],
             residual_base: vec![0.0; batch * c.n_max * RESIDUAL_BASE_VALUES],
             fusion_input: vec![0.0; per_step * gaussian_values(c.profile)],
@@ -401,7 +464,6 @@ impl IaTcnn {
                 .push(("trace.origin".into(), vec![batch, 2], ws.origin.clone()));
         }
 
-        let last_conv = self.convs.len() - 1;
         let mut cur = Src::X0;
         for (b, block) in self.blocks.iter().enumerate() {
             match block {
@@ -413,9 +475,10 @@ impl IaTcnn {
                         } else {
                             Activation::None
                         };
-                        // The head reads only the prediction steps of the last conv.
-                        let out_start = if i == last_conv && trace.is_none() {
-                            c.t_obs
+                        // The head reads only the prediction steps of the last
+                        // conv; a trace records all of them.
+                        let out_start = if trace.is_none() {
+                            self.window_of(i).1
                         } else {
                             0
                         };
@@ -531,20 +594,20 @@ impl IaTcnn {
             }
             (Src::X0, Some(_)) => return Err(aliased()),
         };
-        conv1d(
-            pool,
-            &self.convs[conv],
-            Conv1dArgs {
-                input,
-                in_layout,
-                in_valid,
-                output,
-                out_layout: offset_layout(hl, out_start),
-                out_start,
-                residual,
-                activation,
-            },
-        )
+        let args = Conv1dArgs {
+            input,
+            in_layout,
+            in_valid,
+            output,
+            out_layout: offset_layout(hl, out_start),
+            out_start,
+            residual,
+            activation,
+        };
+        match &self.convs[conv] {
+            ConvLayer::Direct(c) => conv1d(pool, c, args),
+            ConvLayer::Toom(c) => toom_conv1d(pool, c, args, &mut ws.toom),
+        }
     }
 
     fn check_inputs(&self, window: &[f32], mask: &[f32], ws: &IaTcnnWorkspace) -> Result<()> {
@@ -893,6 +956,18 @@ fn offset_layout(layout: SeqLayout, start: usize) -> SeqLayout {
 enum Src {
     X0,
     Hidden(usize),
+}
+
+/// Conv layer `i` of `convs`: its valid input steps and first computed step
+/// in a forward pass without a trace.
+fn window_of(config: &IaTcnnConfig, i: usize, convs: usize) -> (usize, usize) {
+    let in_valid = if i == 0 {
+        config.t_obs
+    } else {
+        config.seq_len()
+    };
+    let out_start = if i + 1 == convs { config.t_obs } else { 0 };
+    (in_valid, out_start)
 }
 
 /// The lowest-numbered hidden buffer none of `busy` holds.
