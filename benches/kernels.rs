@@ -8,7 +8,11 @@
 //! Ids: `conv1d/{isa}/c{c_in}_k{kernel}_d{dilation}_L{len}[_v{in_valid}][_out{steps}]/t{threads}`
 //! (`_v`: only the first `in_valid` input steps can be nonzero, the first
 //! layer; `_out`: only the last `steps` outputs are computed, the last layer)
-//! and `head/{isa|faer}/c{c_in}_n{c_out}_r{rows}/t1`.
+//! and `head/{isa|faer}/c{c_in}_n{c_out}_r{rows}/t1`. The same layers by
+//! Toom-Cook, on the best path, `toom_conv1d/{isa}/b{3|4}_{layer}/t{threads}`
+//! (blocks of 3 or 4 steps), counted in the direct conv's multiply-adds
+//! (effective rate; `streetcross inspect` shows which algorithm the network
+//! picked for each layer).
 //!
 //! Conv2D at the ResNet-50 layer shapes (batch 1):
 //! `conv2d/{isa}/{kh}x{kw}[s{stride}]_{c_in}_{c_out}_{input size}/t{threads}`,
@@ -39,6 +43,7 @@ use streetcross::kernels::conv2d::{Conv2dArgs, Conv2dShape, ImageLayout, PackedC
 use streetcross::kernels::isa::Isa;
 use streetcross::kernels::pool::{SeResidualArgs, se_residual};
 use streetcross::kernels::reference::conv1d::causal_conv1d_macs;
+use streetcross::kernels::toom_conv1d::{PackedToomConv1d, ToomBlock, toom_conv1d};
 use streetcross::kernels::winograd::{PackedWinograd, WinogradArgs, WinogradTile, winograd};
 use streetcross::kernels::{AlignedBuffer, ThreadPool};
 use streetcross::nets::config::IaTcnnConfig;
@@ -128,6 +133,57 @@ fn bench_conv(c: &mut Criterion) {
                         })
                     });
                 }
+            }
+        }
+    }
+    group.finish();
+}
+
+fn bench_toom_conv(c: &mut Criterion) {
+    let pools = thread_pools();
+    let configs: [IaTcnnConfig; 2] = [common::xy_config(), common::pose_config()];
+    let isa = Isa::detect();
+    let mut group = c.benchmark_group("toom_conv1d");
+    for config in &configs {
+        for (i, layer) in common::conv_layers(config).iter().enumerate() {
+            let in_layout = SeqLayout::dense(1, layer.len, layer.shape.c_in);
+            let out_layout = SeqLayout::dense(1, layer.len - layer.out_start, layer.shape.c_out);
+            let input = conv_input(in_layout, layer.in_valid, &mut SplitMix64::new(i as u64));
+            let mut output = AlignedBuffer::zeros(out_layout.buffer_len());
+            group.throughput(Throughput::Elements(layer.macs()));
+            let (w, b) = common::random_conv_weights(layer.shape, &mut SplitMix64::new(100));
+            for (block, pool) in [ToomBlock::Three, ToomBlock::Four]
+                .into_iter()
+                .flat_map(|block| pools.iter().map(move |pool| (block, pool)))
+            {
+                let conv = PackedToomConv1d::pack(isa, layer.shape, block, &w, &b)
+                    .expect("bench conv shapes are valid");
+                let mut scratch = conv.scratch(1, layer.len);
+                let id = BenchmarkId::new(
+                    isa.name(),
+                    format!("b{}_{}/t{}", block.steps(), layer_id(layer), pool.threads()),
+                );
+                group.bench_function(id, |bench| {
+                    bench.iter(|| {
+                        toom_conv1d(
+                            pool,
+                            &conv,
+                            Conv1dArgs {
+                                input: black_box(&input),
+                                in_layout,
+                                in_valid: layer.in_valid,
+                                output: &mut output,
+                                out_layout,
+                                out_start: layer.out_start,
+                                residual: None,
+                                activation: Activation::Tanh,
+                            },
+                            &mut scratch,
+                        )
+                        .expect("valid conv call");
+                        black_box(&output);
+                    })
+                });
             }
         }
     }
@@ -485,6 +541,6 @@ fn bench_se_residual(c: &mut Criterion) {
 criterion_group! {
     name = kernels;
     config = common::criterion();
-    targets = bench_conv, bench_head, bench_conv2d, bench_winograd, bench_se_residual
+    targets = bench_conv, bench_toom_conv, bench_head, bench_conv2d, bench_winograd, bench_se_residual
 }
 criterion_main!(kernels);

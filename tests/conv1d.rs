@@ -12,16 +12,20 @@ use streetcross::kernels::conv1d::{
     Activation, Conv1dArgs, Conv1dShape, PackedConv1d, SeqLayout, conv1d,
 };
 use streetcross::kernels::reference::conv1d::causal_conv1d;
-use streetcross::kernels::toom_conv1d::{PackedToomConv1d, ToomCost, toom_conv1d};
+use streetcross::kernels::toom_conv1d::{PackedToomConv1d, ToomBlock, ToomCost, toom_conv1d};
 
 /// The two ways to run a causal conv layer.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Algo {
     Direct,
-    Toom,
+    Toom(ToomBlock),
 }
 
-const ALGOS: [Algo; 2] = [Algo::Direct, Algo::Toom];
+const ALGOS: [Algo; 3] = [
+    Algo::Direct,
+    Algo::Toom(ToomBlock::Three),
+    Algo::Toom(ToomBlock::Four),
+];
 
 /// A conv packed for one algorithm, run the same way for both.
 enum Packed {
@@ -33,8 +37,8 @@ impl Packed {
     fn new(algo: Algo, isa: Isa, shape: Conv1dShape, weight: &[f32], bias: &[f32]) -> Packed {
         match algo {
             Algo::Direct => Packed::Direct(PackedConv1d::pack(isa, shape, weight, bias).unwrap()),
-            Algo::Toom => Packed::Toom(Box::new(
-                PackedToomConv1d::pack(isa, shape, weight, bias).unwrap(),
+            Algo::Toom(block) => Packed::Toom(Box::new(
+                PackedToomConv1d::pack(isa, shape, block, weight, bias).unwrap(),
             )),
         }
     }
@@ -155,7 +159,7 @@ fn run_case(algo: Algo, isa: Isa, pool: &ThreadPool, case: &Case, rng: &mut Rng)
     // like a random walk) relative to the 1e-4 golden bound. Toom-Cook's
     // interpolation weights (up to 2) grow the rounding a few times.
     let terms = (s.kernel * s.c_in) as f32;
-    let growth = if algo == Algo::Toom { 4.0 } else { 1.0 };
+    let growth = if algo == Algo::Direct { 1.0 } else { 4.0 };
     let tol = growth * 2e-6 * terms.sqrt().max(1.0);
     assert_close(&format!("{algo:?} {isa} {case:?}"), &output, &want, tol);
 }
@@ -195,7 +199,7 @@ fn random_shapes_match_the_reference_on_every_path() {
                 activation: activations[rng.range(0, activations.len() - 1)],
             };
             let pool = if i % 2 == 0 { &pool1 } else { &pool2 };
-            run_case(ALGOS[i / 2 % 2], isa, pool, &case, &mut rng);
+            run_case(ALGOS[i / 2 % ALGOS.len()], isa, pool, &case, &mut rng);
         }
     }
 }
@@ -357,7 +361,9 @@ fn output_does_not_depend_on_future_inputs() {
                 let what = format!("{algo:?} {isa}: output before step {t0}");
                 match algo {
                     Algo::Direct => assert_eq!(&before[..t0 * 19], &after[..t0 * 19], "{what}"),
-                    Algo::Toom => assert_close(&what, &after[..t0 * 19], &before[..t0 * 19], 1e-4),
+                    Algo::Toom(_) => {
+                        assert_close(&what, &after[..t0 * 19], &before[..t0 * 19], 1e-4)
+                    }
                 }
                 let (b, a) = (&before[t0 * 19..], &after[t0 * 19..]);
                 let moved = b.iter().zip(a).any(|(x, y)| (x - y).abs() > 1e-2);
@@ -492,15 +498,20 @@ fn plain_conv(
 #[test]
 fn toom_cost_counts_live_block_pairs() {
     // IA-TCNN's layers, as (c_in, len, in_valid, dilation, out_start), with
-    // the live taps of the direct conv and 5 x the live (block, chunk) pairs
-    // of Toom-Cook, per c_in * c_out; counted by hand from the geometry.
-    for ((c_in, len, in_valid, dilation, out_start), (direct, toom)) in [
-        ((192, 20, 8, 1, 0), (132, 90)),
-        ((128, 20, 20, 2, 0), (110, 100)),
-        ((128, 20, 20, 3, 8), (62, 90)),
-        ((240, 50, 25, 1, 0), (740, 445)),
-        ((128, 50, 50, 2, 0), (650, 450)),
-        ((128, 50, 50, 3, 25), (325, 270)),
+    // the live taps of the direct conv and the points times the live (block,
+    // chunk) pairs of Toom-Cook by blocks of 3 and of 4, per c_in * c_out;
+    // counted by hand from the geometry. Then the choice at batch 1: the
+    // xy layers are short, so their transformed weights are read for few
+    // products, and only the first layer gains; the last layers lose most
+    // of their pairs at the window's edges.
+    use ToomBlock::{Four, Three};
+    for ((c_in, len, in_valid, dilation, out_start), (direct, three, four), choice) in [
+        ((192, 20, 8, 1, 0), (132, 90, 63), Some(Four)),
+        ((128, 20, 20, 2, 0), (110, 100, 84), None),
+        ((128, 20, 20, 3, 8), (62, 90, 63), None),
+        ((240, 50, 25, 1, 0), (740, 445, 385), Some(Four)),
+        ((128, 50, 50, 2, 0), (650, 450, 392), Some(Four)),
+        ((128, 50, 50, 3, 25), (325, 270, 294), Some(Three)),
     ] {
         let shape = Conv1dShape {
             c_in,
@@ -511,10 +522,15 @@ fn toom_cost_counts_live_block_pairs() {
         let cost = ToomCost::of(shape, len, in_valid, out_start);
         let mac = (c_in * 128) as u64;
         assert_eq!(
-            (cost.direct, cost.toom),
-            (direct * mac, toom * mac),
+            (cost.direct.macs, cost.three.macs, cost.four.macs),
+            (direct * mac, three * mac, four * mac),
             "{shape:?}"
         );
-        assert_eq!(cost.prefers_toom(), direct * 100 >= toom * 115, "{shape:?}");
+        assert_eq!(
+            (cost.direct.weights, cost.three.weights, cost.four.weights),
+            (30 * mac, 50 * mac, 56 * mac),
+            "{shape:?}"
+        );
+        assert_eq!(cost.choice(), choice, "{shape:?}");
     }
 }

@@ -172,7 +172,7 @@ fn goldens_cover_direct_and_toom_cook_layers() {
         eprintln!("{case}: {:?}", net.conv_algorithms());
         seen.extend(net.conv_algorithms());
     }
-    for algo in ["direct", "toom-cook"] {
+    for algo in ["direct", "toom-cook-3", "toom-cook-4"] {
         assert!(seen.contains(&algo), "no golden case runs a {algo} layer");
     }
 }

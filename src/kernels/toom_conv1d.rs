@@ -1,20 +1,22 @@
-//! Causal Conv1D by Toom-Cook: 5 multiplies where the direct conv does 9.
+//! Causal Conv1D by Toom-Cook: 5 multiplies where the direct conv does 9,
+//! or 7 where it does 16.
 //!
 //! A causal conv with dilation `d` is `d` independent dilation-1 convs, one
 //! per residue class `c` of the steps (`t = c + d t'`). In one class, cut
-//! the input into blocks of 3 steps and the taps, by lag `l` (tap `k-1-l` of
-//! PyTorch's layout reads step `t - l d`), into chunks of 3 lags. Input block
-//! `p` times lag chunk `q` is a product of two degree-2 polynomials whose
-//! 5 coefficients land on output steps `3(p+q) .. 3(p+q)+5`. Toom-Cook
-//! evaluates both factors at the points `0, 1, -1, 2, inf`, multiplies the
-//! 5 values pointwise and interpolates back, so each (block, chunk) pair
-//! costs 5 matrix-vector products instead of 9.
+//! the input into blocks of `m` steps (3 or 4, [`ToomBlock`]) and the taps,
+//! by lag `l` (tap `k-1-l` of PyTorch's layout reads step `t - l d`), into
+//! chunks of `m` lags. Input block `p` times lag chunk `q` is a product of
+//! two degree-`m-1` polynomials whose `2m-1` coefficients land on output
+//! steps `m(p+q) .. m(p+q)+2m-1`. Toom-Cook evaluates both factors at
+//! `2m-1` points, multiplies the values pointwise and interpolates back, so
+//! each (block, chunk) pair costs `2m-1` matrix-vector products instead of
+//! `m^2`.
 //!
 //! Summed over pairs, point `k` is itself a causal conv over blocks:
 //! `R_k[n] = sum_q U_k[q] V_k[n - q]`, with `U_k` the chunks' weights and
 //! `V_k` the input blocks evaluated at point `k`. So a layer runs as
 //! 1. the input transform (`V`, one sequence per batch element and class),
-//! 2. the 5 point convs, on the direct kernel ([`conv1d`](super::conv1d)) and
+//! 2. the point convs, on the direct kernel ([`conv1d`](super::conv1d)) and
 //!    in one parallel call, skipping pairs outside the valid input as it
 //!    does,
 //! 3. the output transform, which interpolates each output step from the
@@ -22,12 +24,13 @@
 //!    the one store.
 //!
 //! The blocks are coarser than single taps, so at the edges of the causal
-//! window some multiplies are of padding zeros; [`ToomCost`] counts both
-//! ways and the network picks this path per layer only where it pays
-//! (IA-TCNN pose's three layers, xy's first). The transformed weights are
-//! 5/3 the size of the direct ones. Points and interpolation keep f32
-//! rounding within a few units of the direct conv's (about 4e-7 relative at
-//! IA-TCNN's sizes against 2e-7 direct).
+//! window some multiplies are of padding zeros, and the transformed weights
+//! are `(2m-1)/m` times the direct ones, read once per call: at batch 1 the
+//! layer can become bound by reading them. [`ToomCost`] weighs both and the
+//! network picks the algorithm per layer. The points (0, ±1, 2, inf for
+//! m = 3; 0, ±1, ±2, 1/2, inf for m = 4) keep f32 rounding within a few
+//! times the direct conv's (about 4e-7 and 1e-6 relative at IA-TCNN's sizes
+//! against 2e-7).
 
 use crate::error::{Error, Result};
 use crate::kernels::buffer::AlignedBuffer;
@@ -41,46 +44,139 @@ use crate::kernels::tile::{
     Activation, TiledKernel, activate, load_partial, padded_bias, run_on, store_partial,
 };
 
-/// Steps per input block and lags per weight chunk.
-const BLOCK: usize = 3;
-/// Evaluation points of a block product (`2 * BLOCK - 1`).
-const POINTS: usize = 5;
+/// Steps per input block (and lags per weight chunk) of a Toom-Cook layer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ToomBlock {
+    /// Blocks of 3: 5 products for 9.
+    Three,
+    /// Blocks of 4: 7 products for 16.
+    Four,
+}
 
-/// A block `(a0, a1, a2)` as the polynomial `a0 + a1 x + a2 x^2` at
-/// `x = 0, 1, -1, 2, inf`.
-const EVALUATE: [[f32; BLOCK]; POINTS] = [
-    [1.0, 0.0, 0.0],
-    [1.0, 1.0, 1.0],
-    [1.0, -1.0, 1.0],
-    [1.0, 2.0, 4.0],
-    [0.0, 0.0, 1.0],
-];
+/// An evaluation point of the block polynomials.
+#[derive(Clone, Copy)]
+enum Point {
+    At(f64),
+    /// The leading coefficient.
+    Infinity,
+}
 
-/// Coefficient `e` of a degree-4 product from its values at the points:
-/// the inverse of the Vandermonde matrix of `0, 1, -1, 2, inf`.
-const INTERPOLATE: [[f32; POINTS]; POINTS] = [
-    [1.0, 0.0, 0.0, 0.0, 0.0],
-    [-0.5, 1.0, -1.0 / 3.0, -1.0 / 6.0, 2.0],
-    [-1.0, 0.5, 0.5, 0.0, -1.0],
-    [0.5, -0.5, -1.0 / 6.0, 1.0 / 6.0, -2.0],
-    [0.0, 0.0, 0.0, 0.0, 1.0],
-];
+impl ToomBlock {
+    /// Steps per block.
+    pub fn steps(self) -> usize {
+        match self {
+            ToomBlock::Three => 3,
+            ToomBlock::Four => 4,
+        }
+    }
+
+    /// Products per (block, chunk) pair: `2 * steps - 1`.
+    pub fn points(self) -> usize {
+        2 * self.steps() - 1
+    }
+
+    fn evaluation_points(self) -> &'static [Point] {
+        use Point::{At, Infinity};
+        match self {
+            ToomBlock::Three => &[At(0.0), At(1.0), At(-1.0), At(2.0), Infinity],
+            ToomBlock::Four => &[
+                At(0.0),
+                At(1.0),
+                At(-1.0),
+                At(2.0),
+                At(-2.0),
+                At(0.5),
+                Infinity,
+            ],
+        }
+    }
+
+    /// `[point][power]`: a block `(a_0 .. a_{m-1})` as the polynomial
+    /// `sum a_e x^e` at each point.
+    fn evaluation(self) -> Vec<f32> {
+        let m = self.steps();
+        let mut table = Vec::with_capacity(self.points() * m);
+        for point in self.evaluation_points() {
+            table.extend((0..m).map(|e| match *point {
+                Point::At(x) => x.powi(e as i32) as f32,
+                Point::Infinity => f32::from(e + 1 == m),
+            }));
+        }
+        table
+    }
+
+    /// `[coefficient][point]`: the inverse of the Vandermonde matrix of the
+    /// points for products of degree `2m - 2`, by Gauss-Jordan in f64.
+    fn interpolation(self) -> Vec<f32> {
+        let n = self.points();
+        let row = |point: &Point| -> Vec<f64> {
+            (0..n)
+                .map(|e| match *point {
+                    Point::At(x) => x.powi(e as i32),
+                    Point::Infinity => f64::from(u8::from(e + 1 == n)),
+                })
+                .collect()
+        };
+        // [V | I] -> [I | V^-1]
+        let mut a: Vec<Vec<f64>> = self
+            .evaluation_points()
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let mut r = row(p);
+                r.extend((0..n).map(|j| f64::from(u8::from(i == j))));
+                r
+            })
+            .collect();
+        for col in 0..n {
+            let pivot = (col..n)
+                .max_by(|&x, &y| a[x][col].abs().total_cmp(&a[y][col].abs()))
+                .unwrap_or(col);
+            a.swap(col, pivot);
+            let p = a[col][col];
+            a[col].iter_mut().for_each(|v| *v /= p);
+            for r in 0..n {
+                if r != col {
+                    let f = a[r][col];
+                    let pivot_row = a[col].clone();
+                    a[r].iter_mut()
+                        .zip(&pivot_row)
+                        .for_each(|(v, pv)| *v -= f * pv);
+                }
+            }
+        }
+        a.iter()
+            .flat_map(|r| r[n..].iter().map(|&v| v as f32))
+            .collect()
+    }
+}
 
 /// A conv layer's weights transformed and packed for the Toom-Cook path.
 #[derive(Clone, Debug)]
 pub struct PackedToomConv1d {
     shape: Conv1dShape,
+    block: ToomBlock,
     isa: Isa,
     /// Point `k`'s conv over blocks: `kernel = chunks`, dilation 1, no bias.
-    points: [PackedConv1d; POINTS],
+    points: Vec<PackedConv1d>,
+    /// `[point][power]`, see [`ToomBlock::evaluation`].
+    evaluation: Vec<f32>,
+    /// `[coefficient][point]`, see [`ToomBlock::interpolation`].
+    interpolation: Vec<f32>,
     /// The layer's bias, zero-padded to whole vectors.
     bias: AlignedBuffer,
 }
 
 impl PackedToomConv1d {
     /// Transforms and packs PyTorch Conv1d weights `[c_out, c_in, kernel]`
-    /// and `bias [c_out]` for `isa`.
-    pub fn pack(isa: Isa, shape: Conv1dShape, weight: &[f32], bias: &[f32]) -> Result<Self> {
+    /// and `bias [c_out]` for `isa`, in blocks of `block`.
+    pub fn pack(
+        isa: Isa,
+        shape: Conv1dShape,
+        block: ToomBlock,
+        weight: &[f32],
+        bias: &[f32],
+    ) -> Result<Self> {
         let isa = isa.require()?;
         let Conv1dShape {
             c_in,
@@ -105,7 +201,8 @@ impl PackedToomConv1d {
                 ),
             ));
         }
-        let chunks = kernel.div_ceil(BLOCK);
+        let m = block.steps();
+        let chunks = kernel.div_ceil(m);
         let inner = Conv1dShape {
             c_in,
             c_out,
@@ -120,27 +217,29 @@ impl PackedToomConv1d {
                 0.0
             }
         };
+        let evaluation = block.evaluation();
         let zero_bias = vec![0.0; c_out];
         let mut transformed = vec![0.0f32; c_out * c_in * chunks];
-        let mut point = |k: usize| {
+        let mut points = Vec::with_capacity(block.points());
+        for at in evaluation.chunks_exact(m) {
             for o in 0..c_out {
                 for i in 0..c_in {
                     for q in 0..chunks {
-                        let u: f32 = (0..BLOCK)
-                            .map(|e| EVALUATE[k][e] * lag(o, i, BLOCK * q + e))
-                            .sum();
+                        let u: f32 = (0..m).map(|e| at[e] * lag(o, i, m * q + e)).sum();
                         // Inner tap `chunks - 1 - q` reads `q` blocks back.
                         transformed[(o * c_in + i) * chunks + chunks - 1 - q] = u;
                     }
                 }
             }
-            PackedConv1d::pack(isa, inner, &transformed, &zero_bias)
-        };
-        let points = [point(0)?, point(1)?, point(2)?, point(3)?, point(4)?];
+            points.push(PackedConv1d::pack(isa, inner, &transformed, &zero_bias)?);
+        }
         Ok(PackedToomConv1d {
             shape,
+            block,
             isa,
             points,
+            evaluation,
+            interpolation: block.interpolation(),
             bias: padded_bias(Some(bias), c_out.div_ceil(16), 16),
         })
     }
@@ -148,6 +247,11 @@ impl PackedToomConv1d {
     /// The layer's shape.
     pub fn shape(&self) -> Conv1dShape {
         self.shape
+    }
+
+    /// Steps per block.
+    pub fn block(&self) -> ToomBlock {
+        self.block
     }
 
     /// The path the weights were packed for.
@@ -158,11 +262,12 @@ impl PackedToomConv1d {
     /// Scratch for any call of this layer on up to `batch` sequences of
     /// `len` steps.
     pub fn scratch(&self, batch: usize, len: usize) -> ToomScratch {
-        let g = Geometry::new(self.shape, len, 0, len);
+        let g = Geometry::new(self.shape, self.block, len, 0, len);
         let sequences = batch * g.classes;
+        let points = self.block.points();
         ToomScratch {
-            blocks: AlignedBuffer::zeros(POINTS * sequences * g.in_len * self.shape.c_in),
-            products: AlignedBuffer::zeros(POINTS * sequences * g.out_len() * self.shape.c_out),
+            blocks: AlignedBuffer::zeros(points * sequences * g.in_len * self.shape.c_in),
+            products: AlignedBuffer::zeros(points * sequences * g.out_len() * self.shape.c_out),
         }
     }
 }
@@ -185,30 +290,44 @@ impl ToomScratch {
     }
 }
 
-/// Multiply-adds per sequence of the direct and the Toom-Cook path for one
-/// call, so a network can choose.
+/// What one sequence of a conv call costs an algorithm.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConvCost {
+    /// Multiply-adds.
+    pub macs: u64,
+    /// Weights read (f32 values), once per call whatever the batch.
+    pub weights: u64,
+}
+
+impl ConvCost {
+    /// Estimated cycles of one core at batch 1: one 16-lane FMA per cycle
+    /// (AVX-512 on two 256-bit pipes, or two AVX2 FMAs) plus the weights
+    /// at 64 bytes a cycle. A fit to `cargo bench --bench kernels --
+    /// conv1d/` on Zen 4 (the weights do not fit in L2 and come from L3;
+    /// the reads overlap the FMAs only in part): it orders every IA-TCNN
+    /// layer's three algorithms as measured.
+    fn batch1_cycles(&self) -> u64 {
+        self.macs / 16 + self.weights * 4 / 64
+    }
+}
+
+/// The direct and both Toom-Cook costs of one call, so a network can choose.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ToomCost {
-    /// Live taps of the direct conv times `c_in * c_out`.
-    pub direct: u64,
-    /// The 5 point convs' live (block, chunk) pairs times `c_in * c_out`.
-    pub toom: u64,
+    /// Live taps times `c_in * c_out`.
+    pub direct: ConvCost,
+    /// Blocks of 3: live (block, chunk) pairs times 5 points times
+    /// `c_in * c_out`.
+    pub three: ConvCost,
+    /// Blocks of 4: likewise with 7 points.
+    pub four: ConvCost,
 }
 
 impl ToomCost {
-    /// Costs of computing steps `[out_start, out_end)` of a `len`-step
-    /// sequence whose steps from `in_valid` on are zero.
+    /// Costs of computing steps `[out_start, len)` of a `len`-step sequence
+    /// whose steps from `in_valid` on are zero.
     pub fn of(shape: Conv1dShape, len: usize, in_valid: usize, out_start: usize) -> ToomCost {
         let mac = (shape.c_in * shape.c_out) as u64;
-        let g = Geometry::new(shape, in_valid, out_start, len);
-        let chunks = shape.kernel.div_ceil(BLOCK);
-        let pairs: usize = (g.n_lo..g.n_hi)
-            .map(|n| {
-                (0..chunks)
-                    .filter(|&q| q <= n && n - q < g.blocks_valid)
-                    .count()
-            })
-            .sum();
         let direct: usize = (out_start..len)
             .map(|t| {
                 (0..shape.kernel)
@@ -219,16 +338,41 @@ impl ToomCost {
                     .count()
             })
             .sum();
+        let toom = |block: ToomBlock| {
+            let g = Geometry::new(shape, block, in_valid, out_start, len);
+            let chunks = shape.kernel.div_ceil(block.steps());
+            let pairs: usize = (g.n_lo..g.n_hi)
+                .map(|n| {
+                    (0..chunks)
+                        .filter(|&q| q <= n && n - q < g.blocks_valid)
+                        .count()
+                })
+                .sum();
+            ConvCost {
+                macs: (block.points() * g.classes * pairs) as u64 * mac,
+                weights: (block.points() * chunks) as u64 * mac,
+            }
+        };
         ToomCost {
-            direct: direct as u64 * mac,
-            toom: (POINTS * g.classes * pairs) as u64 * mac,
+            direct: ConvCost {
+                macs: direct as u64 * mac,
+                weights: shape.kernel as u64 * mac,
+            },
+            three: toom(ToomBlock::Three),
+            four: toom(ToomBlock::Four),
         }
     }
 
-    /// Whether Toom-Cook is worth its transforms and its shorter row tiles:
-    /// at least 15% fewer multiply-adds.
-    pub fn prefers_toom(&self) -> bool {
-        self.toom * 115 <= self.direct * 100
+    /// The block size to run by Toom-Cook, if either is estimated at least
+    /// 10% faster than the direct conv at batch 1 (the robot's case; a big
+    /// batch is bound by the multiply-adds alone, and those are fewer too
+    /// whenever this picks Toom-Cook).
+    pub fn choice(&self) -> Option<ToomBlock> {
+        let (block, cost) = [(ToomBlock::Three, self.three), (ToomBlock::Four, self.four)]
+            .into_iter()
+            .min_by_key(|(_, c)| c.batch1_cycles())?;
+        let faster = cost.batch1_cycles() * 110 <= self.direct.batch1_cycles() * 100;
+        (faster && cost.macs < self.direct.macs).then_some(block)
     }
 }
 
@@ -249,16 +393,22 @@ struct Geometry {
 }
 
 impl Geometry {
-    fn new(shape: Conv1dShape, in_valid: usize, out_start: usize, out_end: usize) -> Self {
-        let d = shape.dilation;
+    fn new(
+        shape: Conv1dShape,
+        block: ToomBlock,
+        in_valid: usize,
+        out_start: usize,
+        out_end: usize,
+    ) -> Self {
+        let (d, m) = (shape.dilation, block.steps());
         let class_steps = |c: usize, steps: usize| steps.saturating_sub(c).div_ceil(d);
-        let blocks_valid = class_steps(0, in_valid).div_ceil(BLOCK);
+        let blocks_valid = class_steps(0, in_valid).div_ceil(m);
         // Class steps to compute: class c holds conv steps c + d t'.
         let lo = (0..d).map(|c| class_steps(c, out_start)).min().unwrap_or(0);
         let hi = class_steps(0, out_end);
-        // Block n writes class steps [3n, 3n + 5).
-        let n_lo = lo.saturating_sub(POINTS - 1).div_ceil(BLOCK);
-        let n_hi = hi.div_ceil(BLOCK).max(n_lo);
+        // Block n writes class steps [m n, m n + 2m - 1).
+        let n_lo = lo.saturating_sub(block.points() - 1).div_ceil(m);
+        let n_hi = hi.div_ceil(m).max(n_lo);
         Geometry {
             classes: d,
             blocks_valid,
@@ -285,12 +435,13 @@ pub fn toom_conv1d(
     check_call(shape, &args)?;
     let batch = args.in_layout.batch;
     let out_end = args.out_start + args.out_layout.len;
-    let g = Geometry::new(shape, args.in_valid, args.out_start, out_end);
+    let g = Geometry::new(shape, conv.block, args.in_valid, args.out_start, out_end);
     let sequences = batch * g.classes;
+    let points = conv.block.points();
     let blocks_layout = SeqLayout::dense(sequences, g.in_len, shape.c_in);
     let products_layout = SeqLayout::dense(sequences, g.out_len(), shape.c_out);
     let (per_blocks, per_products) = (blocks_layout.buffer_len(), products_layout.buffer_len());
-    if scratch.blocks.len() < POINTS * per_blocks || scratch.products.len() < POINTS * per_products
+    if scratch.blocks.len() < points * per_blocks || scratch.products.len() < points * per_products
     {
         return Err(Error::invalid(
             "conv1d",
@@ -303,6 +454,8 @@ pub fn toom_conv1d(
         in_layout: args.in_layout,
         in_valid: args.in_valid,
         dilation: shape.dilation,
+        steps: conv.block.steps(),
+        evaluation: &conv.evaluation,
         blocks: SendPtr(scratch.blocks.as_mut_ptr()),
         blocks_layout,
         per_point: per_blocks,
@@ -312,25 +465,19 @@ pub fn toom_conv1d(
         run_on(conv.isa, &input_job, item)
     });
 
-    let blocks = &scratch.blocks[..POINTS * per_blocks];
-    let mut outputs = scratch.products[..POINTS * per_products].chunks_exact_mut(per_products);
-    let calls: [_; POINTS] = std::array::from_fn(|k| {
-        let output = outputs.next().unwrap_or_default();
-        (
-            &conv.points[k],
-            Conv1dArgs {
-                input: &blocks[k * per_blocks..(k + 1) * per_blocks],
-                in_layout: blocks_layout,
-                in_valid: g.blocks_valid,
-                output,
-                out_layout: products_layout,
-                out_start: g.n_lo,
-                residual: None,
-                activation: Activation::None,
-            },
-        )
-    });
-    conv1d_each(pool, calls)?;
+    let point_convs = PointConvs {
+        convs: &conv.points,
+        blocks: &scratch.blocks[..points * per_blocks],
+        blocks_layout,
+        blocks_valid: g.blocks_valid,
+        products: &mut scratch.products[..points * per_products],
+        products_layout,
+        n_lo: g.n_lo,
+    };
+    match conv.block {
+        ToomBlock::Three => point_convs.run::<5>(pool)?,
+        ToomBlock::Four => point_convs.run::<7>(pool)?,
+    }
 
     let output_job = OutputTransform {
         products: scratch.products.as_ptr(),
@@ -338,6 +485,8 @@ pub fn toom_conv1d(
         per_point: per_products,
         n_lo: g.n_lo,
         dilation: shape.dilation,
+        steps: conv.block.steps(),
+        interpolation: &conv.interpolation,
         bias: conv.bias.as_ptr(),
         output: SendPtr(args.output.as_mut_ptr()),
         out_layout: args.out_layout,
@@ -351,12 +500,53 @@ pub fn toom_conv1d(
     Ok(())
 }
 
+/// The point convs of one call, over the transformed input.
+struct PointConvs<'a> {
+    convs: &'a [PackedConv1d],
+    /// `[point][sequence * classes + class][block][c_in]`.
+    blocks: &'a [f32],
+    blocks_layout: SeqLayout,
+    blocks_valid: usize,
+    /// `[point][sequence * classes + class][block - n_lo][c_out]`.
+    products: &'a mut [f32],
+    products_layout: SeqLayout,
+    n_lo: usize,
+}
+
+impl PointConvs<'_> {
+    /// Runs the `N` point convs in one parallel call.
+    fn run<const N: usize>(self, pool: &ThreadPool) -> Result<()> {
+        let per_blocks = self.blocks_layout.buffer_len();
+        let mut outputs = self
+            .products
+            .chunks_exact_mut(self.products_layout.buffer_len());
+        let calls: [_; N] = std::array::from_fn(|k| {
+            (
+                &self.convs[k],
+                Conv1dArgs {
+                    input: &self.blocks[k * per_blocks..(k + 1) * per_blocks],
+                    in_layout: self.blocks_layout,
+                    in_valid: self.blocks_valid,
+                    output: outputs.next().unwrap_or_default(),
+                    out_layout: self.products_layout,
+                    out_start: self.n_lo,
+                    residual: None,
+                    activation: Activation::None,
+                },
+            )
+        });
+        conv1d_each(pool, calls)
+    }
+}
+
 /// The input transform: one item per (sequence, class, block).
-struct InputTransform {
+struct InputTransform<'a> {
     input: *const f32,
     in_layout: SeqLayout,
     in_valid: usize,
     dilation: usize,
+    steps: usize,
+    evaluation: &'a [f32],
     /// `[point][sequence * classes + class][block][c_in]`.
     blocks: SendPtr,
     blocks_layout: SeqLayout,
@@ -367,20 +557,19 @@ struct InputTransform {
 // SAFETY: the pointers come from slices borrowed for the whole
 // `toom_conv1d` call, checked against their layouts; items write disjoint
 // blocks.
-unsafe impl Sync for InputTransform {}
+unsafe impl Sync for InputTransform<'_> {}
 
-impl TiledKernel for InputTransform {
+impl TiledKernel for InputTransform<'_> {
     #[inline(always)]
     fn run_item<S: Simd, const MR: usize, const NV: usize>(&self, s: S, item: usize) {
         let (seq, p) = (item / self.blocks_valid, item % self.blocks_valid);
         let (b, class) = (seq / self.dilation, seq % self.dilation);
-        let c_in = self.in_layout.channels;
-        // Steps of the block in the conv's time, or None past the valid input.
-        let step = |e: usize| {
-            let t = class + self.dilation * (BLOCK * p + e);
-            (t < self.in_valid).then(|| self.in_layout.index(b, t, 0))
-        };
-        let rows = [step(0), step(1), step(2)];
+        let (c_in, m) = (self.in_layout.channels, self.steps);
+        // The block's rows in the input, or None past the valid input.
+        let rows: [Option<usize>; 4] = std::array::from_fn(|e| {
+            let t = class + self.dilation * (m * p + e);
+            (e < m && t < self.in_valid).then(|| self.in_layout.index(b, t, 0))
+        });
         let dst = self.blocks_layout.index(seq, p, 0);
         for col in (0..c_in).step_by(S::LANES) {
             let width = (c_in - col).min(S::LANES);
@@ -390,11 +579,12 @@ impl TiledKernel for InputTransform {
                 Some(at) => unsafe { load_partial(s, self.input.add(at + col), width) },
                 None => s.splat(0.0),
             });
-            for (k, weights) in EVALUATE.iter().enumerate() {
-                let mut v = s.mul(s.splat(weights[0]), a[0]);
-                v = s.mul_add(s.splat(weights[1]), a[1], v);
-                v = s.mul_add(s.splat(weights[2]), a[2], v);
-                // SAFETY: the scratch holds `POINTS * per_point` values
+            for (k, at) in self.evaluation.chunks_exact(m).enumerate() {
+                let mut v = s.mul(s.splat(at[0]), a[0]);
+                for e in 1..m {
+                    v = s.mul_add(s.splat(at[e]), a[e], v);
+                }
+                // SAFETY: the scratch holds `points * per_point` values
                 // (checked by the caller) and `dst + col + width` is inside
                 // one point's layout.
                 unsafe {
@@ -411,13 +601,15 @@ impl TiledKernel for InputTransform {
 }
 
 /// The output transform: one item per output step of one sequence.
-struct OutputTransform {
+struct OutputTransform<'a> {
     /// `[point][sequence * classes + class][block - n_lo][c_out]`.
     products: *const f32,
     products_layout: SeqLayout,
     per_point: usize,
     n_lo: usize,
     dilation: usize,
+    steps: usize,
+    interpolation: &'a [f32],
     bias: *const f32,
     output: SendPtr,
     out_layout: SeqLayout,
@@ -427,9 +619,9 @@ struct OutputTransform {
 }
 
 // SAFETY: as for `InputTransform`; each item writes one output row.
-unsafe impl Sync for OutputTransform {}
+unsafe impl Sync for OutputTransform<'_> {}
 
-impl TiledKernel for OutputTransform {
+impl TiledKernel for OutputTransform<'_> {
     #[inline(always)]
     fn run_item<S: Simd, const MR: usize, const NV: usize>(&self, s: S, item: usize) {
         let rows = self.out_layout.len;
@@ -437,23 +629,21 @@ impl TiledKernel for OutputTransform {
         let t = self.out_start + r;
         let (class, step) = (t % self.dilation, t / self.dilation);
         let seq = b * self.dilation + class;
-        // Step `3n + e` of the class takes coefficient e of block n and, for
-        // e < 2, coefficient e + 3 of block n - 1.
-        let (n, e) = (step / BLOCK, step % BLOCK);
+        let (m, points) = (self.steps, 2 * self.steps - 1);
+        // Step `m n + e` of the class takes coefficient e of block n and,
+        // for e < m - 1, coefficient e + m of block n - 1.
+        let (n, e) = (step / m, step % m);
         let here = Some((self.products_layout.index(seq, n - self.n_lo, 0), e));
-        let before = (e + BLOCK < POINTS && n > self.n_lo).then(|| {
-            (
-                self.products_layout.index(seq, n - 1 - self.n_lo, 0),
-                e + BLOCK,
-            )
-        });
+        let before = (e + m < points && n > self.n_lo)
+            .then(|| (self.products_layout.index(seq, n - 1 - self.n_lo, 0), e + m));
         let c_out = self.out_layout.channels;
         for col in (0..c_out).step_by(S::LANES) {
             let width = (c_out - col).min(S::LANES);
             // SAFETY: the bias holds `c_out` rounded up to 16 values.
             let mut y = unsafe { s.load(self.bias.add(col)) };
             for (at, coef) in [here, before].into_iter().flatten() {
-                for (k, &w) in INTERPOLATE[coef].iter().enumerate() {
+                let weights = &self.interpolation[coef * points..(coef + 1) * points];
+                for (k, &w) in weights.iter().enumerate() {
                     if w != 0.0 {
                         // SAFETY: blocks `n` and `n - 1` (when used) lie in
                         // `[n_lo, n_hi)` of sequence `seq`, inside point
@@ -483,6 +673,38 @@ impl TiledKernel for OutputTransform {
                     width,
                 )
             };
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn interpolation_inverts_evaluation() {
+        // Multiplying two random blocks through the points and back gives
+        // their polynomial product.
+        for block in [ToomBlock::Three, ToomBlock::Four] {
+            let (m, n) = (block.steps(), block.points());
+            let (e, i) = (block.evaluation(), block.interpolation());
+            let a: Vec<f32> = (0..m).map(|k| 0.3 + k as f32).collect();
+            let b: Vec<f32> = (0..m).map(|k| 1.0 - 0.7 * k as f32).collect();
+            let mut want = vec![0.0f32; n];
+            for (x, &ax) in a.iter().enumerate() {
+                for (y, &by) in b.iter().enumerate() {
+                    want[x + y] += ax * by;
+                }
+            }
+            let at = |v: &[f32], k: usize| -> f32 { (0..m).map(|p| e[k * m + p] * v[p]).sum() };
+            let values: Vec<f32> = (0..n).map(|k| at(&a, k) * at(&b, k)).collect();
+            for (c, &w) in want.iter().enumerate() {
+                let got: f32 = (0..n).map(|k| i[c * n + k] * values[k]).sum();
+                assert!(
+                    (got - w).abs() < 1e-4,
+                    "{block:?} coefficient {c}: {got} vs {w}"
+                );
+            }
         }
     }
 }

@@ -17,7 +17,9 @@ use crate::kernels::conv1d::{
     Activation, Conv1dArgs, Conv1dShape, PackedConv1d, SeqLayout, conv1d,
 };
 use crate::kernels::isa::Isa;
-use crate::kernels::toom_conv1d::{PackedToomConv1d, ToomCost, ToomScratch, toom_conv1d};
+use crate::kernels::toom_conv1d::{
+    PackedToomConv1d, ToomBlock, ToomCost, ToomScratch, toom_conv1d,
+};
 use crate::kernels::vmath;
 use crate::kernels::{AlignedBuffer, ThreadPool};
 use crate::nets::config::{IaTcnnConfig, NetworkConfig, Origin, Profile, ResidualBase, Variant};
@@ -249,11 +251,10 @@ impl IaTcnn {
             if let (Some(w), Some(bias)) = (w, bias) {
                 let (in_valid, out_start) = window_of(&config, i, names.len());
                 let cost = ToomCost::of(shape, config.seq_len(), in_valid, out_start);
-                let layer = if cost.prefers_toom() {
-                    PackedToomConv1d::pack(isa, shape, w, bias)
-                        .map(|t| ConvLayer::Toom(Box::new(t)))
-                } else {
-                    PackedConv1d::pack(isa, shape, w, bias).map(ConvLayer::Direct)
+                let layer = match cost.choice() {
+                    Some(block) => PackedToomConv1d::pack(isa, shape, block, w, bias)
+                        .map(|t| ConvLayer::Toom(Box::new(t))),
+                    None => PackedConv1d::pack(isa, shape, w, bias).map(ConvLayer::Direct),
                 };
                 match layer {
                     Ok(p) => convs.push(p),
@@ -342,8 +343,11 @@ impl IaTcnn {
             let (in_valid, out_start) = self.window_of(i);
             let cost = ToomCost::of(s, len, in_valid, out_start);
             done += match conv {
-                ConvLayer::Direct(_) => cost.direct,
-                ConvLayer::Toom(_) => cost.toom,
+                ConvLayer::Direct(_) => cost.direct.macs,
+                ConvLayer::Toom(t) => match t.block() {
+                    ToomBlock::Three => cost.three.macs,
+                    ToomBlock::Four => cost.four.macs,
+                },
             };
             dense += (len * s.kernel * s.c_in * s.c_out) as u64;
         }
@@ -351,14 +355,17 @@ impl IaTcnn {
         (done + head, dense + head)
     }
 
-    /// The algorithm each conv layer runs, in order: `"direct"` or
-    /// `"toom-cook"`.
+    /// The algorithm each conv layer runs, in order: `"direct"`,
+    /// `"toom-cook-3"` or `"toom-cook-4"` (blocks of 3 or 4 steps).
     pub fn conv_algorithms(&self) -> Vec<&'static str> {
         self.convs
             .iter()
             .map(|conv| match conv {
                 ConvLayer::Direct(_) => "direct",
-                ConvLayer::Toom(_) => "toom-cook",
+                ConvLayer::Toom(t) => match t.block() {
+                    ToomBlock::Three => "toom-cook-3",
+                    ToomBlock::Four => "toom-cook-4",
+                },
             })
             .collect()
     }
