@@ -71,7 +71,7 @@ pub fn inspect(mut args: Args) -> Result<()> {
     }
     match &net {
         Network::IaTcnn(_) => println!(
-            "multiply-adds per scene: {} computed, {} for a dense causal conv ({:.1}% fewer: padding taps and empty prediction frames skipped, Toom-Cook's 5 products for 9)",
+            "multiply-adds per scene: {} computed, {} for a dense causal conv ({:.1}% fewer: padding taps and empty prediction frames skipped, Toom-Cook's block products)",
             macs.0,
             macs.1,
             100.0 * (1.0 - macs.0 as f64 / macs.1 as f64)
