@@ -43,7 +43,7 @@ use streetcross::kernels::conv2d::{Conv2dArgs, Conv2dShape, ImageLayout, PackedC
 use streetcross::kernels::isa::Isa;
 use streetcross::kernels::pool::{SeResidualArgs, se_residual};
 use streetcross::kernels::reference::conv1d::causal_conv1d_macs;
-use streetcross::kernels::toom_conv1d::{PackedToomConv1d, ToomBlock, toom_conv1d};
+use streetcross::kernels::toom_conv1d::{PackedToomConv1d, ToomBlock, ToomScratch, toom_conv1d};
 use streetcross::kernels::winograd::{PackedWinograd, WinogradArgs, WinogradTile, winograd};
 use streetcross::kernels::{AlignedBuffer, ThreadPool};
 use streetcross::nets::config::IaTcnnConfig;
@@ -94,10 +94,32 @@ fn layer_id(layer: &ConvLayer) -> String {
     id
 }
 
-fn bench_conv(c: &mut Criterion) {
+/// A conv layer packed for one algorithm, run as the network runs it.
+enum LayerConv {
+    Direct(PackedConv1d),
+    Toom(Box<PackedToomConv1d>, ToomScratch),
+}
+
+impl LayerConv {
+    fn run(&mut self, pool: &ThreadPool, args: Conv1dArgs<'_>) {
+        match self {
+            LayerConv::Direct(conv) => conv1d(pool, conv, args),
+            LayerConv::Toom(conv, scratch) => toom_conv1d(pool, conv, args, scratch),
+        }
+        .expect("valid conv call");
+    }
+}
+
+/// Group `name`: every IA-TCNN layer shape of both configs, packed by
+/// `variants` as `(isa name, id prefix, conv)`, at 1 and 2 threads.
+fn bench_conv_layers(
+    c: &mut Criterion,
+    name: &str,
+    variants: impl Fn(&common::ConvLayer, u64) -> Vec<(&'static str, String, LayerConv)>,
+) {
     let pools = thread_pools();
     let configs: [IaTcnnConfig; 2] = [common::xy_config(), common::pose_config()];
-    let mut group = c.benchmark_group("conv1d");
+    let mut group = c.benchmark_group(name);
     for config in &configs {
         for (i, layer) in common::conv_layers(config).iter().enumerate() {
             let in_layout = SeqLayout::dense(1, layer.len, layer.shape.c_in);
@@ -105,18 +127,16 @@ fn bench_conv(c: &mut Criterion) {
             let input = conv_input(in_layout, layer.in_valid, &mut SplitMix64::new(i as u64));
             let mut output = AlignedBuffer::zeros(out_layout.buffer_len());
             group.throughput(Throughput::Elements(layer.macs()));
-            for isa in Isa::available() {
-                let conv = common::random_packed_conv(isa, layer.shape, 100 + i as u64);
+            for (isa, prefix, mut conv) in variants(layer, 100 + i as u64) {
                 for pool in &pools {
                     let id = BenchmarkId::new(
-                        isa.name(),
-                        format!("{}/t{}", layer_id(layer), pool.threads()),
+                        isa,
+                        format!("{prefix}{}/t{}", layer_id(layer), pool.threads()),
                     );
                     group.bench_function(id, |bench| {
                         bench.iter(|| {
-                            conv1d(
+                            conv.run(
                                 pool,
-                                &conv,
                                 Conv1dArgs {
                                     input: black_box(&input),
                                     in_layout,
@@ -127,8 +147,7 @@ fn bench_conv(c: &mut Criterion) {
                                     residual: None,
                                     activation: Activation::Tanh,
                                 },
-                            )
-                            .expect("valid conv call");
+                            );
                             black_box(&output);
                         })
                     });
@@ -139,55 +158,33 @@ fn bench_conv(c: &mut Criterion) {
     group.finish();
 }
 
+fn bench_conv(c: &mut Criterion) {
+    bench_conv_layers(c, "conv1d", |layer, seed| {
+        Isa::available()
+            .into_iter()
+            .map(|isa| {
+                let conv = common::random_packed_conv(isa, layer.shape, seed);
+                (isa.name(), String::new(), LayerConv::Direct(conv))
+            })
+            .collect()
+    });
+}
+
 fn bench_toom_conv(c: &mut Criterion) {
-    let pools = thread_pools();
-    let configs: [IaTcnnConfig; 2] = [common::xy_config(), common::pose_config()];
     let isa = Isa::detect();
-    let mut group = c.benchmark_group("toom_conv1d");
-    for config in &configs {
-        for (i, layer) in common::conv_layers(config).iter().enumerate() {
-            let in_layout = SeqLayout::dense(1, layer.len, layer.shape.c_in);
-            let out_layout = SeqLayout::dense(1, layer.len - layer.out_start, layer.shape.c_out);
-            let input = conv_input(in_layout, layer.in_valid, &mut SplitMix64::new(i as u64));
-            let mut output = AlignedBuffer::zeros(out_layout.buffer_len());
-            group.throughput(Throughput::Elements(layer.macs()));
-            let (w, b) = common::random_conv_weights(layer.shape, &mut SplitMix64::new(100));
-            for (block, pool) in [ToomBlock::Three, ToomBlock::Four]
-                .into_iter()
-                .flat_map(|block| pools.iter().map(move |pool| (block, pool)))
-            {
+    bench_conv_layers(c, "toom_conv1d", |layer, seed| {
+        let (w, b) = common::random_conv_weights(layer.shape, &mut SplitMix64::new(seed));
+        [ToomBlock::Three, ToomBlock::Four]
+            .into_iter()
+            .map(|block| {
                 let conv = PackedToomConv1d::pack(isa, layer.shape, block, &w, &b)
                     .expect("bench conv shapes are valid");
-                let mut scratch = conv.scratch(1, layer.len);
-                let id = BenchmarkId::new(
-                    isa.name(),
-                    format!("b{}_{}/t{}", block.steps(), layer_id(layer), pool.threads()),
-                );
-                group.bench_function(id, |bench| {
-                    bench.iter(|| {
-                        toom_conv1d(
-                            pool,
-                            &conv,
-                            Conv1dArgs {
-                                input: black_box(&input),
-                                in_layout,
-                                in_valid: layer.in_valid,
-                                output: &mut output,
-                                out_layout,
-                                out_start: layer.out_start,
-                                residual: None,
-                                activation: Activation::Tanh,
-                            },
-                            &mut scratch,
-                        )
-                        .expect("valid conv call");
-                        black_box(&output);
-                    })
-                });
-            }
-        }
-    }
-    group.finish();
+                let scratch = conv.scratch(1, layer.len);
+                let prefix = format!("b{}_", block.steps());
+                (isa.name(), prefix, LayerConv::Toom(Box::new(conv), scratch))
+            })
+            .collect()
+    });
 }
 
 /// The head: `[t_pred, filters] x [filters, N_max * P]` plus bias, read
