@@ -403,6 +403,43 @@ fn bad_calls_are_errors_not_panics() {
     )
     .unwrap_err();
     assert!(err.to_string().contains("output buffer shorter"), "{err}");
+
+    // Toom-Cook: the same checks, and scratch made for a shorter sequence.
+    let block = ToomBlock::Three;
+    assert!(PackedToomConv1d::pack(Isa::Scalar, shape, block, &[0.0; 10], &[0.0; 4]).is_err());
+    let toom = PackedToomConv1d::pack(Isa::Scalar, shape, block, &[0.0; 60], &[0.0; 4]).unwrap();
+    let mut output = vec![0.0; 40];
+    fn args<'a>(input: &'a [f32], layout: SeqLayout, output: &'a mut [f32]) -> Conv1dArgs<'a> {
+        Conv1dArgs {
+            input,
+            in_layout: layout,
+            in_valid: 10,
+            output,
+            out_layout: SeqLayout::dense(1, 10, 4),
+            out_start: 0,
+            residual: None,
+            activation: Activation::None,
+        }
+    }
+    let mut scratch = toom.scratch(1, 10);
+    let err = toom_conv1d(&pool, &toom, args(&input, layout, &mut short), &mut scratch);
+    let err = err.unwrap_err().to_string();
+    assert!(err.contains("output buffer shorter"), "{err}");
+    let err = toom_conv1d(
+        &pool,
+        &toom,
+        args(&input, layout, &mut output),
+        &mut toom.scratch(1, 4),
+    );
+    let err = err.unwrap_err().to_string();
+    assert!(err.contains("scratch too small"), "{err}");
+    toom_conv1d(
+        &pool,
+        &toom,
+        args(&input, layout, &mut output),
+        &mut scratch,
+    )
+    .unwrap();
 }
 
 /// Taps are computed only over their live rows: input rows before step 0

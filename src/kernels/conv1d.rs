@@ -132,32 +132,13 @@ impl PackedConv1d {
     /// for `isa` (which must be available on this CPU).
     pub fn pack(isa: Isa, shape: Conv1dShape, weight: &[f32], bias: &[f32]) -> Result<Self> {
         let isa = isa.require()?;
+        check_weights(shape, weight, bias)?;
         let Conv1dShape {
             c_in,
             c_out,
             kernel,
-            dilation,
+            ..
         } = shape;
-        if c_in == 0 || c_out == 0 || kernel == 0 || dilation == 0 {
-            return Err(Error::invalid(
-                "conv1d",
-                format!("degenerate shape {shape:?}"),
-            ));
-        }
-        let want = c_out
-            .checked_mul(c_in)
-            .and_then(|n| n.checked_mul(kernel))
-            .ok_or_else(|| Error::invalid("conv1d", format!("shape {shape:?} overflows")))?;
-        if weight.len() != want || bias.len() != c_out {
-            return Err(Error::invalid(
-                "conv1d",
-                format!(
-                    "weight has {} values and bias {}, shape {shape:?} needs {want} and {c_out}",
-                    weight.len(),
-                    bias.len()
-                ),
-            ));
-        }
         let nr = panel_width(isa);
         let panels = c_out.div_ceil(nr);
         let mut packed = AlignedBuffer::zeros(panels * kernel * c_in * nr);
@@ -200,6 +181,38 @@ impl PackedConv1d {
     pub fn isa(&self) -> Isa {
         self.isa
     }
+}
+
+/// Checks PyTorch Conv1d weights `[c_out, c_in, kernel]` and `bias [c_out]`
+/// against `shape`.
+pub(crate) fn check_weights(shape: Conv1dShape, weight: &[f32], bias: &[f32]) -> Result<()> {
+    let Conv1dShape {
+        c_in,
+        c_out,
+        kernel,
+        dilation,
+    } = shape;
+    if c_in == 0 || c_out == 0 || kernel == 0 || dilation == 0 {
+        return Err(Error::invalid(
+            "conv1d",
+            format!("degenerate shape {shape:?}"),
+        ));
+    }
+    let want = c_out
+        .checked_mul(c_in)
+        .and_then(|n| n.checked_mul(kernel))
+        .ok_or_else(|| Error::invalid("conv1d", format!("shape {shape:?} overflows")))?;
+    if weight.len() != want || bias.len() != c_out {
+        return Err(Error::invalid(
+            "conv1d",
+            format!(
+                "weight has {} values and bias {}, shape {shape:?} needs {want} and {c_out}",
+                weight.len(),
+                bias.len()
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// One call of [`conv1d`]: where to read, where to write, what to fuse.

@@ -35,7 +35,7 @@
 use crate::error::{Error, Result};
 use crate::kernels::buffer::AlignedBuffer;
 use crate::kernels::conv1d::{
-    Conv1dArgs, Conv1dShape, PackedConv1d, SeqLayout, check_call, conv1d_each,
+    Conv1dArgs, Conv1dShape, PackedConv1d, SeqLayout, check_call, check_weights, conv1d_each,
 };
 use crate::kernels::isa::Isa;
 use crate::kernels::parallel::{SendPtr, ThreadPool};
@@ -178,29 +178,13 @@ impl PackedToomConv1d {
         bias: &[f32],
     ) -> Result<Self> {
         let isa = isa.require()?;
+        check_weights(shape, weight, bias)?;
         let Conv1dShape {
             c_in,
             c_out,
             kernel,
             ..
         } = shape;
-        if c_in == 0 || c_out == 0 || kernel == 0 || shape.dilation == 0 {
-            return Err(Error::invalid(
-                "conv1d",
-                format!("degenerate shape {shape:?}"),
-            ));
-        }
-        if weight.len() != c_out * c_in * kernel || bias.len() != c_out {
-            return Err(Error::invalid(
-                "conv1d",
-                format!(
-                    "weight has {} values and bias {}, shape {shape:?} needs {} and {c_out}",
-                    weight.len(),
-                    bias.len(),
-                    c_out * c_in * kernel
-                ),
-            ));
-        }
         let m = block.steps();
         let chunks = kernel.div_ceil(m);
         let inner = Conv1dShape {
