@@ -279,7 +279,8 @@ impl ToomScratch {
 pub struct ConvCost {
     /// Multiply-adds.
     pub macs: u64,
-    /// Weights read (f32 values), once per call whatever the batch.
+    /// All packed weights (f32 values). A call reads them once whatever
+    /// the batch, less the taps or chunks live for no computed step.
     pub weights: u64,
 }
 
@@ -288,8 +289,9 @@ impl ConvCost {
     /// (AVX-512 on two 256-bit pipes, or two AVX2 FMAs) plus the weights
     /// at 64 bytes a cycle. A fit to `cargo bench --bench kernels --
     /// conv1d/` on Zen 4 (the weights do not fit in L2 and come from L3;
-    /// the reads overlap the FMAs only in part): it orders every IA-TCNN
-    /// layer's three algorithms as measured.
+    /// the reads overlap the FMAs only in part), counting all packed
+    /// weights: it orders every IA-TCNN layer's three algorithms as
+    /// measured (the test `toom_cost_counts_live_block_pairs` pins them).
     fn batch1_cycles(&self) -> u64 {
         self.macs / 16 + self.weights * 4 / 64
     }
