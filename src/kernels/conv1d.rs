@@ -318,17 +318,39 @@ pub(crate) fn check_call(s: Conv1dShape, a: &Conv1dArgs<'_>) -> Result<()> {
     bad.into_result("conv1d call")
 }
 
+/// Where a conv call writes and what it applies at the store, as raw
+/// pointers `check_call` has checked. Shared with the Toom-Cook output
+/// transform, which stores the same way.
+#[derive(Clone, Copy)]
+pub(crate) struct Store {
+    pub output: SendPtr,
+    /// Its step `r` is the conv's step `start + r`.
+    pub layout: SeqLayout,
+    pub start: usize,
+    pub residual: Option<(*const f32, SeqLayout)>,
+    pub activation: Activation,
+}
+
+impl Store {
+    /// The store of a call `check_call` has accepted.
+    pub(crate) fn of(args: Conv1dArgs<'_>) -> Self {
+        Store {
+            output: SendPtr(args.output.as_mut_ptr()),
+            layout: args.out_layout,
+            start: args.out_start,
+            residual: args.residual.map(|(r, l)| (r.as_ptr(), l)),
+            activation: args.activation,
+        }
+    }
+}
+
 /// Everything a parallel item needs, as raw pointers checked by `check_call`.
 struct Job<'a> {
     conv: &'a PackedConv1d,
     input: *const f32,
     in_layout: SeqLayout,
     in_valid: usize,
-    output: SendPtr,
-    out_layout: SeqLayout,
-    out_start: usize,
-    residual: Option<(*const f32, SeqLayout)>,
-    activation: Activation,
+    out: Store,
 }
 
 // SAFETY: the pointers come from slices borrowed for the whole `conv1d`
@@ -343,11 +365,7 @@ impl<'a> Job<'a> {
             input: args.input.as_ptr(),
             in_layout: args.in_layout,
             in_valid: args.in_valid,
-            output: SendPtr(args.output.as_mut_ptr()),
-            out_layout: args.out_layout,
-            out_start: args.out_start,
-            residual: args.residual.map(|(r, l)| (r.as_ptr(), l)),
-            activation: args.activation,
+            out: Store::of(args),
         }
     }
 
@@ -380,8 +398,8 @@ fn tap_by_tap<S: Simd, const MR: usize, const NV: usize>(
 ) {
     let conv = job.conv;
     let shape = conv.shape;
-    let len = job.out_layout.len;
-    if shape.kernel == 1 && job.out_start + len <= job.in_valid {
+    let len = job.out.layout.len;
+    if shape.kernel == 1 && job.out.start + len <= job.in_valid {
         // One tap live on every row (a linear layer): each tile starts from
         // the bias and ends in the epilogue, with no partial sums stored.
         let tiles = RowTiles::new(len, MR);
@@ -393,7 +411,7 @@ fn tap_by_tap<S: Simd, const MR: usize, const NV: usize>(
                 b,
                 panel,
                 0,
-                job.out_start + rows.start
+                job.out.start + rows.start
             ));
         }
         return;
@@ -403,14 +421,14 @@ fn tap_by_tap<S: Simd, const MR: usize, const NV: usize>(
         .clone()
         .flat_map(|b| (0..len).map(move |r| (b, r)))
     {
-        let out_row = job.out_layout.index(b, r, 0);
+        let out_row = job.out.layout.index(b, r, 0);
         for (col, width) in columns.clone() {
             // SAFETY: `bias` holds `panels * nr` values and `col < panels * nr`;
             // `check_call` verified the output covers `out_layout` and this
             // item alone writes these sequences' columns of `panel`.
             unsafe {
                 let bias = s.load(conv.bias.as_ptr().add(col));
-                store_partial(s, job.output.0.add(out_row + col), bias, width);
+                store_partial(s, job.out.output.0.add(out_row + col), bias, width);
             }
         }
     }
@@ -418,8 +436,8 @@ fn tap_by_tap<S: Simd, const MR: usize, const NV: usize>(
         let shift = shape.shift(j);
         // Conv steps t with source t - shift in [0, in_valid), inside the
         // computed steps [out_start, out_start + len).
-        let first = job.out_start.max(shift);
-        let end = (job.out_start + len).min(shift + job.in_valid);
+        let first = job.out.start.max(shift);
+        let end = (job.out.start + len).min(shift + job.in_valid);
         if first >= end {
             continue;
         }
@@ -439,23 +457,23 @@ fn tap_by_tap<S: Simd, const MR: usize, const NV: usize>(
             ));
         }
     }
-    if job.residual.is_none() && job.activation == Activation::None {
+    if job.out.residual.is_none() && job.out.activation == Activation::None {
         return;
     }
     for (b, r) in sequences.flat_map(|b| (0..len).map(move |r| (b, r))) {
-        let t = job.out_start + r;
-        let out_row = job.out_layout.index(b, r, 0);
+        let t = job.out.start + r;
+        let out_row = job.out.layout.index(b, r, 0);
         for (col, width) in columns.clone() {
             // SAFETY: as for the bias above; the residual buffer covers its
             // layout (`check_call`) and `width` values from `col` are inside
             // its row.
             unsafe {
-                let at = job.output.0.add(out_row + col);
+                let at = job.out.output.0.add(out_row + col);
                 let mut y = load_partial(s, at, width);
-                if let Some((res, layout)) = job.residual {
+                if let Some((res, layout)) = job.out.residual {
                     y = s.add(y, load_partial(s, res.add(layout.index(b, t, col)), width));
                 }
-                store_partial(s, at, activate(s, job.activation, y), width);
+                store_partial(s, at, activate(s, job.out.activation, y), width);
             }
         }
     }
@@ -491,7 +509,7 @@ fn tap_tile<S: Simd, const M: usize, const NV: usize, const WHOLE: bool>(
     let conv = job.conv;
     let shape = conv.shape;
     let (c_in, nr) = (shape.c_in, conv.nr);
-    let out_row = |r: usize| job.out_layout.index(b, t0 - job.out_start + r, 0);
+    let out_row = |r: usize| job.out.layout.index(b, t0 - job.out.start + r, 0);
     let mut acc = [[s.splat(0.0); NV]; M];
     for (r, acc_row) in acc.iter_mut().enumerate() {
         for ((col, width), slot) in panel_columns::<S, NV>(conv, panel).zip(acc_row.iter_mut()) {
@@ -503,7 +521,7 @@ fn tap_tile<S: Simd, const M: usize, const NV: usize, const WHOLE: bool>(
                 // sequence `b` (the caller keeps them inside `[out_start,
                 // out_start + len)`), written by this item alone; `width`
                 // values from `col` are inside.
-                unsafe { load_partial(s, job.output.0.add(out_row(r) + col), width) }
+                unsafe { load_partial(s, job.out.output.0.add(out_row(r) + col), width) }
             };
         }
     }
@@ -531,17 +549,17 @@ fn tap_tile<S: Simd, const M: usize, const NV: usize, const WHOLE: bool>(
         for ((col, width), &sum) in panel_columns::<S, NV>(conv, panel).zip(acc_row.iter()) {
             let mut y = sum;
             if WHOLE {
-                if let Some((res, layout)) = job.residual {
+                if let Some((res, layout)) = job.out.residual {
                     // SAFETY: `check_call` verified the residual covers its
                     // layout, which holds step `t0 + r` of sequence `b`.
                     y = s.add(y, unsafe {
                         load_partial(s, res.add(layout.index(b, t0 + r, col)), width)
                     });
                 }
-                y = activate(s, job.activation, y);
+                y = activate(s, job.out.activation, y);
             }
             // SAFETY: as for the loads above.
-            unsafe { store_partial(s, job.output.0.add(out_row(r) + col), y, width) };
+            unsafe { store_partial(s, job.out.output.0.add(out_row(r) + col), y, width) };
         }
     }
 }

@@ -35,7 +35,7 @@
 use crate::error::{Error, Result};
 use crate::kernels::buffer::AlignedBuffer;
 use crate::kernels::conv1d::{
-    Conv1dArgs, Conv1dShape, PackedConv1d, SeqLayout, check_call, check_weights, conv1d_each,
+    Conv1dArgs, Conv1dShape, PackedConv1d, SeqLayout, Store, check_call, check_weights, conv1d_each,
 };
 use crate::kernels::isa::Isa;
 use crate::kernels::parallel::{SendPtr, ThreadPool};
@@ -474,13 +474,9 @@ pub fn toom_conv1d(
         steps: conv.block.steps(),
         interpolation: &conv.interpolation,
         bias: conv.bias.as_ptr(),
-        output: SendPtr(args.output.as_mut_ptr()),
-        out_layout: args.out_layout,
-        out_start: args.out_start,
-        residual: args.residual.map(|(r, l)| (r.as_ptr(), l)),
-        activation: args.activation,
+        out: Store::of(args),
     };
-    pool.run(batch * args.out_layout.len, &|item| {
+    pool.run(batch * output_job.out.layout.len, &|item| {
         run_on(conv.isa, &output_job, item)
     });
     Ok(())
@@ -597,11 +593,7 @@ struct OutputTransform<'a> {
     steps: usize,
     interpolation: &'a [f32],
     bias: *const f32,
-    output: SendPtr,
-    out_layout: SeqLayout,
-    out_start: usize,
-    residual: Option<(*const f32, SeqLayout)>,
-    activation: Activation,
+    out: Store,
 }
 
 // SAFETY: as for `InputTransform`; each item writes one output row.
@@ -610,9 +602,9 @@ unsafe impl Sync for OutputTransform<'_> {}
 impl TiledKernel for OutputTransform<'_> {
     #[inline(always)]
     fn run_item<S: Simd, const MR: usize, const NV: usize>(&self, s: S, item: usize) {
-        let rows = self.out_layout.len;
+        let rows = self.out.layout.len;
         let (b, r) = (item / rows, item % rows);
-        let t = self.out_start + r;
+        let t = self.out.start + r;
         let (class, step) = (t % self.dilation, t / self.dilation);
         let seq = b * self.dilation + class;
         let (m, points) = (self.steps, 2 * self.steps - 1);
@@ -622,7 +614,7 @@ impl TiledKernel for OutputTransform<'_> {
         let here = Some((self.products_layout.index(seq, n - self.n_lo, 0), e));
         let before = (e + m < points && n > self.n_lo)
             .then(|| (self.products_layout.index(seq, n - 1 - self.n_lo, 0), e + m));
-        let c_out = self.out_layout.channels;
+        let c_out = self.out.layout.channels;
         for col in (0..c_out).step_by(S::LANES) {
             let width = (c_out - col).min(S::LANES);
             // SAFETY: the bias holds `c_out` rounded up to 16 values.
@@ -642,19 +634,19 @@ impl TiledKernel for OutputTransform<'_> {
                     }
                 }
             }
-            if let Some((res, layout)) = self.residual {
+            if let Some((res, layout)) = self.out.residual {
                 // SAFETY: `check_call` verified the residual covers step `t`.
                 y = s.add(y, unsafe {
                     load_partial(s, res.add(layout.index(b, t, col)), width)
                 });
             }
-            let y = activate(s, self.activation, y);
+            let y = activate(s, self.out.activation, y);
             // SAFETY: row `r` of sequence `b` is inside the output layout
             // `check_call` verified, written by this item alone.
             unsafe {
                 store_partial(
                     s,
-                    self.output.0.add(self.out_layout.index(b, r, col)),
+                    self.out.output.0.add(self.out.layout.index(b, r, col)),
                     y,
                     width,
                 )
