@@ -39,6 +39,7 @@ use crate::kernels::conv1d::{
 };
 use crate::kernels::isa::Isa;
 use crate::kernels::parallel::{SendPtr, ThreadPool};
+use crate::kernels::reference::conv1d::causal_conv1d_macs;
 use crate::kernels::simd::Simd;
 use crate::kernels::tile::{
     Activation, TiledKernel, activate, load_partial, padded_bias, run_on, store_partial,
@@ -314,16 +315,10 @@ impl ToomCost {
     /// whose steps from `in_valid` on are zero.
     pub fn of(shape: Conv1dShape, len: usize, in_valid: usize, out_start: usize) -> ToomCost {
         let mac = (shape.c_in * shape.c_out) as u64;
-        let direct: usize = (out_start..len)
-            .map(|t| {
-                (0..shape.kernel)
-                    .filter(|&j| {
-                        let shift = shape.shift(j);
-                        shift <= t && t - shift < in_valid
-                    })
-                    .count()
-            })
-            .sum();
+        // Live taps of steps [out_start, len): those of [0, len) less those
+        // of [0, out_start).
+        let direct = causal_conv1d_macs(shape, len, in_valid)
+            - causal_conv1d_macs(shape, out_start.min(len), in_valid);
         let toom = |block: ToomBlock| {
             let g = Geometry::new(shape, block, in_valid, out_start, len);
             let chunks = shape.kernel.div_ceil(block.steps());
@@ -341,11 +336,21 @@ impl ToomCost {
         };
         ToomCost {
             direct: ConvCost {
-                macs: direct as u64 * mac,
+                macs: direct,
                 weights: shape.kernel as u64 * mac,
             },
             three: toom(ToomBlock::Three),
             four: toom(ToomBlock::Four),
+        }
+    }
+
+    /// The multiply-adds of the direct conv (`None`) or of Toom-Cook in
+    /// blocks of `block`.
+    pub fn macs(&self, block: Option<ToomBlock>) -> u64 {
+        match block {
+            None => self.direct.macs,
+            Some(ToomBlock::Three) => self.three.macs,
+            Some(ToomBlock::Four) => self.four.macs,
         }
     }
 

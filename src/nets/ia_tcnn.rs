@@ -36,14 +36,14 @@ pub struct IaTcnn {
     head: PackedConv1d,
 }
 
-/// A conv layer packed for the algorithm that does fewer multiplies on
-/// this network's window (chosen at load time: the window's length, its
-/// known-zero prediction frames and the steps the head reads are fixed by
-/// the config).
+/// A conv layer packed for the algorithm estimated fastest on this
+/// network's window (chosen at load time by [`ToomCost`]: the window's
+/// length, its known-zero prediction frames and the steps the head reads
+/// are fixed by the config).
 #[derive(Debug)]
 enum ConvLayer {
     Direct(PackedConv1d),
-    /// Boxed: five packed point convs, a few hundred bytes of headers.
+    /// Boxed: the packed point convs and transform tables.
     Toom(Box<PackedToomConv1d>),
 }
 
@@ -52,6 +52,14 @@ impl ConvLayer {
         match self {
             ConvLayer::Direct(c) => c.shape(),
             ConvLayer::Toom(c) => c.shape(),
+        }
+    }
+
+    /// The Toom-Cook block size, `None` for the direct conv.
+    fn toom_block(&self) -> Option<ToomBlock> {
+        match self {
+            ConvLayer::Direct(_) => None,
+            ConvLayer::Toom(c) => Some(c.block()),
         }
     }
 }
@@ -341,14 +349,7 @@ impl IaTcnn {
         for (i, conv) in self.convs.iter().enumerate() {
             let s = conv.shape();
             let (in_valid, out_start) = self.window_of(i);
-            let cost = ToomCost::of(s, len, in_valid, out_start);
-            done += match conv {
-                ConvLayer::Direct(_) => cost.direct.macs,
-                ConvLayer::Toom(t) => match t.block() {
-                    ToomBlock::Three => cost.three.macs,
-                    ToomBlock::Four => cost.four.macs,
-                },
-            };
+            done += ToomCost::of(s, len, in_valid, out_start).macs(conv.toom_block());
             dense += (len * s.kernel * s.c_in * s.c_out) as u64;
         }
         let head = (c.t_pred * c.filters * self.head.shape().c_out) as u64;
@@ -360,12 +361,10 @@ impl IaTcnn {
     pub fn conv_algorithms(&self) -> Vec<&'static str> {
         self.convs
             .iter()
-            .map(|conv| match conv {
-                ConvLayer::Direct(_) => "direct",
-                ConvLayer::Toom(t) => match t.block() {
-                    ToomBlock::Three => "toom-cook-3",
-                    ToomBlock::Four => "toom-cook-4",
-                },
+            .map(|conv| match conv.toom_block() {
+                None => "direct",
+                Some(ToomBlock::Three) => "toom-cook-3",
+                Some(ToomBlock::Four) => "toom-cook-4",
             })
             .collect()
     }
