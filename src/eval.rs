@@ -55,9 +55,11 @@
 //!
 //! The L-CAS and DUT protocols (own splits, the `pose` profile, heading and
 //! speed errors, exported training windows) and any TrajNet++ file are in
-//! [`datasets`].
+//! [`datasets`]; the traffic-light evaluation (AtteNet and the colour rule
+//! on the Udacity / MIT photos) is in [`lights`].
 
 pub mod datasets;
+pub mod lights;
 pub mod prob;
 
 use std::collections::HashMap;

@@ -7,9 +7,11 @@ mod compare;
 mod decide;
 mod error;
 mod eval;
+mod eval_lights;
 mod export_windows;
 mod inspect;
 mod plot;
+mod plot_lights;
 mod run;
 
 use std::process::ExitCode;
@@ -29,6 +31,7 @@ Commands:
   decide    replay a track file (and camera frames) through ARCP, one decision per tick
   predict   predicted trajectories of every tracked agent (IA-TCNN), as CSV or JSON
   eval-trajectories  ADE/FDE, best-of-20, NLL, calibration on ETH/UCY, L-CAS, DUT, TrajNet++
+  eval-lights        traffic-light accuracy, red read as green, PR curves, robustness (AtteNet)
   export-windows     the L-CAS or DUT windows of one split as tensors for training
   plot-trajectories  draw one window's observed, true and predicted trajectories to a PNG
   inspect   show a weight file's config, tensors and size
@@ -176,6 +179,48 @@ pedestrian and every other agent present in all window frames are scored.
                  trajnetpp also \"data\", \"fps\", \"frame_steps\", \"t_obs\", \"t_pred\"
   --threads N, --isa NAME   as for run";
 
+const EVAL_LIGHTS_HELP: &str = "\
+Usage: streetcross eval-lights [--model attenet|color-rule] [--weights W] [--data DIR]
+                               [--split test|val|train] [--perturb NAME|all] [--json]
+                               [--pr-curves P.png] [--confusion P.png] [--batch N] [options]
+
+Classifies every photo of one split of the Udacity / MIT traffic-light photos
+(<DIR>/{training,test}/{red,yellow,green}/*.jpg) and prints the accuracy, red
+read as green (the error that sends the robot into traffic) on a line of its
+own, per class the photos, predictions, precision, recall and average precision
+(AP, one class against the rest), and the confusion matrix (rows the true
+class, columns the predicted one). Data labels are matched to the model's
+classes by name; a photo of a class the model lacks is always wrong. Splits:
+test is the test folder; val is every fifth photo of each training class folder
+(file names in byte order, indices 0, 5, 10, ...), train the rest of training.
+  --model M      attenet (default): the engine's AtteNet, preprocessed as its config
+                 says, --batch photos per forward pass; color-rule: the baseline of
+                 record, HSV hue bands counted in their lamp's vertical third (red
+                 top, yellow middle, green bottom), thresholds picked on train only
+  --weights W    AtteNet weights, or an ARCP holding one (default
+                 weights/attenet/lights.safetensors); untrained weights are flagged
+  --data DIR     the photos (default ../shared/data/traffic_lights/udacity_mit; not shipped)
+  --split S      test (default), val or train
+  --perturb P    clean (default), blur (Gaussian, sigma 4 % of the shorter side), dark
+                 (x0.5), bright (x1.5, clipped), jpeg30 (re-encoded at quality 30),
+                 rotate10 (10 deg counter-clockwise about the centre), offcentre (the
+                 crop shifted by 10 % of width and height, direction by photo index);
+                 geometric ones fill with the nearest border pixel. all: every one, one
+                 row each (clean first): the robustness table
+  --pr-curves P  write the precision-recall curves to P (PNG; with --perturb all, of
+                 the clean run)
+  --confusion P  write the confusion matrix as a heat map with counts to P (PNG; idem)
+  --batch N      photos per AtteNet forward pass (default 32)
+  --json         one JSON object per perturbation: {\"model\", \"weights\", \"trained_on\",
+                 \"untrained\", \"data\", \"split\", \"perturbation\", \"photos\",
+                 \"model_classes\", \"accuracy\", \"per_class\": [{\"class\", \"in_model\",
+                 \"photos\", \"predicted\", \"precision\", \"recall\", \"average_precision\"}],
+                 \"red_as_green\": {\"count\", \"red_photos\", \"share\"}, \"confusion\":
+                 {\"classes\", \"counts\"}, \"pr_curves\": [{\"class\", \"average_precision\",
+                 \"points\": [{\"threshold\", \"precision\", \"recall\"}]}], \"predictions\":
+                 [{\"photo\", \"label\", \"predicted\", \"probs\"}]} (null where undefined)
+  --threads N, --isa NAME   as for run";
+
 const EXPORT_WINDOWS_HELP: &str = "\
 Usage: streetcross export-windows --dataset lcas|dut --split train|val|test --out F.safetensors
                                   [--n-max N] [--data DIR]
@@ -285,6 +330,7 @@ fn dispatch(raw: &[String]) -> Result<()> {
             "decide" => Some(DECIDE_HELP),
             "predict" => Some(PREDICT_HELP),
             "eval-trajectories" => Some(EVAL_HELP),
+            "eval-lights" => Some(EVAL_LIGHTS_HELP),
             "export-windows" => Some(EXPORT_WINDOWS_HELP),
             "plot-trajectories" => Some(PLOT_HELP),
             _ => None,
@@ -305,6 +351,7 @@ fn dispatch(raw: &[String]) -> Result<()> {
         "eval-trajectories" => {
             eval::eval_trajectories(Args::parse(rest, &["json", "fit-on-eval"])?)
         }
+        "eval-lights" => eval_lights::eval_lights(Args::parse(rest, &["json"])?),
         "export-windows" => export_windows::export_windows(Args::parse(rest, &[])?),
         "plot-trajectories" => plot::plot_trajectories(Args::parse(rest, &["with-cv"])?),
         "help" | "--help" | "-h" => match rest.first() {

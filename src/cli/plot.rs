@@ -41,8 +41,8 @@ pub const ELLIPSE_EVERY: usize = 3;
 /// The shipped copy of the five test scenes (as for `eval-trajectories`).
 const DEFAULT_DATA: &str = "data/eth_ucy";
 
-/// The font every text of the figure uses.
-const FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans-subset.ttf");
+/// The font every text of the figure uses (and the other pictures').
+pub(super) const FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans-subset.ttf");
 
 /// Width of the legend panel on the right.
 const LEGEND_W: u32 = 250;
@@ -625,7 +625,7 @@ fn equal_aspect(b: (f64, f64, f64, f64), w: u32, h: u32) -> ((f64, f64), (f64, f
 }
 
 /// A drawing error as the engine's error.
-fn draw_err(e: impl std::fmt::Display) -> Error {
+pub(super) fn draw_err(e: impl std::fmt::Display) -> Error {
     Error::invalid("plot", e.to_string())
 }
 
@@ -650,12 +650,17 @@ fn render(fig: &Figure) -> Result<Vec<u8>> {
         draw_legend(&legend_area, fig)?;
         root.present().map_err(draw_err)?;
     }
+    png_bytes(&buf, WIDTH, HEIGHT)
+}
+
+/// An RGB8 pixel buffer of `width` x `height` encoded as PNG.
+pub(super) fn png_bytes(rgb: &[u8], width: u32, height: u32) -> Result<Vec<u8>> {
     let mut png = Vec::new();
     image::ImageEncoder::write_image(
         image::codecs::png::PngEncoder::new(&mut png),
-        &buf,
-        WIDTH,
-        HEIGHT,
+        rgb,
+        width,
+        height,
         image::ExtendedColorType::Rgb8,
     )
     .map_err(|e| Error::invalid("plot", format!("PNG encoding failed: {e}")))?;
