@@ -210,7 +210,8 @@ test is the test folder; val is every fifth photo of each training class folder
   --pr-curves P  write the precision-recall curves to P (PNG; with --perturb all, of
                  the clean run)
   --confusion P  write the confusion matrix as a heat map with counts to P (PNG; idem)
-  --batch N      photos per AtteNet forward pass (default 32)
+  --batch N      photos per AtteNet forward pass (default 32; the workspace grows with
+                 N, about 30 MB per photo at the default 224 x 224 input)
   --json         one JSON object per perturbation: {\"model\", \"weights\", \"trained_on\",
                  \"untrained\", \"data\", \"split\", \"perturbation\", \"photos\",
                  \"model_classes\", \"accuracy\", \"per_class\": [{\"class\", \"in_model\",

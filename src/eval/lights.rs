@@ -150,6 +150,12 @@ fn is_photo(name: &Path) -> bool {
 /// Checks that `root` holds the data set (both folders, every class), with
 /// an error that says where to get it.
 pub fn locate(root: &Path) -> Result<()> {
+    if !root.is_dir() {
+        return Err(Error::invalid(
+            root.display().to_string(),
+            format!("no such folder; {WHERE_TO_GET}"),
+        ));
+    }
     let missing: Vec<String> = ["training", "test"]
         .iter()
         .flat_map(|f| Lamp::ALL.map(|l| root.join(f).join(l.name())))
