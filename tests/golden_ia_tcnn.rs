@@ -16,7 +16,7 @@ use streetcross::nets::ia_tcnn::{IaTcnn, Prediction, Trace};
 
 const TOL: f32 = 1e-4;
 
-const CASES: [&str; 14] = [
+const CASES: [&str; 16] = [
     "ia_tcnn_xy",
     "ia_tcnn_pose",
     "ia_tcnn_xy_deep",
@@ -31,6 +31,8 @@ const CASES: [&str; 14] = [
     "ia_tcnn_pose_agent",
     "ia_drestcnn_xy_agent",
     "ia_tcnn_xy_agent_full",
+    "ia_tcnn_pose_floor",
+    "ia_tcnn_xy_agent_floor",
 ];
 
 const TRACE_ORDER: [&str; 8] = [
@@ -206,6 +208,89 @@ fn ia_drestcnn_xy_agent_frame_without_mask_channel() {
 #[test]
 fn ia_tcnn_xy_agent_frame_robot_case_f16_weights() {
     check_case(CASES[13]);
+}
+
+#[test]
+fn ia_tcnn_pose_sigma_floor() {
+    check_case(CASES[14]);
+}
+
+#[test]
+fn ia_tcnn_xy_agent_frame_sigma_floor() {
+    check_case(CASES[15]);
+}
+
+/// The uncertainty floor, against the same network without it: step k's
+/// covariance in the caller's frame gains `(floor * (k + 1))^2 I` and
+/// nothing else moves, not even ARCP's G; in the agent golden, G's sigmas
+/// and rho are the reference's values before the floor.
+#[test]
+fn sigma_floor_adds_to_the_covariance_only() {
+    for case in ["ia_tcnn_pose_floor", "ia_tcnn_xy_agent_floor"] {
+        let io = read_io(&format!("{case}.io.safetensors"));
+        let batch = io["window"].shape[0];
+        let (window, mask) = (&io["window"].data, &io["mask"].data);
+        let pool = ThreadPool::new(2).unwrap();
+        let mut net = IaTcnn::load(common::golden(&format!("{case}.safetensors")), Isa::Scalar)
+            .unwrap_or_else(|e| panic!("{case}: {e}"));
+        let floor = net.config().sigma_floor;
+        assert!(floor > 0.0, "{case}");
+        let mut ws = net.workspace(batch);
+        let with_floor = net.forward(&pool, window, mask, &mut ws).unwrap().clone();
+        let g_with_floor = ws.fusion_input().to_vec();
+        net.set_sigma_floor(0.0).unwrap();
+        let plain = net.forward(&pool, window, mask, &mut ws).unwrap().clone();
+        assert_eq!(ws.fusion_input(), &g_with_floor[..], "{case}: G");
+        assert_eq!(with_floor.mean, plain.mean, "{case}");
+        assert_eq!(with_floor.p_valid, plain.p_valid, "{case}");
+        assert_eq!(with_floor.quat, plain.quat, "{case}");
+        let (t_pred, dims) = (plain.t_pred, plain.mean_dims);
+        let agent = case.contains("agent");
+        let n_max = net.config().n_max;
+        let t_obs = net.config().t_obs;
+        for (i, (&rho, &rho_f)) in plain.rho.iter().zip(&with_floor.rho).enumerate() {
+            let slot = i / t_pred;
+            let predicted = !agent || mask[slot * t_obs..(slot + 1) * t_obs].contains(&1.0);
+            let f = if predicted {
+                f64::from(floor) * (i % t_pred + 1) as f64
+            } else {
+                0.0 // an empty slot keeps sigma 1, rho 0
+            };
+            let s = |p: &Prediction, d: usize| f64::from(p.sigma[i * dims + d]);
+            let cov = |sx: f64, sy: f64, r: f64| [sx * sx, sy * sy, r * sx * sy];
+            let want = cov(s(&plain, 0), s(&plain, 1), f64::from(rho));
+            let want = [want[0] + f * f, want[1] + f * f, want[2]];
+            let got = cov(s(&with_floor, 0), s(&with_floor, 1), f64::from(rho_f));
+            for (g, w) in got.iter().zip(want) {
+                assert!(
+                    (g - w).abs() <= 1e-5 * w.abs().max(1.0),
+                    "{case} [{i}]: {got:?} vs {want:?}"
+                );
+            }
+            if dims == 3 {
+                assert_eq!(s(&with_floor, 2), s(&plain, 2), "{case}: speed sigma");
+            }
+        }
+        if let (Some(sigma), Some(rho)) = (
+            io.get("trace.unfloored_sigma"),
+            io.get("trace.unfloored_rho"),
+        ) {
+            // xy: G holds (mu_x, mu_y, sigma_x, sigma_y, rho) * p_valid, sigmas times input_scale.
+            let scale = net.config().input_scale;
+            let mut want = Vec::new();
+            let mut got = Vec::new();
+            for (i, &p) in plain.p_valid.iter().enumerate() {
+                want.extend([
+                    sigma.data[i * 2] * scale * p,
+                    sigma.data[i * 2 + 1] * scale * p,
+                    rho.data[i] * p,
+                ]);
+                got.extend_from_slice(&g_with_floor[i * 5 + 2..i * 5 + 5]);
+            }
+            assert_close(&format!("{case} G before the floor"), &got, &want, TOL);
+        }
+        assert_eq!(batch * n_max * t_pred, plain.rho.len());
+    }
 }
 
 #[test]

@@ -35,6 +35,9 @@ fn forward_allocates_nothing_after_the_first_call() {
         ("ia_tcnn_xy_agent_full", 5),
         ("ia_tcnn_pose_agent", 50),
         ("ia_drestcnn_xy_agent", 50),
+        // The uncertainty floor in both frames.
+        ("ia_tcnn_pose_floor", 50),
+        ("ia_tcnn_xy_agent_floor", 50),
     ] {
         let io = read_io(&format!("{case}.io.safetensors"));
         for isa in isas_to_test() {

@@ -124,6 +124,18 @@ GOLDEN_CASES = (
         {"profile": "xy", "n_max": 64, "frame": "agent", "filters": 128, "residual_base": "constant_velocity"},
         dtype="f16", valid_slots=30, block_traces=False,
     ),
+    # The uncertainty floor (extension sigma_floor): large enough against the random
+    # heads' sigmas (about 1 / input_scale) to move every output Gaussian.
+    GoldenCase(
+        "ia_tcnn_pose_floor", 115,
+        {"profile": "pose", "n_max": 4, "t_pred": 8, "origin": "centroid", "input_scale": 0.5,
+         "residual_base": "constant_velocity", "sigma_floor": 0.25},
+    ),
+    GoldenCase(
+        "ia_tcnn_xy_agent_floor", 116,
+        {"profile": "xy", "n_max": 6, "frame": "agent", "neighbours": 3, "input_scale": 0.5,
+         "residual_base": "constant_velocity", "sigma_floor": 0.2},
+    ),
 )
 
 

@@ -17,8 +17,8 @@ use streetcross::kernels::conv1d::Conv1dShape;
 use streetcross::kernels::isa::Isa;
 use streetcross::nets::attenet::Attenet;
 use streetcross::nets::config::{
-    ArcpConfig, AttenetConfig, DEFAULT_HEADING_MIN_STEP, DEFAULT_NEIGHBOURS, Frame, FusionPool,
-    IaTcnnConfig, Modalities, Origin, Profile, ResidualBase, Variant,
+    ArcpConfig, AttenetConfig, DEFAULT_HEADING_MIN_STEP, DEFAULT_NEIGHBOURS, DEFAULT_SIGMA_FLOOR,
+    Frame, FusionPool, IaTcnnConfig, Modalities, Origin, Profile, ResidualBase, Variant,
 };
 use streetcross::nets::ia_tcnn::IaTcnn;
 use streetcross::nets::random_weights;
@@ -56,6 +56,7 @@ fn ia_tcnn_config(profile: Profile, n_max: usize, t_obs: usize, t_pred: usize) -
         frame: Frame::Scene,
         neighbours: DEFAULT_NEIGHBOURS,
         heading_min_step: DEFAULT_HEADING_MIN_STEP,
+        sigma_floor: DEFAULT_SIGMA_FLOOR,
         input_scale: 1.0,
         trained_on: String::new(),
     }

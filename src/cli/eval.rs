@@ -377,6 +377,36 @@ fn frame_step_option(args: &mut Args) -> Result<Option<u64>> {
         .transpose()
 }
 
+/// `--sigma-floor F`: an uncertainty floor (metres per step,
+/// `docs/contract.md#uncertainty-floor`) in place of the model files' own,
+/// to evaluate a floor without rewriting them. IA-TCNN models only.
+fn sigma_floor_option(args: &mut Args, baseline: bool) -> Result<Option<f32>> {
+    let floor = args
+        .opt("sigma-floor")
+        .map(|v| match v.parse::<f32>() {
+            Ok(f) if f.is_finite() && f >= 0.0 => Ok(f),
+            _ => Err(CliError::Usage(format!(
+                "--sigma-floor {v:?}: expected a number >= 0 (metres per step)"
+            ))),
+        })
+        .transpose()?;
+    if floor.is_some() && baseline {
+        return Err(CliError::Usage(
+            "--sigma-floor is for IA-TCNN models (--weights, or --model ia_tcnn|ia_linconv|ia_drestcnn)"
+                .into(),
+        ));
+    }
+    Ok(floor)
+}
+
+/// `net` with the `--sigma-floor` override, if one was given.
+fn with_sigma_floor(mut net: IaTcnn, floor: Option<f32>) -> Result<IaTcnn> {
+    if let Some(f) = floor {
+        net.set_sigma_floor(f)?;
+    }
+    Ok(net)
+}
+
 /// The folder holding `<scene>/train/` for fitting a baseline on ETH/UCY:
 /// `--train-data DIR`; else `--data` when it has `<scene>/train/`; else
 /// `../shared/data/eth_ucy` from the current folder or the source tree.
@@ -454,10 +484,9 @@ fn eval_eth_ucy(mut args: Args) -> Result<()> {
     let as_json = args.switch("json");
     let threads = super::threads_option(&mut args)?;
     let isa = super::isa_option(&mut args)?;
-    let params = BaselineParams::parse(
-        &mut args,
-        model_name.as_deref().and_then(Baseline::from_name),
-    )?;
+    let baseline = model_name.as_deref().and_then(Baseline::from_name);
+    let params = BaselineParams::parse(&mut args, baseline)?;
+    let sigma_floor = sigma_floor_option(&mut args, baseline.is_some())?;
     args.finish()?;
     if let Some(extra) = args.positionals().first() {
         return Err(CliError::Usage(format!("unexpected argument {extra:?}")));
@@ -480,7 +509,10 @@ fn eval_eth_ucy(mut args: Args) -> Result<()> {
             )));
         }
     };
-    let source = eth_ucy_models(weights, model_name, isa)?;
+    let source = match eth_ucy_models(weights, model_name, isa)? {
+        EthUcyModels::One(net) => EthUcyModels::One(Box::new(with_sigma_floor(*net, sigma_floor)?)),
+        other => other,
+    };
     let data = Path::new(&data);
     let mut results = Vec::new();
     if !as_json {
@@ -507,7 +539,10 @@ fn eval_eth_ucy(mut args: Args) -> Result<()> {
             }
             EthUcyModels::One(n) => Model::IaTcnn(n),
             EthUcyModels::PerScene { dir, variant } => {
-                net = load_ia_tcnn(&per_scene_file(dir, scene, variant), isa)?;
+                net = with_sigma_floor(
+                    load_ia_tcnn(&per_scene_file(dir, scene, variant), isa)?,
+                    sigma_floor,
+                )?;
                 Model::IaTcnn(&net)
             }
         };
@@ -656,8 +691,14 @@ enum DatasetModel {
     Net(Box<IaTcnn>),
 }
 
-/// Reads `--weights` / `--model` for a data set evaluation.
-fn dataset_model(weights: Option<String>, model: Option<String>, isa: Isa) -> Result<DatasetModel> {
+/// Reads `--weights` / `--model` (and applies `--sigma-floor`) for a data
+/// set evaluation.
+fn dataset_model(
+    weights: Option<String>,
+    model: Option<String>,
+    isa: Isa,
+    sigma_floor: Option<f32>,
+) -> Result<DatasetModel> {
     match (weights, model) {
         (Some(_), Some(_)) => Err(CliError::Usage("give --weights or --model, not both".into())),
         (None, None) => Err(CliError::Usage(format!(
@@ -670,7 +711,10 @@ fn dataset_model(weights: Option<String>, model: Option<String>, isa: Isa) -> Re
                 baseline_names()
             ))
         }),
-        (Some(w), None) => Ok(DatasetModel::Net(Box::new(load_ia_tcnn(&w, isa)?))),
+        (Some(w), None) => Ok(DatasetModel::Net(Box::new(with_sigma_floor(
+            load_ia_tcnn(&w, isa)?,
+            sigma_floor,
+        )?))),
     }
 }
 
@@ -694,10 +738,9 @@ fn eval_dataset(mut args: Args, dataset: Dataset) -> Result<()> {
     let as_json = args.switch("json");
     let threads = super::threads_option(&mut args)?;
     let isa = super::isa_option(&mut args)?;
-    let params = BaselineParams::parse(
-        &mut args,
-        model_name.as_deref().and_then(Baseline::from_name),
-    )?;
+    let baseline = model_name.as_deref().and_then(Baseline::from_name);
+    let params = BaselineParams::parse(&mut args, baseline)?;
+    let sigma_floor = sigma_floor_option(&mut args, baseline.is_some())?;
     args.finish()?;
     if let Some(extra) = args.positionals().first() {
         return Err(CliError::Usage(format!("unexpected argument {extra:?}")));
@@ -710,7 +753,7 @@ fn eval_dataset(mut args: Args, dataset: Dataset) -> Result<()> {
     }
     let split = split_option(&split_name, &[Split::Test, Split::Val])?;
     let p = dataset.protocol();
-    let choice = dataset_model(weights, model_name, isa)?;
+    let choice = dataset_model(weights, model_name, isa, sigma_floor)?;
     let data = shared_data_dir(data, dataset)?;
     let mut fit = None;
     let model = match &choice {
@@ -772,6 +815,7 @@ fn eval_trajnet(mut args: Args) -> Result<()> {
     let isa = super::isa_option(&mut args)?;
     let baseline = model_name.as_deref().and_then(Baseline::from_name);
     let params = BaselineParams::parse(&mut args, baseline)?;
+    let sigma_floor = sigma_floor_option(&mut args, baseline.is_some())?;
     args.finish()?;
     if let Some(extra) = args.positionals().first() {
         return Err(CliError::Usage(format!("unexpected argument {extra:?}")));
@@ -787,7 +831,7 @@ fn eval_trajnet(mut args: Args) -> Result<()> {
                 .into(),
         ));
     }
-    let choice = dataset_model(weights, model_name, isa)?;
+    let choice = dataset_model(weights, model_name, isa, sigma_floor)?;
     let opts = TrajnetOptions {
         t_obs,
         t_pred,

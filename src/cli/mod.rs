@@ -164,6 +164,8 @@ pedestrian and every other agent present in all window frames are scored.
   --cv-sigma-a A cv-gauss's a (metres per step) instead of fitting it
   --fit-on-eval  trajnetpp: fit cv-k / cv-gauss on the evaluated file itself (optimistic;
                  without it cv-k uses k = 1 and cv-gauss needs --cv-sigma-a)
+  --sigma-floor F  IA-TCNN: uncertainty floor in metres per step in place of the model
+                 files' sigma_floor (step k's covariance + (F (k+1))^2 I)
   --frame-step N eth_ucy, trajnetpp: frame ids per annotated frame, for every file or
                  scene (default: taken from the data)
   --t-obs N, --t-pred N   trajnetpp: observed / predicted frames (default 8 / 12)

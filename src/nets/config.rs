@@ -194,6 +194,9 @@ pub const DEFAULT_NEIGHBOURS: usize = 7;
 /// gives heading 0.
 pub const DEFAULT_HEADING_MIN_STEP: f32 = 0.01;
 
+/// The default `sigma_floor` (`docs/contract.md#uncertainty-floor`): no floor.
+pub const DEFAULT_SIGMA_FLOOR: f32 = 0.0;
+
 /// The config of an IA-TCNN (any variant).
 #[derive(Clone, Debug, PartialEq)]
 pub struct IaTcnnConfig {
@@ -233,6 +236,10 @@ pub struct IaTcnnConfig {
     /// caller's frame) that sets the heading, else heading 0 (default
     /// 0.01); only written to JSON when it is not the default.
     pub heading_min_step: f32,
+    /// Uncertainty floor, metres per predicted step: step k's output
+    /// position covariance gets `(sigma_floor * (k + 1))^2 I` added
+    /// (default 0, none); only written to JSON when it is not the default.
+    pub sigma_floor: f32,
     /// Scale applied to x, y and v after subtracting the origin (default 1).
     pub input_scale: f32,
     /// Free text on the training data (default empty).
@@ -240,7 +247,7 @@ pub struct IaTcnnConfig {
 }
 
 /// Fields an IA-TCNN config may hold.
-const IA_TCNN_FIELDS: [&str; 19] = [
+const IA_TCNN_FIELDS: [&str; 20] = [
     "format_version",
     "network",
     "variant",
@@ -258,6 +265,7 @@ const IA_TCNN_FIELDS: [&str; 19] = [
     "frame",
     "neighbours",
     "heading_min_step",
+    "sigma_floor",
     "input_scale",
     "trained_on",
 ];
@@ -299,6 +307,7 @@ impl IaTcnnConfig {
         let frame = f.choice("frame", Some(Frame::Scene), &Frame::ALL, Frame::name);
         let neighbours = f.count("neighbours", DEFAULT_NEIGHBOURS);
         let heading_min_step = f.non_negative_f32("heading_min_step", DEFAULT_HEADING_MIN_STEP);
+        let sigma_floor = f.non_negative_f32("sigma_floor", DEFAULT_SIGMA_FLOOR);
         let input_scale = f.positive_f32("input_scale", 1.0);
         let trained_on = f.string("trained_on", "");
         // Sizes are >= 1 here, so `2..` is every count other than one.
@@ -326,6 +335,7 @@ impl IaTcnnConfig {
             frame: frame?,
             neighbours: neighbours?,
             heading_min_step: heading_min_step?,
+            sigma_floor: sigma_floor?,
             input_scale: input_scale?,
             trained_on: trained_on?,
         })
@@ -333,8 +343,9 @@ impl IaTcnnConfig {
 
     /// The config as JSON, every field of `docs/contract.md#config` explicit, including
     /// `"format_version": 1` and `"network": "ia_tcnn"`; the extensions
-    /// `residual_base`, `frame`, `neighbours` and `heading_min_step` only
-    /// when they are not the default (so older files stay byte-identical).
+    /// `residual_base`, `frame`, `neighbours`, `heading_min_step` and
+    /// `sigma_floor` only when they are not the default (so older files stay
+    /// byte-identical).
     pub fn to_json(&self) -> Map<String, Value> {
         let mut m = Map::new();
         m.insert("format_version".into(), FORMAT_VERSION.into());
@@ -364,6 +375,9 @@ impl IaTcnnConfig {
                 "heading_min_step".into(),
                 f64::from(self.heading_min_step).into(),
             );
+        }
+        if self.sigma_floor != DEFAULT_SIGMA_FLOOR {
+            m.insert("sigma_floor".into(), f64::from(self.sigma_floor).into());
         }
         m.insert("input_scale".into(), f64::from(self.input_scale).into());
         m.insert("trained_on".into(), self.trained_on.clone().into());
@@ -1252,6 +1266,7 @@ mod tests {
             frame: Frame::Agent,
             neighbours: 0,
             heading_min_step: 0.5,
+            sigma_floor: 0.03,
             input_scale: 0.1,
             trained_on: "fsc".into(),
         };
@@ -1424,6 +1439,27 @@ mod tests {
             p[2].starts_with("config field heading_min_step: expected a finite"),
             "{p:?}"
         );
+        let mut v = minimal();
+        v["sigma_floor"] = json!(0.02);
+        let mut p = Problems::new();
+        let c = IaTcnnConfig::from_json(&obj(v.clone()), &mut p).unwrap();
+        assert_eq!(c.sigma_floor, 0.02);
+        assert_eq!(
+            c.to_json()["sigma_floor"].as_f64().map(|x| x as f32),
+            Some(0.02)
+        );
+        v["sigma_floor"] = json!(0);
+        let c = IaTcnnConfig::from_json(&obj(v.clone()), &mut p).unwrap();
+        assert!(p.is_empty() && c.sigma_floor == 0.0 && !c.to_json().contains_key("sigma_floor"));
+        for bad in [json!(-0.01), json!("0.02"), json!(1e300)] {
+            v["sigma_floor"] = bad.clone();
+            let p = problems_of(v.clone());
+            assert!(
+                p.len() == 1
+                    && p[0].starts_with("config field sigma_floor: expected a finite number >= 0"),
+                "{bad}: {p:?}"
+            );
+        }
         let mut v = minimal();
         v["neighbours"] = json!(MAX_SIZE + 1);
         assert_eq!(

@@ -9,6 +9,7 @@
 //!   ─► block 0 ─► block 1 (plain or residual) ─► block 2      [L, filters]
 //!   ─► head on the last T_pred steps ─► raw [T_pred, N*P]
 //!   ─► exp / tanh / normalise / sigmoid, residual offset, back to the caller's frame
+//!   ─► uncertainty floor (config `sigma_floor`) on the position Gaussians
 //! ```
 //!
 //! In the agent frame (config `frame: "agent"`) each window's slots with a
@@ -175,7 +176,8 @@ impl IaTcnnWorkspace {
     /// (after the residual add, before mapping back). `[B, N*T_pred*(5|7)]`.
     /// In the agent frame, which has no one normalised frame per window,
     /// the caller-frame outputs normalised as the scene frame would:
-    /// `(mean - origin) * s`, speed and sigmas times `s`.
+    /// `(mean - origin) * s`, speed and sigmas times `s`. Either frame:
+    /// before the uncertainty floor (config `sigma_floor`).
     pub fn fusion_input(&self) -> &[f32] {
         &self.fusion_input
     }
@@ -349,6 +351,22 @@ impl IaTcnn {
     /// The network's config.
     pub fn config(&self) -> &IaTcnnConfig {
         &self.config
+    }
+
+    /// Sets the uncertainty floor (config `sigma_floor`, metres per step,
+    /// `docs/contract.md#uncertainty-floor`) in place of the file's, e.g. to
+    /// evaluate a floor without rewriting the file. It changes the output
+    /// Gaussians only, not ARCP's G. An error for a negative or non-finite
+    /// value.
+    pub fn set_sigma_floor(&mut self, metres_per_step: f32) -> Result<()> {
+        if !(metres_per_step.is_finite() && metres_per_step >= 0.0) {
+            return Err(Error::invalid(
+                "sigma_floor",
+                format!("expected a finite number >= 0 (metres per step), got {metres_per_step}"),
+            ));
+        }
+        self.config.sigma_floor = metres_per_step;
+        Ok(())
     }
 
     /// The kernel path the weights are packed for.
@@ -1143,12 +1161,15 @@ impl IaTcnn {
                 let (x, y) = (param(0) + off_x, param(1) + off_y);
                 let (sx, sy) = (param(log_sigma), param(log_sigma + 1));
                 let (r, p) = (param(rho_col), param(valid_col));
-                *rho_out = r;
                 *valid_out = p;
                 m[0] = x * inv_scale + origin[0];
                 m[1] = y * inv_scale + origin[1];
-                sg[0] = sx * inv_scale;
-                sg[1] = sy * inv_scale;
+                // G (below) keeps the unfloored sigmas and rho.
+                let ([fx, fy], fr) =
+                    floored([sx * inv_scale, sy * inv_scale], r, c.sigma_floor, step);
+                sg[0] = fx;
+                sg[1] = fy;
+                *rho_out = fr;
                 if pose {
                     let v = param(2) + held[0];
                     let sv = param(log_sigma + 2);
@@ -1273,8 +1294,10 @@ impl IaTcnn {
             );
             let p = param(valid_col);
             m[..2].copy_from_slice(&xy);
-            sg[..2].copy_from_slice(&[sx, sy]);
-            *rho_out = r;
+            // G (below) keeps the unfloored sigmas and rho.
+            let (floored_sigma, floored_rho) = floored([sx, sy], r, c.sigma_floor, step);
+            sg[..2].copy_from_slice(&floored_sigma);
+            *rho_out = floored_rho;
             *valid_out = p;
             // G from the caller-frame outputs, normalised as the scene
             // frame's (so one ARCP fusion layer reads either frame).
@@ -1366,6 +1389,22 @@ impl LastObservations {
 fn residual_offset(base: &[f32], step: usize) -> [f32; 2] {
     let ahead = base[4] + step as f32;
     [base[0] + ahead * base[2], base[1] + ahead * base[3]]
+}
+
+/// One step's caller-frame position Gaussian under the uncertainty floor
+/// (`docs/contract.md#uncertainty-floor`): `(floor * (step + 1))^2 I` added
+/// to its covariance, in f64; unchanged when `floor` is 0.
+#[inline]
+fn floored(sigma: [f32; 2], rho: f32, floor: f32, step: usize) -> ([f32; 2], f32) {
+    if floor == 0.0 {
+        return (sigma, rho);
+    }
+    let f = f64::from(floor) * (step + 1) as f64;
+    let (sx, sy) = (f64::from(sigma[0]), f64::from(sigma[1]));
+    let (fx, fy) = ((sx * sx + f * f).sqrt(), (sy * sy + f * f).sqrt());
+    // fx, fy >= f > 0.
+    let r = f64::from(rho) * sx * sy / (fx * fy);
+    ([fx as f32, fy as f32], r as f32)
 }
 
 /// The last frame in which `slot` of a window's mask is valid.

@@ -164,13 +164,15 @@ class ARCP(nn.Module):
     def agent_gaussian_params(self, tcnn_out: dict[str, Tensor]) -> Tensor:
         """G [B, len(G)] of an agent-frame IA-TCNN (SPEC "Agent frame"): the caller-frame
         outputs normalised as in scene mode, ``(mean - origin) * s``, speed and sigmas times
-        ``s``, rho, all times p_valid."""
+        ``s``, rho, all times p_valid; sigmas and rho before the tcnn's ``sigma_floor``."""
         cfg = self.tcnn.config
         s = cfg.input_scale
         origin = tcnn_out["trace.origin"][:, None, None, :]
         mean = tcnn_out["mean"]
         mu = torch.cat([(mean[..., :2] - origin) * s, mean[..., 2:] * s], dim=-1)
-        g = torch.cat([mu, tcnn_out["sigma"] * s, tcnn_out["rho"][..., None]], dim=-1)
+        sigma = tcnn_out.get("trace.unfloored_sigma", tcnn_out["sigma"])
+        rho = tcnn_out.get("trace.unfloored_rho", tcnn_out["rho"])
+        g = torch.cat([mu, sigma * s, rho[..., None]], dim=-1)
         g = g * tcnn_out["p_valid"][..., None]
         return g.reshape(g.shape[0], -1)
 

@@ -53,6 +53,9 @@ class IATCNNConfig:
     frame: str = "scene"
     neighbours: int = 7
     heading_min_step: float = 0.01
+    # Extension: metres per predicted step; step k's position covariance gets
+    # (sigma_floor * (k + 1))^2 I added on output (see ia_tcnn.apply_sigma_floor).
+    sigma_floor: float = 0.0
 
     def __post_init__(self) -> None:
         problems = _field_problems({name: getattr(self, name) for name in _SPEC_ORDER})
@@ -111,7 +114,7 @@ class IATCNNConfig:
         """Every SPEC field explicitly, defaults included, in SPEC order.
 
         The extensions (``residual_base``, ``frame``, ``neighbours``,
-        ``heading_min_step``) are written only when they differ from their
+        ``heading_min_step``, ``sigma_floor``) are written only when they differ from their
         defaults, so a default model's file stays byte-identical and readable
         by any reader of the paper's fields.
         """
@@ -145,7 +148,7 @@ class IATCNNConfig:
         if missing:
             problems.append(f"missing fields {missing}")
         values = {name: data[name] for name in _SPEC_ORDER if name in data}
-        for name in ("input_scale", "heading_min_step"):
+        for name in ("input_scale", "heading_min_step", "sigma_floor"):
             number = values.get(name)
             if isinstance(number, int) and not isinstance(number, bool):
                 values[name] = float(number)  # some encoders write 1.0 as 1
@@ -164,10 +167,11 @@ class IATCNNConfig:
 _SPEC_ORDER = (
     "variant", "profile", "n_max", "t_obs", "t_pred", "kernel", "filters",
     "convs_per_block", "mask_channel", "residual", "residual_base", "origin", "input_scale", "trained_on",
-    "frame", "neighbours", "heading_min_step",
+    "frame", "neighbours", "heading_min_step", "sigma_floor",
 )
 # Extension fields and their defaults: written to a file only when not the default.
-_EXTENSIONS = {"residual_base": "last_position", "frame": "scene", "neighbours": 7, "heading_min_step": 0.01}
+_EXTENSIONS = {"residual_base": "last_position", "frame": "scene", "neighbours": 7, "heading_min_step": 0.01,
+               "sigma_floor": 0.0}
 _REQUIRED = ("profile", "n_max", "t_obs", "t_pred")
 _DEFAULTS = {f.name: f.default for f in fields(IATCNNConfig) if f.name not in _REQUIRED}
 assert set(_SPEC_ORDER) == {f.name for f in fields(IATCNNConfig)}
@@ -200,6 +204,9 @@ def _field_problems(config: dict[str, Any]) -> list[str]:
     step = config["heading_min_step"]
     if not isinstance(step, float) or not math.isfinite(step) or step < 0:
         problems.append(f"heading_min_step must be a finite number >= 0, got {step!r}")
+    floor = config["sigma_floor"]
+    if not isinstance(floor, float) or not math.isfinite(floor) or floor < 0:
+        problems.append(f"sigma_floor must be a finite number >= 0 (metres per step), got {floor!r}")
     if not isinstance(config["trained_on"], str):
         problems.append(f"trained_on must be a string, got {config['trained_on']!r}")
     if config["variant"] == "ia_linconv" and config["convs_per_block"] != 1:

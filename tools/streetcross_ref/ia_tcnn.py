@@ -111,7 +111,7 @@ class IATCNN(nn.Module):
         block_outputs = self.run_blocks(inputs.transpose(1, 2))
         final = block_outputs[-1][:, :, -cfg.t_pred :].transpose(1, 2)
         head = self.head(final)
-        out = self.decode(head, origin, base)
+        out = apply_sigma_floor(self.decode(head, origin, base), cfg)
         if trace:
             out["trace.input"] = inputs
             out["trace.origin"] = origin
@@ -135,8 +135,13 @@ class IATCNN(nn.Module):
         final = block_outputs[-1][:, :, -cfg.t_pred :].transpose(1, 2)
         head = self.head(final)  # [E, T_pred, P]
         ego = decode_ego(head, views["base"], cfg)
-        out = to_caller_frame(ego, views["pose"], views["seen"], cfg)
+        unfloored = to_caller_frame(ego, views["pose"], views["seen"], cfg)
+        out = apply_sigma_floor(unfloored, cfg, views["seen"])
         out = {k: v.reshape(batch, n, *v.shape[1:]) for k, v in out.items()}
+        if trace and cfg.sigma_floor > 0:
+            # ARCP's G is taken before the floor (agent_gaussian_params).
+            for name in ("sigma", "rho"):
+                out[f"trace.unfloored_{name}"] = unfloored[name].reshape(batch, n, *unfloored[name].shape[1:])
         if trace:
             out["trace.input"] = views["input"]
             out["trace.origin"] = self.origin(window, valid)
@@ -210,6 +215,30 @@ class IATCNN(nn.Module):
         if "quat" in layout:
             out["quat"] = F.normalize(raw[..., layout["quat"]] + base[..., 3:5], dim=-1, eps=QUAT_NORM_EPS)
         return out
+
+
+def apply_sigma_floor(out: dict[str, Tensor], cfg: IATCNNConfig, predicted: Tensor | None = None) -> dict[str, Tensor]:
+    """Outputs with the uncertainty floor (extension ``sigma_floor``) on every position Gaussian.
+
+    Step k (0-based) gets ``(sigma_floor * (k + 1))^2 I`` added to its caller-frame
+    covariance: ``sigma' = sqrt(sigma^2 + f_k^2)`` for x and y, ``rho' = rho sigma_x
+    sigma_y / (sigma_x' sigma_y')``; the speed sigma is unchanged. ``predicted [E]``
+    (agent frame) marks the slots the network predicted; the others keep the
+    empty-slot values. A floor of 0 returns ``out`` itself.
+    """
+    if cfg.sigma_floor == 0:
+        return out
+    steps = out["rho"].shape[-1]
+    f = cfg.sigma_floor * torch.arange(1, steps + 1, dtype=out["rho"].dtype, device=out["rho"].device)
+    sx, sy = out["sigma"][..., 0], out["sigma"][..., 1]
+    fx, fy = torch.sqrt(sx * sx + f * f), torch.sqrt(sy * sy + f * f)
+    rho = out["rho"] * sx * sy / (fx * fy)
+    sigma = torch.cat([torch.stack([fx, fy], dim=-1), out["sigma"][..., 2:]], dim=-1)
+    if predicted is not None:
+        keep = predicted.reshape(-1, *([1] * (rho.dim() - 1)))
+        sigma = torch.where(keep[..., None], sigma, out["sigma"])
+        rho = torch.where(keep, rho, out["rho"])
+    return {**out, "sigma": sigma, "rho": rho}
 
 
 def residual_base(features: Tensor, valid: Tensor, t_pred: int, kind: str) -> Tensor:

@@ -150,3 +150,46 @@ def test_head_has_one_agents_rows_and_extensions_are_written_only_when_not_defau
     scene = IATCNNConfig(profile="xy", n_max=3, t_obs=8, t_pred=12)
     assert not {"frame", "neighbours", "heading_min_step"} & set(scene.to_dict())
     assert IATCNNConfig.from_dict(d) == config
+
+
+@pytest.mark.parametrize("frame", ["agent", "scene"])
+@pytest.mark.parametrize("profile", ["xy", "pose"])
+def test_sigma_floor_adds_an_isotropic_covariance_that_grows_with_the_step(frame, profile):
+    config = agent_config(profile=profile, frame=frame, input_scale=0.25)
+    floor = 0.07
+    plain, with_floor = seeded(config), seeded(IATCNNConfig(**{**config.__dict__, "sigma_floor": floor}))
+    window, mask = agent_scene(np.random.default_rng(3), 3, config.n_max, config.t_obs, profile)
+    window, mask = torch.from_numpy(window).double(), torch.from_numpy(mask).double()
+    with torch.no_grad():
+        base, got = plain(window, mask), with_floor(window, mask)
+    for name in ("mean", "p_valid") + (("quat",) if profile == "pose" else ()):
+        assert torch.equal(got[name], base[name]), name
+    # In metres of the caller's frame, whatever input_scale is: step k gets (floor * (k + 1))^2 I.
+    f = floor * torch.arange(1, config.t_pred + 1, dtype=torch.float64)
+    want = covariance(base) + (f * f)[:, None, None] * torch.eye(2, dtype=torch.float64)
+    predicted = (mask > 0.5).any(-1) if frame == "agent" else torch.ones(mask.shape[:2], dtype=torch.bool)
+    assert torch.allclose(covariance(got)[predicted], want[predicted], rtol=1e-12, atol=1e-12)
+    # Agent-frame slots with no valid frame keep the empty-slot values; the speed sigma is unchanged.
+    assert torch.equal(got["sigma"][~predicted], base["sigma"][~predicted])
+    assert torch.equal(got["sigma"][..., 2:], base["sigma"][..., 2:])
+
+
+def test_sigma_floor_leaves_arcp_g_unchanged():
+    from streetcross_ref.arcp import ARCP
+    from streetcross_ref.config import ARCPConfig
+
+    for frame in ("agent", "scene"):
+        tcnn = agent_config(frame=frame, input_scale=0.5)
+        g = []
+        for floor in (0.0, 0.3):
+            cfg = ARCPConfig(tcnn=IATCNNConfig(**{**tcnn.__dict__, "sigma_floor": floor}), attenet=None,
+                             modalities=("motion",), motion_channels=4, motion_h=2, motion_w=2)
+            torch.manual_seed(0)
+            model = ARCP(cfg).double().eval()
+            window, mask = agent_scene(np.random.default_rng(1), 3, tcnn.n_max, tcnn.t_obs, "xy")
+            with torch.no_grad():
+                out = model(window=torch.from_numpy(window).double(), mask=torch.from_numpy(mask).double(),
+                            trace=True)
+            g.append((out["trace.g"], out["tcnn.sigma"]))
+        assert torch.equal(g[0][0], g[1][0]), frame
+        assert not torch.equal(g[0][1], g[1][1]), frame

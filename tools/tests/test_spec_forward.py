@@ -99,10 +99,16 @@ def spec_forward(cfg: IATCNNConfig, w: dict, window: np.ndarray, mask: np.ndarra
                 quat_base[i] = last_norm[i, 3:5]
     mean /= s
     mean[..., :2] += origin
+    sigma = np.exp(log_sigma) / s
+    rho = np.tanh(raw[..., 6 if pose else 4])
+    for i in range(n):
+        for k in range(cfg.t_pred):
+            cov = floored(position_cov(sigma[i, k], rho[i, k]), cfg, k)
+            sigma[i, k, :2], rho[i, k] = gaussian_of(cov)
     out = {
         "mean": mean,
-        "sigma": np.exp(log_sigma) / s,
-        "rho": np.tanh(raw[..., 6 if pose else 4]),
+        "sigma": sigma,
+        "rho": rho,
         "p_valid": 1 / (1 + np.exp(-raw[..., -1])),
         "trace.input": x,
         "trace.origin": origin,
@@ -115,6 +121,23 @@ def spec_forward(cfg: IATCNNConfig, w: dict, window: np.ndarray, mask: np.ndarra
         q = raw[..., 7:9] + quat_base[:, None, :]
         out["quat"] = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
     return out
+
+
+def position_cov(sigma: np.ndarray, rho: float) -> np.ndarray:
+    """The 2x2 covariance of (sigma_x, sigma_y, ...) and rho."""
+    c = rho * sigma[0] * sigma[1]
+    return np.array([[sigma[0] ** 2, c], [c, sigma[1] ** 2]])
+
+
+def floored(cov: np.ndarray, cfg: IATCNNConfig, k: int) -> np.ndarray:
+    """Extension sigma_floor: step k's covariance plus (sigma_floor * (k + 1))^2 I."""
+    return cov + (cfg.sigma_floor * (k + 1)) ** 2 * np.eye(2)
+
+
+def gaussian_of(cov: np.ndarray) -> tuple[np.ndarray, float]:
+    """(sigma_x, sigma_y) and rho of a 2x2 covariance."""
+    sx, sy = np.sqrt(cov[0, 0]), np.sqrt(cov[1, 1])
+    return np.array([sx, sy]), cov[0, 1] / (sx * sy)
 
 
 def run_blocks(cfg: IATCNNConfig, w: dict, x: np.ndarray) -> list[np.ndarray]:
@@ -164,6 +187,9 @@ def spec_forward_agent(cfg: IATCNNConfig, w: dict, window: np.ndarray, mask: np.
     }
     if pose:
         out["quat"] = np.tile([1.0, 0.0], (n, cfg.t_pred, 1))
+    if cfg.sigma_floor > 0:  # ARCP's G reads these
+        out["trace.unfloored_sigma"] = out["sigma"].copy()
+        out["trace.unfloored_rho"] = out["rho"].copy()
     for i in seen:
         p_i = last[i][:2]
         if pose:
@@ -217,8 +243,9 @@ def spec_forward_agent(cfg: IATCNNConfig, w: dict, window: np.ndarray, mask: np.
             cov = np.array([[sig[k, 0] ** 2, r[k] * sig[k, 0] * sig[k, 1]],
                             [r[k] * sig[k, 0] * sig[k, 1], sig[k, 1] ** 2]])
             cov = rot @ cov @ rot.T / s**2
-            out["sigma"][i, k, :2] = np.sqrt(np.diag(cov))
-            out["rho"][i, k] = cov[0, 1] / np.sqrt(cov[0, 0] * cov[1, 1])
+            if cfg.sigma_floor > 0:
+                out["trace.unfloored_sigma"][i, k, :2], out["trace.unfloored_rho"][i, k] = gaussian_of(cov)
+            out["sigma"][i, k, :2], out["rho"][i, k] = gaussian_of(floored(cov, cfg, k))
         if pose:
             out["mean"][i, :, 2] = mu[:, 2] / s
             out["sigma"][i, :, 2] = sig[:, 2] / s
@@ -251,7 +278,9 @@ def test_spec_forward_reproduces_golden(case):
                 if name not in io:  # a case written without its block traces
                     assert name.startswith("trace.block"), name
                     continue
-                want = io[name][b] if name in ("mean", "sigma", "rho", "p_valid", "quat", "trace.origin") \
+                per_window = ("mean", "sigma", "rho", "p_valid", "quat", "trace.origin",
+                              "trace.unfloored_sigma", "trace.unfloored_rho")
+                want = io[name][b] if name in per_window \
                     else io[name][b * n : (b + 1) * n]
                 if name.startswith("trace.block") or name == "trace.head":
                     want, value = want[seen], value[seen]  # unspecified for slots with no valid frame
