@@ -57,6 +57,7 @@
 //! speed errors, exported training windows) and any TrajNet++ file are in
 //! [`datasets`].
 
+pub mod crossing;
 pub mod datasets;
 pub mod prob;
 

@@ -7,6 +7,7 @@ mod compare;
 mod decide;
 mod error;
 mod eval;
+mod eval_crossing;
 mod export_windows;
 mod inspect;
 mod plot;
@@ -29,6 +30,7 @@ Commands:
   decide    replay a track file (and camera frames) through ARCP, one decision per tick
   predict   predicted trajectories of every tracked agent (IA-TCNN), as CSV or JSON
   eval-trajectories  ADE/FDE, best-of-20, NLL, calibration on ETH/UCY, L-CAS, DUT, TrajNet++
+  eval-crossing      score a crossing method (truth, cv-rule, ia_tcnn) against ground-truth labels
   export-windows     the L-CAS or DUT windows of one split as tensors for training
   plot-trajectories  draw one window's observed, true and predicted trajectories to a PNG
   inspect   show a weight file's config, tensors and size
@@ -176,6 +178,52 @@ pedestrian and every other agent present in all window frames are scored.
                  trajnetpp also \"data\", \"fps\", \"frame_steps\", \"t_obs\", \"t_pred\"
   --threads N, --isa NAME   as for run";
 
+const EVAL_CROSSING_HELP: &str = "\
+Usage: streetcross eval-crossing --dataset dut [--split test|val|train] --model M [options]
+       streetcross eval-crossing --tracks FILE --corridor x,y,heading_deg,length,width --model M [options]
+
+Scores a crossing method against labels made from the ground truth
+(docs/crossing_benchmark.md). A tick is safe iff the light (if any) is green or
+off and, while the robot crosses at --speed from that tick (road width / speed
+seconds), no vehicle or cyclist is inside the corridor grown by --margin and no
+agent comes within --margin of the robot. A tick whose crossing would end after
+the annotation has no label (counted, left out). Prints the safe class's
+precision, recall and accuracy (the paper's table), the false-safe rate (unsafe
+ticks called safe per 1,000 unsafe ticks) and the counts: TS/FS/TU/FU = true
+safe, false safe, true unsafe, false unsafe; the label balance goes to stderr.
+
+--dataset dut: the 17 DUT crosswalk clips, split by clip as eval-trajectories
+(NN mod 5: 0 test, 2 val, else train); one sample every 12 video frames (2 fps,
+the shipped DUT model's rate), a tick at every sample from the 10th, two robots
+(west kerb x 9.33 heading east, east kerb x 17.35 heading west, on the crosswalk's
+centre line y 11.61: found from the pedestrians' crossings and the cars' lane).
+--tracks FILE: a track file as for decide (.csv t,track_id,class,x,y,v,yaw, or
+Social-GAN text), one robot at --corridor; the file's distinct times are the
+samples, a tick at every one from the T_obs-th.
+
+Methods (--model):
+  truth    the labels themselves through the same scoring path (must be 100%)
+  cv-rule  constant-velocity positions over the model horizon (10 steps) fed to
+           the same rule; beyond the horizon the last velocity is extrapolated
+  ia_tcnn  IA-TCNN means (--weights W, default the shipped weights/dut model),
+           optionally grown by k sigma (--sigma-k), fed to the same rule
+Options:
+  --speed M_S      robot crossing speed (default 1.25 m/s, the DUT crossers' median)
+  --margin M       safety margin (default 1.5 m)
+  --pedestrian-margin M|none  the robot check's margin for pedestrians (default: --margin);
+                   none: pedestrians are never a conflict (DUT's crowds fill the crosswalk)
+  --width W        dut: corridor width (default 2 m)
+  --light L        tracks: the light at every tick, green|red|yellow|off (default none)
+  --sigma-k K|fit  grow each predicted position's clearance by K * max(sigma_x,
+                   sigma_y) (default 0); fit: choose K on dut val by accuracy
+  --data DIR       folder with dut/trajectories_filtered/ (default ../shared/data)
+  --json           one JSON object: benchmark, method, speed, margin, dt, t_obs,
+                   sigma_k, ticks, labelled, safe, unsafe, unlabelled, true_safe,
+                   false_safe, true_unsafe, false_unsafe, precision, recall,
+                   accuracy, false_safe_per_1000 (null where undefined), dropped_agents
+  --confusion P.png  draw the confusion matrix (labels across, calls down)
+  --threads N, --isa NAME   as for run";
+
 const EXPORT_WINDOWS_HELP: &str = "\
 Usage: streetcross export-windows --dataset lcas|dut --split train|val|test --out F.safetensors
                                   [--n-max N] [--data DIR]
@@ -285,6 +333,7 @@ fn dispatch(raw: &[String]) -> Result<()> {
             "decide" => Some(DECIDE_HELP),
             "predict" => Some(PREDICT_HELP),
             "eval-trajectories" => Some(EVAL_HELP),
+            "eval-crossing" => Some(EVAL_CROSSING_HELP),
             "export-windows" => Some(EXPORT_WINDOWS_HELP),
             "plot-trajectories" => Some(PLOT_HELP),
             _ => None,
@@ -305,6 +354,7 @@ fn dispatch(raw: &[String]) -> Result<()> {
         "eval-trajectories" => {
             eval::eval_trajectories(Args::parse(rest, &["json", "fit-on-eval"])?)
         }
+        "eval-crossing" => eval_crossing::eval_crossing(Args::parse(rest, &["json"])?),
         "export-windows" => export_windows::export_windows(Args::parse(rest, &[])?),
         "plot-trajectories" => plot::plot_trajectories(Args::parse(rest, &["with-cv"])?),
         "help" | "--help" | "-h" => match rest.first() {

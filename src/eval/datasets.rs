@@ -632,6 +632,21 @@ pub fn dut_clip_windows(
     Ok(out)
 }
 
+/// The observed rows of one DUT clip (a [`read_dut`] table) for each
+/// list of sample frames in `ticks` (video frame numbers), exactly as a
+/// window of [`dut_clip_windows`] holds its observed samples: file order,
+/// `t = frame / 23.976`, and `v`, `yaw` by the feature rule ([module
+/// docs](self), "Pose features"). For windows that end where no full
+/// 20-sample window exists (the crossing benchmark's ticks).
+pub fn dut_observed(table: &TrackTable, ticks: &[Vec<u64>]) -> Result<Vec<Vec<Detection>>> {
+    let index = TrackIndex::new(table, DUT_FPS)?;
+    let at = |f: u64| f as f64 / DUT_FPS;
+    Ok(ticks
+        .iter()
+        .map(|frames| index.observed(frames, true, DUT_STRIDE_FRAMES, &at, DUT_FPS))
+        .collect())
+}
+
 /// A table's rows by track and by integer frame (`round(t * fps)`).
 struct TrackIndex<'a> {
     rows: &'a [TrackRow],
@@ -755,6 +770,40 @@ impl<'a> TrackIndex<'a> {
         None
     }
 
+    /// Every row of the sample frames `obs`, in file order, as detections
+    /// at `time_of(frame)`; with `pose`, `v` and `yaw` by the feature rule.
+    fn observed(
+        &self,
+        obs: &[u64],
+        pose: bool,
+        lag: u64,
+        time_of: &dyn Fn(u64) -> f64,
+        fps: f64,
+    ) -> Vec<Detection> {
+        let mut rows: Vec<usize> = obs
+            .iter()
+            .filter_map(|f| self.by_frame.get(f))
+            .flatten()
+            .copied()
+            .collect();
+        rows.sort_unstable();
+        rows.iter()
+            .map(|&i| {
+                let r = &self.rows[i];
+                let f = (r.t * self.fps).round() as u64;
+                let mut d = r.detection();
+                d.t = time_of(f);
+                d.v = None;
+                d.yaw = None;
+                if pose && let Some(s) = self.state(r.track_id, f, lag, fps) {
+                    d.v = Some(s.v);
+                    d.yaw = Some(s.yaw);
+                }
+                d
+            })
+            .collect()
+    }
+
     /// The window over the sample frames `seq` (observed then predicted),
     /// or `None` with fewer than `min_scored` scored agents. Frame `f` is
     /// at `time_of(f)` seconds, for the frame times and the detections;
@@ -796,22 +845,7 @@ impl<'a> TrackIndex<'a> {
         if agents.iter().filter(|a| a.scored).count() < p.min_scored {
             return None;
         }
-        let observed = rows
-            .iter()
-            .map(|&i| {
-                let r = &self.rows[i];
-                let f = (r.t * self.fps).round() as u64;
-                let mut d = r.detection();
-                d.t = time_of(f);
-                d.v = None;
-                d.yaw = None;
-                if pose && let Some(s) = self.state(r.track_id, f, lag, fps) {
-                    d.v = Some(s.v);
-                    d.yaw = Some(s.yaw);
-                }
-                d
-            })
-            .collect();
+        let observed = self.observed(obs, pose, lag, time_of, fps);
         Some(DatasetWindow {
             split,
             key,

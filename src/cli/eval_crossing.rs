@@ -1,0 +1,552 @@
+//! `streetcross eval-crossing`: a crossing method scored against the
+//! ground-truth labels of [`streetcross::eval::crossing`], on the DUT
+//! crossing benchmark or on a track file with a corridor given here. The
+//! library labels and scores; this file reads options, prints the table
+//! or JSON and draws the confusion picture.
+
+use std::io::{IsTerminal, Write};
+use std::path::{Path, PathBuf};
+
+use plotters::prelude::*;
+use plotters::style::register_font;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+use serde_json::json;
+
+use super::args::Args;
+use super::decide::read_tracks;
+use super::error::{CliError, Result};
+use super::eval::{shared_data_dir, split_option};
+use streetcross::crossing::LightState;
+use streetcross::eval::Model;
+use streetcross::eval::crossing::{
+    Benchmark, CrossingMethod, CrossingResult, CrossingRule, DEFAULT_CORRIDOR_WIDTH,
+    DEFAULT_MARGIN, DEFAULT_SPEED, PredictThenRule, Truth, choose_sigma_k, dut_benchmark, evaluate,
+    track_benchmark,
+};
+use streetcross::eval::datasets::{Dataset, Split};
+use streetcross::nets::Network;
+use streetcross::nets::baselines::ConstantVelocity;
+use streetcross::nets::ia_tcnn::IaTcnn;
+use streetcross::{Error, Isa};
+
+/// The shipped DUT motion model, the default of `--model ia_tcnn`.
+const SHIPPED_DUT_WEIGHTS: &str = "weights/dut/ia_tcnn.safetensors";
+
+/// The font of the confusion picture (the one `plot-trajectories` uses).
+const FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans-subset.ttf");
+
+/// Size of the confusion picture, pixels.
+const PICTURE: (u32, u32) = (720, 600);
+
+/// The methods of `--model`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum MethodName {
+    Truth,
+    CvRule,
+    IaTcnn,
+}
+
+impl MethodName {
+    fn parse(name: &str) -> Result<MethodName> {
+        match name {
+            "truth" => Ok(MethodName::Truth),
+            "cv-rule" => Ok(MethodName::CvRule),
+            "ia_tcnn" => Ok(MethodName::IaTcnn),
+            other => Err(CliError::Usage(format!(
+                "--model {other:?}: expected truth, cv-rule or ia_tcnn"
+            ))),
+        }
+    }
+}
+
+/// `--sigma-k K` or `--sigma-k fit` (choose on DUT val).
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum SigmaK {
+    Given(f64),
+    FitOnVal,
+}
+
+/// Where the ticks come from.
+enum Source {
+    Dut { data: Option<String>, split: Split },
+    Tracks { path: String, corridor: [f64; 5] },
+}
+
+/// Runs `eval-crossing`.
+pub fn eval_crossing(mut args: Args) -> Result<()> {
+    let dataset = args.opt("dataset");
+    let tracks = args.opt("tracks");
+    let corridor = args.opt("corridor");
+    let split = args.opt("split");
+    let data = args.opt("data");
+    let light = args.opt("light");
+    let speed: f64 = args.parsed("speed", DEFAULT_SPEED)?;
+    let margin: f64 = args.parsed("margin", DEFAULT_MARGIN)?;
+    let pedestrian_margin = match args.opt("pedestrian-margin").as_deref() {
+        None => Some(margin),
+        Some("none") => None,
+        Some(v) => Some(v.parse::<f64>().map_err(|_| {
+            CliError::Usage(format!(
+                "--pedestrian-margin {v:?}: expected metres or none"
+            ))
+        })?),
+    };
+    let width: Option<f64> = args.parsed_opt("width")?;
+    let method = MethodName::parse(&args.req("model")?)?;
+    let weights = args.opt("weights");
+    let sigma_k = args.opt("sigma-k");
+    let as_json = args.switch("json");
+    let confusion = args.opt("confusion");
+    let threads = super::threads_option(&mut args)?;
+    let isa = super::isa_option(&mut args)?;
+    args.finish()?;
+    if let Some(extra) = args.positionals().first() {
+        return Err(CliError::Usage(format!("unexpected argument {extra:?}")));
+    }
+    let rule = CrossingRule::with_pedestrian_margin(speed, margin, pedestrian_margin)?;
+    let source = match (dataset.as_deref(), tracks) {
+        (Some(_), Some(_)) => {
+            return Err(CliError::Usage(
+                "give --dataset dut or --tracks FILE, not both".into(),
+            ));
+        }
+        (None, None) => {
+            return Err(CliError::Usage(
+                "missing --dataset dut or --tracks FILE --corridor x,y,heading_deg,length,width"
+                    .into(),
+            ));
+        }
+        (Some("dut"), None) => {
+            if corridor.is_some() || light.is_some() {
+                return Err(CliError::Usage(
+                    "--corridor and --light are for --tracks; DUT's robots stand at the kerbs \
+                     found from the data, and its crosswalk has no light"
+                        .into(),
+                ));
+            }
+            let split = split_option(
+                split.as_deref().unwrap_or("test"),
+                &[Split::Test, Split::Val, Split::Train],
+            )?;
+            Source::Dut { data, split }
+        }
+        (Some(other), None) => {
+            return Err(CliError::Usage(format!(
+                "--dataset {other:?}: the crossing benchmark is dut (or --tracks FILE)"
+            )));
+        }
+        (None, Some(path)) => {
+            if split.is_some() || data.is_some() || width.is_some() {
+                return Err(CliError::Usage(
+                    "--split, --data and --width are for --dataset dut; a track file is \
+                     evaluated whole, its corridor width is in --corridor"
+                        .into(),
+                ));
+            }
+            let Some(c) = corridor else {
+                return Err(CliError::Usage(
+                    "--tracks needs --corridor x,y,heading_deg,length,width (the robot at the \
+                     kerb in the file's frame, the crossing direction in degrees from +x, the \
+                     road width and the corridor width, metres)"
+                        .into(),
+                ));
+            };
+            Source::Tracks {
+                path,
+                corridor: corridor_option(&c)?,
+            }
+        }
+    };
+    let light = light.as_deref().map(light_option).transpose()?;
+    let sigma_k = match sigma_k.as_deref() {
+        None => SigmaK::Given(0.0),
+        Some("fit") => SigmaK::FitOnVal,
+        Some(v) => match v.parse::<f64>() {
+            Ok(k) if k.is_finite() && k >= 0.0 => SigmaK::Given(k),
+            _ => {
+                return Err(CliError::Usage(format!(
+                    "--sigma-k {v:?}: expected a number >= 0 or fit"
+                )));
+            }
+        },
+    };
+    if method == MethodName::Truth && (weights.is_some() || sigma_k != SigmaK::Given(0.0)) {
+        return Err(CliError::Usage(
+            "--weights and --sigma-k are for a prediction method (cv-rule, ia_tcnn)".into(),
+        ));
+    }
+    if method == MethodName::CvRule && weights.is_some() {
+        return Err(CliError::Usage("--weights is for --model ia_tcnn".into()));
+    }
+    if sigma_k == SigmaK::FitOnVal && matches!(source, Source::Tracks { .. }) {
+        return Err(CliError::Usage(
+            "--sigma-k fit chooses k on DUT's val split; a track file has none: give --sigma-k K"
+                .into(),
+        ));
+    }
+    let net = match method {
+        MethodName::IaTcnn => Some(load_ia_tcnn(weights.as_deref(), isa)?),
+        _ => None,
+    };
+    let t_obs = net
+        .as_ref()
+        .map_or(Dataset::Dut.protocol().t_obs, |n| n.config().t_obs);
+    let width = width.unwrap_or(DEFAULT_CORRIDOR_WIDTH);
+    let dut_data = match &source {
+        Source::Dut { data, .. } => Some(shared_data_dir(data.clone(), Dataset::Dut)?),
+        Source::Tracks { .. } => None,
+    };
+    let bench = match &source {
+        Source::Dut { split, .. } => {
+            let data = dut_data.as_deref().expect("resolved above");
+            if let Some(n) = &net
+                && n.config().t_obs != Dataset::Dut.protocol().t_obs
+            {
+                return Err(CliError::Usage(format!(
+                    "the model observes {} samples; the DUT ticks observe {}",
+                    n.config().t_obs,
+                    Dataset::Dut.protocol().t_obs
+                )));
+            }
+            dut_benchmark(data, *split, rule, width)?
+        }
+        Source::Tracks { path, corridor } => {
+            let table = read_tracks(path)?;
+            let [x, y, heading_deg, length, width] = *corridor;
+            let c = streetcross::eval::crossing::Corridor::new(
+                x,
+                y,
+                heading_deg.to_radians(),
+                length,
+                width,
+            )?;
+            track_benchmark(&table, c, light, rule, t_obs)?
+        }
+    };
+    let dataset_label = match &source {
+        Source::Dut { split, .. } => format!("dut {split}"),
+        Source::Tracks { path, .. } => file_name(path),
+    };
+    let b = bench.balance();
+    eprintln!(
+        "{dataset_label}: {} ticks ({} scenes, {:.3} s apart, {} observed samples), crossing \
+         {:.2} s at {speed} m/s with margin {margin} m: {} safe, {} unsafe, {} unlabelled (the \
+         crossing would end after the annotation)",
+        bench.ticks.len(),
+        bench.scenes.len(),
+        bench.dt,
+        bench.t_obs,
+        bench
+            .ticks
+            .first()
+            .map_or(0.0, |t| rule.crossing_time(&t.corridor)),
+        b.safe,
+        b.unsafe_,
+        b.unlabelled
+    );
+    let t_pred = net
+        .as_ref()
+        .map_or(Dataset::Dut.protocol().t_pred, |n| n.config().t_pred);
+    let cv = ConstantVelocity::new(t_pred, bench.dt as f32)?;
+    let model = match &net {
+        Some(n) => Model::IaTcnn(n),
+        None => Model::Cv(cv),
+    };
+    let k = match (sigma_k, &source) {
+        (SigmaK::Given(k), _) => k,
+        (SigmaK::FitOnVal, Source::Dut { .. }) => {
+            let data = dut_data.as_deref().expect("resolved above");
+            let val = dut_benchmark(data, Split::Val, rule, width)?;
+            let (k, tried) = choose_sigma_k(&val, model, threads)?;
+            let list: Vec<String> = tried
+                .iter()
+                .map(|(k, r)| format!("{k}:{}", pct(r.confusion.accuracy())))
+                .collect();
+            eprintln!(
+                "{dataset_label}: sigma k = {k} chosen on dut val by accuracy (k:accuracy% {})",
+                list.join(" ")
+            );
+            k
+        }
+        (SigmaK::FitOnVal, Source::Tracks { .. }) => {
+            return Err(CliError::Usage(
+                "--sigma-k fit needs DUT's val split".into(),
+            ));
+        }
+    };
+    let mut chosen: Box<dyn CrossingMethod + '_> = match method {
+        MethodName::Truth => Box::new(Truth),
+        _ => Box::new(PredictThenRule {
+            model,
+            sigma_k: k,
+            threads,
+        }),
+    };
+    let show = std::io::stderr().is_terminal();
+    let mut progress = |done: usize, total: usize| {
+        if show {
+            eprint!("\r{dataset_label}: {done}/{total} ticks");
+            let _ = std::io::stderr().flush();
+        }
+    };
+    let result = evaluate(&bench, chosen.as_mut(), &mut progress);
+    if show {
+        eprint!("\r\x1b[K");
+    }
+    let mut result = result?;
+    result.benchmark = dataset_label;
+    if result.dropped_agents > 0 {
+        eprintln!(
+            "warning: {} agents (over all ticks) did not fit into the model's N_max slots and \
+             were not predicted",
+            result.dropped_agents
+        );
+    }
+    print_result(&result, &bench, k, as_json);
+    if let Some(path) = confusion {
+        write_confusion(&path, &result)?;
+    }
+    Ok(())
+}
+
+/// `--corridor x,y,heading_deg,length,width`.
+fn corridor_option(text: &str) -> Result<[f64; 5]> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let values: Vec<f64> = parts.iter().filter_map(|p| p.parse().ok()).collect();
+    match <[f64; 5]>::try_from(values) {
+        Ok(v) if parts.len() == 5 && v.iter().all(|x| x.is_finite()) => Ok(v),
+        _ => Err(CliError::Usage(format!(
+            "--corridor {text:?}: expected five numbers x,y,heading_deg,length,width"
+        ))),
+    }
+}
+
+/// `--light green|red|yellow|off`.
+fn light_option(name: &str) -> Result<LightState> {
+    match LightState::from_class(0, name) {
+        LightState::Other(_) => Err(CliError::Usage(format!(
+            "--light {name:?}: expected green, red, yellow or off"
+        ))),
+        state => Ok(state),
+    }
+}
+
+/// Loads IA-TCNN weights (`--weights`, else the shipped DUT model).
+fn load_ia_tcnn(weights: Option<&str>, isa: Isa) -> Result<IaTcnn> {
+    let path = match weights {
+        Some(w) => PathBuf::from(w),
+        None => {
+            let here = PathBuf::from(SHIPPED_DUT_WEIGHTS);
+            if here.is_file() {
+                here
+            } else {
+                Path::new(env!("CARGO_MANIFEST_DIR")).join(SHIPPED_DUT_WEIGHTS)
+            }
+        }
+    };
+    match Network::load(&path, isa)? {
+        Network::IaTcnn(n) => Ok(n),
+        Network::Attenet(_) | Network::Arcp(_) => Err(CliError::Usage(format!(
+            "{} is not an IA-TCNN model: --model ia_tcnn takes ia_tcnn weights",
+            path.display()
+        ))),
+    }
+}
+
+fn file_name(path: &str) -> String {
+    Path::new(path)
+        .file_name()
+        .map_or(path.to_owned(), |f| f.to_string_lossy().into_owned())
+}
+
+/// A share as a percentage with one decimal, or `-`.
+fn pct(v: Option<f64>) -> String {
+    v.map_or_else(|| "-".into(), |v| format!("{:.1}", v * 100.0))
+}
+
+fn print_result(r: &CrossingResult, bench: &Benchmark, sigma_k: f64, as_json: bool) {
+    let c = &r.confusion;
+    let b = &r.balance;
+    if as_json {
+        let doc = json!({
+            "benchmark": r.benchmark,
+            "method": r.method,
+            "speed": bench.rule.speed,
+            "margin": bench.rule.margin,
+            "pedestrian_margin": bench.rule.pedestrian_margin,
+            "dt": bench.dt,
+            "t_obs": bench.t_obs,
+            "sigma_k": sigma_k,
+            "ticks": r.ticks,
+            "labelled": c.total(),
+            "safe": b.safe,
+            "unsafe": b.unsafe_,
+            "unlabelled": b.unlabelled,
+            "true_safe": c.true_safe,
+            "false_safe": c.false_safe,
+            "true_unsafe": c.true_unsafe,
+            "false_unsafe": c.false_unsafe,
+            "precision": c.precision(),
+            "recall": c.recall(),
+            "accuracy": c.accuracy(),
+            "false_safe_per_1000": c.false_safe_per_1000(),
+            "dropped_agents": r.dropped_agents,
+        });
+        println!("{doc}");
+        return;
+    }
+    println!(
+        "{:<16} {:<14} {:>6} {:>5} {:>6} {:>5} {:>5} {:>5} {:>5} {:>6} {:>6} {:>6} {:>12}",
+        "benchmark",
+        "method",
+        "ticks",
+        "safe",
+        "unsafe",
+        "TS",
+        "FS",
+        "TU",
+        "FU",
+        "prec%",
+        "rec%",
+        "acc%",
+        "false-safe/1k"
+    );
+    println!(
+        "{:<16} {:<14} {:>6} {:>5} {:>6} {:>5} {:>5} {:>5} {:>5} {:>6} {:>6} {:>6} {:>12}",
+        r.benchmark,
+        r.method,
+        c.total(),
+        b.safe,
+        b.unsafe_,
+        c.true_safe,
+        c.false_safe,
+        c.true_unsafe,
+        c.false_unsafe,
+        pct(c.precision()),
+        pct(c.recall()),
+        pct(c.accuracy()),
+        c.false_safe_per_1000()
+            .map_or_else(|| "-".into(), |v| format!("{v:.0}"))
+    );
+}
+
+fn draw_err(e: impl std::fmt::Display) -> Error {
+    Error::invalid("confusion picture", e.to_string())
+}
+
+/// Draws the 2 x 2 confusion matrix (labels across, calls down, as the
+/// paper's figures) with counts and shares of each label, to a PNG.
+fn write_confusion(path: &str, r: &CrossingResult) -> Result<()> {
+    if !Path::new(path)
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"))
+    {
+        return Err(CliError::Usage(format!(
+            "--confusion {path:?}: the picture is a PNG, name a .png file"
+        )));
+    }
+    register_font("sans-serif", FontStyle::Normal, FONT)
+        .map_err(|_| Error::invalid("confusion picture", "the built-in font cannot be read"))?;
+    let (w, h) = PICTURE;
+    let mut buf = vec![255u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE).map_err(draw_err)?;
+        let centre = |size: u32| {
+            ("sans-serif", size)
+                .into_font()
+                .color(&BLACK)
+                .pos(Pos::new(HPos::Center, VPos::Center))
+        };
+        let title = format!("{}: {}", r.benchmark, r.method);
+        root.draw_text(&title, &centre(24), (w as i32 / 2, 28))
+            .map_err(draw_err)?;
+        let c = &r.confusion;
+        let (x0, y0, cell) = (200i32, 110i32, 210i32);
+        // Columns: label safe, label unsafe; rows: called safe, called unsafe.
+        let cells = [
+            [(c.true_safe, "true safe"), (c.false_safe, "FALSE SAFE")],
+            [
+                (c.false_unsafe, "false unsafe"),
+                (c.true_unsafe, "true unsafe"),
+            ],
+        ];
+        let column_totals = [c.true_safe + c.false_unsafe, c.false_safe + c.true_unsafe];
+        for (row, cells) in cells.iter().enumerate() {
+            for (col, &(n, name)) in cells.iter().enumerate() {
+                let share = if column_totals[col] > 0 {
+                    n as f64 / column_totals[col] as f64
+                } else {
+                    0.0
+                };
+                let right = row == col;
+                let shade = (255.0 - 150.0 * share) as u8;
+                let fill = if right {
+                    RGBColor(shade, 255, shade)
+                } else {
+                    RGBColor(255, shade, shade)
+                };
+                let (cx, cy) = (x0 + col as i32 * cell, y0 + row as i32 * cell);
+                root.draw(&Rectangle::new(
+                    [(cx, cy), (cx + cell, cy + cell)],
+                    fill.filled(),
+                ))
+                .map_err(draw_err)?;
+                root.draw(&Rectangle::new(
+                    [(cx, cy), (cx + cell, cy + cell)],
+                    BLACK.stroke_width(2),
+                ))
+                .map_err(draw_err)?;
+                let mid = (cx + cell / 2, cy + cell / 2);
+                root.draw_text(&n.to_string(), &centre(40), (mid.0, mid.1 - 30))
+                    .map_err(draw_err)?;
+                root.draw_text(
+                    &format!("{:.1}% of the column", share * 100.0),
+                    &centre(17),
+                    (mid.0, mid.1 + 15),
+                )
+                .map_err(draw_err)?;
+                root.draw_text(name, &centre(17), (mid.0, mid.1 + 45))
+                    .map_err(draw_err)?;
+            }
+        }
+        for (col, name) in ["label: safe", "label: unsafe"].iter().enumerate() {
+            root.draw_text(
+                name,
+                &centre(20),
+                (x0 + col as i32 * cell + cell / 2, y0 - 22),
+            )
+            .map_err(draw_err)?;
+        }
+        for (row, name) in ["called safe", "called unsafe"].iter().enumerate() {
+            root.draw_text(
+                name,
+                &centre(20),
+                (x0 / 2, y0 + row as i32 * cell + cell / 2),
+            )
+            .map_err(draw_err)?;
+        }
+        let summary = format!(
+            "precision {}%  recall {}%  accuracy {}%  false-safe {} per 1,000 unsafe",
+            pct(c.precision()),
+            pct(c.recall()),
+            pct(c.accuracy()),
+            c.false_safe_per_1000()
+                .map_or_else(|| "-".into(), |v| format!("{v:.0}"))
+        );
+        root.draw_text(&summary, &centre(17), (w as i32 / 2, h as i32 - 25))
+            .map_err(draw_err)?;
+        root.present().map_err(draw_err)?;
+    }
+    let mut png = Vec::new();
+    image::ImageEncoder::write_image(
+        image::codecs::png::PngEncoder::new(&mut png),
+        &buf,
+        w,
+        h,
+        image::ExtendedColorType::Rgb8,
+    )
+    .map_err(|e| Error::invalid("confusion picture", format!("PNG encoding failed: {e}")))?;
+    std::fs::write(path, png).map_err(|e| Error::io(path, e))?;
+    Ok(())
+}
