@@ -564,3 +564,55 @@ fn dut_observed_matches_the_trajectory_windows() {
     assert_eq!(seen[0], w.observed, "{}", w.key);
     assert!(w.observed.iter().all(|d| d.v.is_some() && d.yaw.is_some()));
 }
+
+#[test]
+fn a_car_that_pulls_away_is_a_false_safe_for_constant_velocity() {
+    let (rule, c) = setup();
+    // Waits at y = -8 until 12 s, then drives through at 5 m/s: inside the
+    // grown corridor (y >= -2) from 13.2 s.
+    let rows: Vec<TrackRow> = (0..=48)
+        .map(|i| {
+            let t = i as f64 * 0.5;
+            TrackRow {
+                t,
+                track_id: 5,
+                class: AgentClass::Car,
+                x: 2.0,
+                y: (-8.0 + 5.0 * (t - 12.0).max(0.0)) as f32,
+                v: None,
+                yaw: None,
+            }
+        })
+        .collect();
+    let waiting = TrackTable {
+        source: "waiting.csv".into(),
+        rows,
+    };
+    let bench = track_benchmark(&waiting, c, None, rule, 10).unwrap();
+    let mut cv = PredictThenRule {
+        model: Model::Cv(ConstantVelocity::new(10, 0.5).unwrap()),
+        sigma_k: 0.0,
+        threads: 1,
+    };
+    let r = evaluate(&bench, &mut cv, &mut |_, _| {}).unwrap();
+    // Ticks 9.5 ..= 12 s see a parked car (at 12 s it has not moved yet)
+    // whose future enters the corridor before their crossing ends.
+    let keys: Vec<&str> = r.false_safes.iter().map(|f| f.key.as_str()).collect();
+    assert_eq!(
+        keys,
+        [
+            "waiting.csv t 9.5",
+            "waiting.csv t 10",
+            "waiting.csv t 10.5",
+            "waiting.csv t 11",
+            "waiting.csv t 11.5",
+            "waiting.csv t 12"
+        ]
+    );
+    assert!(
+        r.false_safes
+            .iter()
+            .all(|f| f.observed && matches!(f.conflict, Conflict::Corridor { track_id: 5, .. }))
+    );
+    assert_eq!(r.confusion.false_safe, 6);
+}

@@ -302,6 +302,18 @@ pub fn eval_crossing(mut args: Args) -> Result<()> {
             result.dropped_agents
         );
     }
+    for f in &result.false_safes {
+        eprintln!(
+            "false safe: {}: {}{}",
+            f.key,
+            f.conflict,
+            if f.observed {
+                ""
+            } else {
+                " (not in view at the tick)"
+            }
+        );
+    }
     print_result(&result, &bench, k, as_json);
     if let Some(path) = confusion {
         write_confusion(&path, &result)?;
@@ -391,6 +403,11 @@ fn print_result(r: &CrossingResult, bench: &Benchmark, sigma_k: f64, as_json: bo
             "accuracy": c.accuracy(),
             "false_safe_per_1000": c.false_safe_per_1000(),
             "dropped_agents": r.dropped_agents,
+            "false_safe_ticks": r.false_safes.iter().map(|f| json!({
+                "key": f.key,
+                "conflict": f.conflict.to_string(),
+                "observed": f.observed,
+            })).collect::<Vec<_>>(),
         });
         println!("{doc}");
         return;

@@ -190,7 +190,8 @@ agent comes within --margin of the robot. A tick whose crossing would end after
 the annotation has no label (counted, left out). Prints the safe class's
 precision, recall and accuracy (the paper's table), the false-safe rate (unsafe
 ticks called safe per 1,000 unsafe ticks) and the counts: TS/FS/TU/FU = true
-safe, false safe, true unsafe, false unsafe; the label balance goes to stderr.
+safe, false safe, true unsafe, false unsafe; the label balance and every false
+safe (tick, conflict, whether that agent was in view) go to stderr.
 
 --dataset dut: the 17 DUT crosswalk clips, split by clip as eval-trajectories
 (NN mod 5: 0 test, 2 val, else train); one sample every 12 video frames (2 fps,
@@ -220,7 +221,8 @@ Options:
   --json           one JSON object: benchmark, method, speed, margin, dt, t_obs,
                    sigma_k, ticks, labelled, safe, unsafe, unlabelled, true_safe,
                    false_safe, true_unsafe, false_unsafe, precision, recall,
-                   accuracy, false_safe_per_1000 (null where undefined), dropped_agents
+                   accuracy, false_safe_per_1000 (null where undefined), dropped_agents,
+                   false_safe_ticks [{key, conflict, observed}]
   --confusion P.png  draw the confusion matrix (labels across, calls down)
   --threads N, --isa NAME   as for run";
 

@@ -78,6 +78,7 @@
 //! per 1,000 unsafe ticks: the error that puts people at risk.
 
 use std::collections::HashMap;
+use std::fmt;
 use std::path::Path;
 
 use crate::crossing::LightState;
@@ -1147,6 +1148,52 @@ pub struct CrossingResult {
     pub confusion: Confusion,
     /// Agents the method could not take in, summed over ticks.
     pub dropped_agents: usize,
+    /// Every unsafe tick called safe, in tick order.
+    pub false_safes: Vec<FalseSafe>,
+}
+
+/// An unsafe tick a method called safe.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FalseSafe {
+    /// The tick's key.
+    pub key: String,
+    /// The first conflict of its label.
+    pub conflict: Conflict,
+    /// Whether the agent of the conflict is in the tick's observed window
+    /// (`false`: it came into view only later, beyond any predictor).
+    pub observed: bool,
+}
+
+impl fmt::Display for Conflict {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Conflict::Light(l) => write!(f, "the light is {l}"),
+            Conflict::Corridor { track_id, class, t } => {
+                write!(f, "{class} {track_id} in the corridor at {t:.2} s")
+            }
+            Conflict::NearRobot {
+                track_id,
+                class,
+                t,
+                distance,
+            } => write!(
+                f,
+                "{class} {track_id} {distance:.2} m from the robot at {t:.2} s"
+            ),
+        }
+    }
+}
+
+impl Conflict {
+    /// The track of the agent in conflict; `None` for the light.
+    pub fn track_id(&self) -> Option<u64> {
+        match self {
+            Conflict::Light(_) => None,
+            Conflict::Corridor { track_id, .. } | Conflict::NearRobot { track_id, .. } => {
+                Some(*track_id)
+            }
+        }
+    }
 }
 
 /// Scores `method` on the labelled ticks of `bench`. No labelled tick is
@@ -1176,10 +1223,21 @@ pub fn evaluate(
     }
     let mut confusion = Confusion::default();
     let mut dropped = 0;
+    let mut false_safes = Vec::new();
     for (tick, call) in ticks.iter().zip(&calls) {
-        let label = tick.label.expect("only labelled ticks");
+        let Some(label) = tick.label else { continue };
         confusion.add(label.is_safe(), call.safe);
         dropped += call.dropped_agents;
+        if let (Label::Unsafe(conflict), true) = (label, call.safe) {
+            let observed = conflict
+                .track_id()
+                .is_none_or(|id| tick.observed.iter().any(|d| d.track_id == id));
+            false_safes.push(FalseSafe {
+                key: tick.key.clone(),
+                conflict,
+                observed,
+            });
+        }
     }
     Ok(CrossingResult {
         benchmark: bench.name.clone(),
@@ -1188,6 +1246,7 @@ pub fn evaluate(
         balance: bench.balance(),
         confusion,
         dropped_agents: dropped,
+        false_safes,
     })
 }
 
