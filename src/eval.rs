@@ -58,6 +58,7 @@
 //! [`datasets`]; the traffic-light evaluation (AtteNet and the colour rule
 //! on the Udacity / MIT photos) is in [`lights`].
 
+pub mod crossing;
 pub mod datasets;
 pub mod lights;
 pub mod prob;
