@@ -22,7 +22,7 @@ import json
 import math
 import os
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -247,6 +247,23 @@ PREPROCESS_CASES = (
 )
 PREPROCESS_CONFIG_CASE = "attenet_small"  # whose resize/size/mean/std the preprocessing goldens use
 
+# Preprocessing goldens of fit "pad" (attenet_small's config with fit "pad", size 64):
+# (name, root, source). root "synthetic": a light crop drawn by synthetic_light(source)
+# ("<lamp> <width>x<height>", seeded noise), its pixels stored in the golden only.
+SYNTHETIC = "synthetic"
+PAD_CASES = (
+    # tall 19x40 -> 40x40 (pad left 10, right 11) -> upsampled to 64
+    ("pad_jpeg_red", DATA, "traffic_lights/udacity_mit/test/red/0cc018a8-fe72-4d92-94ef-4ac527f2dc36.jpg"),
+    # tall 59x90 -> 90x90 (pad left 15, right 16) -> downsampled to 64
+    ("pad_jpeg_green", DATA, "traffic_lights/udacity_mit/test/green/0aec12bd-ce95-4400-937b-ece1fd7c3011.jpg"),
+    ("pad_tall_up", SYNTHETIC, "red 17x33"),  # pad left 8, right 8 -> 33 -> 64
+    ("pad_tall_down", SYNTHETIC, "green 40x91"),  # pad left 25, right 26 -> 91 -> 64
+    ("pad_wide_up", SYNTHETIC, "yellow 45x20"),  # pad top 12, bottom 13 -> 45 -> 64
+    ("pad_wide_down", SYNTHETIC, "red 91x40"),  # pad top 25, bottom 26 -> 91 -> 64
+    ("pad_square_up", SYNTHETIC, "green 50x50"),  # no pad -> 64
+    ("pad_square_down", SYNTHETIC, "off 80x80"),  # no pad -> 64
+)
+
 
 def random_image(rng: np.random.Generator, batch: int, config: AtteNetConfig) -> np.ndarray:
     """[B, size, size, 3] f32 normalised images: smooth random waves, a few sharp boxes, pixel noise."""
@@ -317,6 +334,30 @@ def synthetic_images() -> dict[str, Image.Image]:
     return {"scene_rgb.png": scene_rgb, "scene_gray.png": scene_gray, "scene_rgba.png": scene_rgba}
 
 
+def synthetic_light(source: str) -> np.ndarray:
+    """uint8 [H, W, 3] photo-like crop of a three-lamp light, "<lamp> <W>x<H>" (lamp red, yellow,
+    green or off): sky gradient, dark housing along the longer side, one lamp lit with a glow,
+    sensor noise seeded by the size. Tall images hold a vertical light, wide ones a horizontal one."""
+    lamp, size = source.split()
+    w, h = (int(n) for n in size.split("x"))
+    rng = np.random.default_rng(w * 1000 + h)
+    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
+    u, v = (y / h, x / w) if h >= w else (x / w, y / h)  # u along the light, v across it
+    rgb = np.stack([0.45 + 0.2 * u, 0.55 + 0.15 * u, 0.75 - 0.1 * u], axis=-1)  # sky
+    housing = (np.abs(v - 0.5) < 0.38) & (u > 0.04) & (u < 0.96)
+    rgb[housing] = (0.08, 0.08, 0.07)
+    across = min(h, w)
+    colours = {"red": (1.0, 0.15, 0.1), "yellow": (1.0, 0.75, 0.1), "green": (0.1, 0.9, 0.45)}
+    for k, name in enumerate(("red", "yellow", "green")):
+        centre_u = 0.2 + 0.3 * k
+        d = np.hypot((u - centre_u) * max(h, w), (v - 0.5) * across) / (0.3 * across)
+        lit = colours[name] if name == lamp else (0.18, 0.17, 0.15)
+        glow = np.clip(1.4 - d, 0, 1)[..., None]
+        rgb = rgb * (1 - glow) + glow * np.array(lit)
+    rgb += rng.normal(0, 0.03, size=rgb.shape)
+    return _u8(rgb)
+
+
 def write_images(images_dir: Path) -> list[Path]:
     images_dir.mkdir(parents=True, exist_ok=True)
     written = []
@@ -336,14 +377,30 @@ def preprocess_golden(pixels: np.ndarray, config: AtteNetConfig) -> dict[str, to
 
 
 def preprocess_metadata(root: str, source: str, config: AtteNetConfig) -> dict[str, str]:
+    """source, root, fit (only when not "crop", so the crop goldens keep their bytes), resize, size, mean, std."""
+    fit = {} if config.fit == "crop" else {"fit": config.fit}
     return {
         "source": source,
         "root": root,
+        **fit,
         "resize": str(config.resize),
         "size": str(config.size),
         "mean": json.dumps(list(config.mean)),
         "std": json.dumps(list(config.std)),
     }
+
+
+def pad_config() -> AtteNetConfig:
+    """The pad goldens' config: attenet_small's with fit "pad"."""
+    return replace(attenet_case(PREPROCESS_CONFIG_CASE).build_config(), fit="pad")
+
+
+def pad_case_pixels(root: str, source: str, data_root: Path) -> np.ndarray:
+    if root == SYNTHETIC:
+        return synthetic_light(source)
+    if not (data_root / source).exists():
+        raise SystemExit(f"{data_root / source} not found (set STREETCROSS_DATA or --data-root to the data folder)")
+    return load_image(data_root / source)
 
 
 def attenet_case(name: str) -> AtteNetCase:
@@ -371,6 +428,12 @@ def write_golden_attenet(out_dir: Path, data_root: Path) -> list[Path]:
             raise SystemExit(f"{base / source} not found (set STREETCROSS_DATA or --data-root to the data folder)")
         path = out_dir / f"preprocess_{name}.safetensors"
         tensors = preprocess_golden(load_image(base / source), config)
+        write_safetensors(path, tensors, preprocess_metadata(root, source, config))
+        written.append(path)
+    config = pad_config()
+    for name, root, source in PAD_CASES:
+        path = out_dir / f"preprocess_{name}.safetensors"
+        tensors = preprocess_golden(pad_case_pixels(root, source, data_root), config)
         write_safetensors(path, tensors, preprocess_metadata(root, source, config))
         written.append(path)
     return written

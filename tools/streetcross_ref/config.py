@@ -216,6 +216,10 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 DEFAULT_CLASSES = ("off", "red", "green", "yellow")
 MAX_CLASSES = 16
 STAGE_STRIDES = (1, 2, 2, 2)
+# How an image becomes size x size (SPEC section 2, extension "fit"): resize the
+# shorter side and centre crop (the SPEC's default), or pad the shorter side to a
+# square with the colour ``mean`` and resize (for tight crops of one light).
+FITS = ("crop", "pad")
 
 
 def round_half_up(x: float) -> int:
@@ -238,6 +242,7 @@ class AtteNetConfig:
     mean: tuple[float, ...] = IMAGENET_MEAN
     std: tuple[float, ...] = IMAGENET_STD
     bn_eps: float = 1e-5
+    fit: str = "crop"
     classes: tuple[str, ...] = DEFAULT_CLASSES
     trained_on: str = ""
 
@@ -290,10 +295,15 @@ class AtteNetConfig:
         return n
 
     def to_dict(self) -> dict[str, Any]:
-        """Every field explicitly, defaults included, in SPEC order."""
+        """Every field explicitly, defaults included, in SPEC order; the extension
+        ``fit`` only when it is not the default, so a crop model's file stays
+        byte-identical."""
         values = {name: getattr(self, name) for name in _ATTENET_ORDER}
         for name in ("units", "mean", "std", "classes"):
             values[name] = list(values[name])
+        for name, default in _ATTENET_EXTENSIONS.items():
+            if values[name] == default:
+                del values[name]
         return {"format_version": FORMAT_VERSION, "network": ATTENET, **values}
 
     def to_json(self) -> str:
@@ -333,8 +343,10 @@ class AtteNetConfig:
 
 
 _ATTENET_ORDER = (
-    "width", "units", "se_reduction", "resize", "size", "mean", "std", "bn_eps", "classes", "trained_on",
+    "width", "units", "se_reduction", "resize", "size", "mean", "std", "bn_eps", "fit", "classes", "trained_on",
 )
+# Extension fields and their defaults: written to a file only when not the default.
+_ATTENET_EXTENSIONS = {"fit": "crop"}
 _ATTENET_DEFAULTS = {f.name: f.default for f in fields(AtteNetConfig)}
 assert set(_ATTENET_ORDER) == set(_ATTENET_DEFAULTS)
 
@@ -361,7 +373,10 @@ def _attenet_problems(config: dict[str, Any]) -> list[str]:
     for name in ("se_reduction", "resize", "size"):
         if not _is_int(config[name]) or config[name] < 1:
             problems.append(f"{name} must be an integer >= 1, got {config[name]!r}")
-    if _is_int(config["resize"]) and _is_int(config["size"]) and config["resize"] < config["size"]:
+    if config["fit"] not in FITS:
+        problems.append(f"fit must be one of {list(FITS)}, got {config['fit']!r}")
+    crop = config["fit"] == "crop"  # with "pad", resize is unused
+    if crop and _is_int(config["resize"]) and _is_int(config["size"]) and config["resize"] < config["size"]:
         problems.append(f"resize ({config['resize']}) must be >= size ({config['size']})")
     for name, positive in (("mean", False), ("std", True)):
         value = config[name]

@@ -1,8 +1,9 @@
-"""AtteNet preprocessing (SPEC section 2): decode, resize, centre crop, normalise.
+"""AtteNet preprocessing (SPEC section 2): decode, resize, centre crop (or pad), normalise.
 
-The reference is torchvision's ``Resize(resize, antialias=True)`` +
-``CenterCrop(size)`` + ``Normalize(mean, std)`` on a [0, 1] float image,
-written out with plain torch calls so nothing depends on torchvision:
+The reference of ``fit: "crop"`` (the default) is torchvision's
+``Resize(resize, antialias=True)`` + ``CenterCrop(size)`` +
+``Normalize(mean, std)`` on a [0, 1] float image, written out with plain
+torch calls so nothing depends on torchvision:
 
 1. ``load_image``: PIL ``Image.open(p).convert("RGB")`` -> uint8 [H, W, 3]
    (grayscale replicated to r = g = b, alpha dropped without compositing,
@@ -18,6 +19,13 @@ written out with plain torch calls so nothing depends on torchvision:
 5. ``crop_offsets``: top = round((new_h - size) / 2), left likewise, with
    Python's round (half to even, as torchvision's ``center_crop``).
 6. ``(x - mean) / std`` per channel, NHWC [size, size, 3].
+
+``fit: "pad"`` (SPEC's extension, for tight crops of one light) replaces steps 3
+to 5: ``pad_offsets`` pads the shorter side symmetrically to a square of side
+max(H, W) (the extra pixel of an odd difference at the bottom / right) with the
+colour ``mean`` (in [0, 1] units), then step 4 resizes that square to
+size x size; ``resize`` is unused. Step 6 turns the pad into exactly zero (up to
+the rounding of the filter, whose weights sum to 1). A square image is not padded.
 """
 
 from __future__ import annotations
@@ -40,6 +48,7 @@ class PreprocessConfig(Protocol):
     size: int
     mean: tuple[float, ...]
     std: tuple[float, ...]
+    fit: str
 
 
 def load_image(path: Path | str) -> np.ndarray:
@@ -62,6 +71,13 @@ def crop_offsets(height: int, width: int, size: int) -> tuple[int, int]:
     return int(round((height - size) / 2)), int(round((width - size) / 2))
 
 
+def pad_offsets(height: int, width: int) -> tuple[int, int, int, int]:
+    """(top, bottom, left, right) padding to a max(H, W) square: half each side, the odd pixel at the bottom/right."""
+    side = max(height, width)
+    top, left = (side - height) // 2, (side - width) // 2
+    return top, side - height - top, left, side - width - left
+
+
 def resize_torch(image_hwc: Tensor, new_h: int, new_w: int) -> Tensor:
     """Antialiased bilinear resize of a float [H, W, C] image, through torch's interpolate (the reference)."""
     x = image_hwc.permute(2, 0, 1)[None]
@@ -70,18 +86,31 @@ def resize_torch(image_hwc: Tensor, new_h: int, new_w: int) -> Tensor:
 
 
 def preprocess_steps(pixels: np.ndarray, config: PreprocessConfig, dtype: torch.dtype = torch.float32) -> dict[str, Tensor]:
-    """``decoded [H, W, 3]`` (the uint8 values), ``resized [H', W', 3]`` in [0, 1] and ``image [size, size, 3]``, NHWC."""
+    """The steps as NHWC tensors: ``decoded [H, W, 3]`` (the uint8 values), for ``fit: "crop"``
+    ``resized [H', W', 3]`` in [0, 1], for ``fit: "pad"`` ``padded [S, S, 3]`` (S = max(H, W)) and
+    ``resized [size, size, 3]`` in [0, 1], and ``image [size, size, 3]`` (normalised)."""
     if pixels.dtype != np.uint8 or pixels.ndim != 3 or pixels.shape[2] != 3:
         raise ValueError(f"expected uint8 [H, W, 3] pixels, got {pixels.dtype} {list(pixels.shape)}")
+    if config.fit not in ("crop", "pad"):
+        raise ValueError(f"fit must be 'crop' or 'pad', got {config.fit!r}")
     decoded = torch.from_numpy(np.array(pixels, dtype=np.uint8, copy=True)).to(dtype)
     height, width = pixels.shape[:2]
-    new_h, new_w = resized_size(height, width, config.resize)
-    resized = resize_torch(decoded / 255, new_h, new_w)
-    top, left = crop_offsets(new_h, new_w, config.size)
-    crop = resized[top : top + config.size, left : left + config.size]
     mean = torch.tensor(config.mean, dtype=dtype)
     std = torch.tensor(config.std, dtype=dtype)
-    return {"decoded": decoded, "resized": resized, "image": ((crop - mean) / std).contiguous()}
+    steps = {"decoded": decoded}
+    if config.fit == "pad":
+        top, bottom, left, right = pad_offsets(height, width)
+        padded = mean.expand(top + height + bottom, left + width + right, 3).clone()
+        padded[top : top + height, left : left + width] = decoded / 255
+        steps["padded"] = padded
+        crop = steps["resized"] = resize_torch(padded, config.size, config.size)
+    else:
+        new_h, new_w = resized_size(height, width, config.resize)
+        resized = steps["resized"] = resize_torch(decoded / 255, new_h, new_w)
+        top, left = crop_offsets(new_h, new_w, config.size)
+        crop = resized[top : top + config.size, left : left + config.size]
+    steps["image"] = ((crop - mean) / std).contiguous()
+    return steps
 
 
 def preprocess(pixels: np.ndarray, config: PreprocessConfig) -> Tensor:

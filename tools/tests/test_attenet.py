@@ -458,6 +458,7 @@ def test_golden_attenet_generation_is_byte_deterministic(tmp_path):
     second = run_golden_attenet(tmp_path / "b")
     expected = {f"{case}{suffix}" for case in CASES for suffix in (".safetensors", ".io.safetensors")}
     expected |= {f"preprocess_{name}.safetensors" for name, _, _ in export_weights.PREPROCESS_CASES}
+    expected |= {f"preprocess_{name}.safetensors" for name, _, _ in export_weights.PAD_CASES}
     expected |= {f"images/{name}" for name in export_weights.synthetic_images()}
     assert set(first) == expected
     assert first == second

@@ -1,6 +1,7 @@
-"""AtteNet preprocessing: decode, the resize formulas against torch, centre crop, goldens."""
+"""AtteNet preprocessing: decode, the resize formulas against torch, centre crop, pad, goldens."""
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -10,10 +11,11 @@ from PIL import Image
 
 import export_weights
 from streetcross_ref import read_safetensors
-from streetcross_ref.config import AtteNetConfig
+from streetcross_ref.config import AtteNetConfig, ConfigError
 from streetcross_ref.preprocess import (
     crop_offsets,
     load_image,
+    pad_offsets,
     preprocess,
     preprocess_steps,
     resize_formula,
@@ -201,3 +203,92 @@ def test_real_jpegs_are_upscaled_and_scenes_downscaled():
         scale[name] = tensors["resized"].shape[0] / tensors["decoded"].shape[0]
     assert all(scale[n] > 1 for n in ("jpeg_red", "jpeg_green", "jpeg_yellow"))
     assert all(scale[n] < 1 for n in ("scene_rgb", "scene_gray", "scene_rgba"))
+
+
+# ---------------------------------------------------------------- fit "pad"
+
+PAD_CONFIG = export_weights.pad_config()
+
+
+def test_pad_offsets_put_the_odd_pixel_at_the_bottom_right():
+    assert pad_offsets(40, 19) == (0, 0, 10, 11)
+    assert pad_offsets(33, 17) == (0, 0, 8, 8)
+    assert pad_offsets(20, 45) == (12, 13, 0, 0)
+    assert pad_offsets(50, 50) == (0, 0, 0, 0)
+    assert pad_offsets(1, 2) == (0, 1, 0, 0)
+
+
+def test_fit_config_field():
+    assert "fit" not in AtteNetConfig().to_dict()  # the default is not written: crop files keep their bytes
+    assert PAD_CONFIG.to_dict()["fit"] == "pad"
+    assert AtteNetConfig.from_dict(PAD_CONFIG.to_dict()) == PAD_CONFIG
+    assert AtteNetConfig.from_dict({"format_version": 1, "network": "attenet"}).fit == "crop"
+    with pytest.raises(ConfigError, match=r"fit must be one of \['crop', 'pad'\], got 'stretch'"):
+        AtteNetConfig(fit="stretch")
+    with pytest.raises(ConfigError, match="resize"):
+        AtteNetConfig(resize=32, size=64)
+    assert AtteNetConfig(resize=32, size=64, fit="pad").resize == 32  # unused with pad, still accepted
+
+
+def test_pad_is_the_mean_colour_and_becomes_zero():
+    pixels = np.random.default_rng(3).integers(0, 256, (33, 17, 3), dtype=np.uint8)
+    steps = preprocess_steps(pixels, PAD_CONFIG, dtype=torch.float64)
+    assert set(steps) == {"decoded", "padded", "resized", "image"}
+    padded = steps["padded"].numpy()
+    assert padded.shape == (33, 33, 3)
+    np.testing.assert_array_equal(padded[:, 8:25], pixels / 255.0)
+    for border in (padded[:, :8], padded[:, 25:]):
+        np.testing.assert_array_equal(border, np.broadcast_to(PAD_CONFIG.mean, border.shape))
+    # Output columns whose taps are all pad are zero after normalising, up to rounding.
+    wx = weight_matrix(33, 64)
+    pad_only = np.flatnonzero(wx[:, 8:25].sum(axis=1) == 0)
+    assert len(pad_only) >= 10
+    image = steps["image"].numpy()
+    assert np.abs(image[:, pad_only]).max() <= 1e-12
+    assert np.abs(image[:, 32]).min() > 0  # the light's pixels are kept
+    # resize is unused with pad
+    other = preprocess_steps(pixels, replace(PAD_CONFIG, resize=500), dtype=torch.float64)
+    assert torch.equal(other["image"], steps["image"])
+
+
+@pytest.mark.parametrize("case", export_weights.PAD_CASES, ids=lambda case: case[0])
+def test_committed_pad_goldens_match_the_reference(case):
+    name, root, source = case
+    if root == export_weights.DATA and not (DATA_ROOT / source).exists():
+        pytest.skip(f"{DATA_ROOT / source} not available")
+    tensors, metadata = read_safetensors(GOLDEN / f"preprocess_{name}.safetensors")
+    assert metadata == {
+        "source": source, "root": root, "fit": "pad", "resize": "72", "size": "64",
+        "mean": json.dumps([0.485, 0.456, 0.406]), "std": json.dumps([0.229, 0.224, 0.225]),
+    }
+    pixels = export_weights.pad_case_pixels(root, source, DATA_ROOT)
+    assert set(tensors) == {"decoded", "padded", "resized", "image"}
+    assert torch.equal(tensors["decoded"], torch.from_numpy(pixels).float())
+    expected = export_weights.preprocess_golden(pixels, PAD_CONFIG)
+    for key, tensor in expected.items():
+        assert torch.equal(tensors[key], tensor), key
+    # and the formulas alone reproduce them
+    h, w = pixels.shape[:2]
+    top, bottom, left, right = pad_offsets(h, w)
+    side = max(h, w)
+    padded = np.empty((side, side, 3))
+    padded[:] = PAD_CONFIG.mean
+    padded[top : top + h, left : left + w] = pixels / 255.0
+    assert np.abs(tensors["padded"].double().numpy() - padded).max() <= 1e-7
+    resized = resize_formula(padded, 64, 64)
+    assert np.abs(tensors["resized"].double().numpy() - resized).max() <= 1e-7
+    image = (resized - PAD_CONFIG.mean) / np.array(PAD_CONFIG.std)
+    assert np.abs(tensors["image"].double().numpy() - image).max() <= 1e-6
+
+
+def test_pad_goldens_cover_up_and_down_scaling_and_odd_differences():
+    geometry = {}
+    for name, _, _ in export_weights.PAD_CASES:
+        tensors, _ = read_safetensors(GOLDEN / f"preprocess_{name}.safetensors")
+        h, w = tensors["decoded"].shape[:2]
+        geometry[name] = (h, w, tensors["padded"].shape[0])
+    kinds = {(h > w, h < w, side < 64, side > 64, abs(h - w) % 2) for h, w, side in geometry.values()}
+    assert (True, False, True, False, 1) in kinds or (True, False, True, False, 0) in kinds  # tall, upsampled
+    assert (True, False, False, True, 1) in kinds  # tall, downsampled, odd difference
+    assert {(False, True, True, False, 1), (False, True, False, True, 1)} <= kinds  # wide, both ways
+    assert {(False, False, True, False, 0), (False, False, False, True, 0)} <= kinds  # square, both ways
