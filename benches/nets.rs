@@ -343,7 +343,7 @@ fn bench_decide(c: &mut Criterion) {
                     let mut robot =
                         CrossingPredictor::from_bytes(bytes, threads).expect("valid ARCP bytes");
                     let scene = common::WindowAt::walking(&robot, 30, 25, 3001);
-                    let d = robot.decide(Some(&image), &scene.window, scene.now);
+                    let d = robot.decide(Some(&image), None, &scene.window, scene.now);
                     assert_eq!(d.mode, Mode::Full, "{id}: {}", d.verdict);
                     let p = d.p_cross().expect("the model ran");
                     assert!(p.is_finite(), "{id}: p_cross {p}");
@@ -358,7 +358,13 @@ fn bench_decide(c: &mut Criterion) {
                 // The robot loop's path: one decision kept across calls.
                 let mut d = Decision::default();
                 bench.iter(|| {
-                    robot.decide_into(Some(black_box(&image)), &scene.window, scene.now, &mut d);
+                    robot.decide_into(
+                        Some(black_box(&image)),
+                        None,
+                        &scene.window,
+                        scene.now,
+                        &mut d,
+                    );
                     black_box(d.p_cross())
                 })
             });
@@ -366,7 +372,9 @@ fn bench_decide(c: &mut Criterion) {
             if let Some((robot, scene)) = robot.as_mut() {
                 let mut sum = Timings::default();
                 for _ in 0..SHARE_CALLS {
-                    let t = robot.decide(Some(&image), &scene.window, scene.now).timings;
+                    let t = robot
+                        .decide(Some(&image), None, &scene.window, scene.now)
+                        .timings;
                     sum.preprocess += t.preprocess;
                     sum.motion += t.motion;
                     sum.image += t.image;

@@ -71,6 +71,7 @@ fn run() -> streetcross::Result<()> {
         let camera_up = tick % 4 != 3;
         robot.decide_into(
             camera_up.then_some(&image),
+            None,
             window.window()?,
             now,
             &mut decision,

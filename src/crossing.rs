@@ -22,7 +22,7 @@
 //!     tracks.push_frame(t, &seen)?;
 //! }
 //! // No camera image: a fail-safe Don't cross, with the reason.
-//! let decision = robot.decide(None, tracks.window()?, 2.8);
+//! let decision = robot.decide(None, None, tracks.window()?, 2.8);
 //! assert!(!decision.cross());
 //! assert!(matches!(decision.verdict, Verdict::DontCross { reason: Reason::MissingImage }));
 //! println!("{}", decision.verdict);
@@ -37,7 +37,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use crate::error::{Error, Result};
-use crate::io::image::{Preprocess, Rgb};
+use crate::io::image::{Preprocess, Rgb, Roi};
 use crate::io::weights::WeightFile;
 use crate::kernels::{Isa, ThreadPool};
 use crate::nets::arcp::{Arcp, ArcpInputs, ArcpWorkspace};
@@ -344,15 +344,7 @@ struct Model {
 
 impl Model {
     fn new(net: Arcp) -> Model {
-        let preprocess = net.attenet().map(|a| {
-            let c = a.config();
-            Preprocess {
-                resize: c.resize,
-                size: c.size,
-                mean: c.mean,
-                std: c.std,
-            }
-        });
+        let preprocess = net.attenet().map(|a| a.config().preprocess());
         let image = vec![0.0; preprocess.as_ref().map_or(0, |p| p.size * p.size * 3)];
         Model {
             ws: net.workspace(1),
@@ -463,11 +455,24 @@ impl CrossingPredictor {
     /// seconds on the window's clock) and the camera `image`, if any.
     /// Never fails: any problem gives Don't cross with the reason.
     ///
+    /// `light_region`, when the robot's map or detector knows where the
+    /// traffic light is, is that region of `image` (pixels of the image):
+    /// the light is classified from those pixels alone, as if they were an
+    /// image of their own. `None` uses the whole image. A region that is
+    /// empty or not inside the image gives Don't cross with
+    /// [`Reason::Error`] naming both; without an image it is unused.
+    ///
     /// Returns a new [`Decision`]; a loop that must not allocate keeps one
     /// and calls [`decide_into`](Self::decide_into) instead.
-    pub fn decide(&mut self, image: Option<&Rgb>, window: &Window, now: f64) -> Decision {
+    pub fn decide(
+        &mut self,
+        image: Option<&Rgb>,
+        light_region: Option<Roi>,
+        window: &Window,
+        now: f64,
+    ) -> Decision {
         let mut decision = Decision::default();
-        self.decide_into(image, window, now, &mut decision);
+        self.decide_into(image, light_region, window, now, &mut decision);
         decision
     }
 
@@ -477,13 +482,14 @@ impl CrossingPredictor {
     pub fn decide_into(
         &mut self,
         image: Option<&Rgb>,
+        light_region: Option<Roi>,
         window: &Window,
         now: f64,
         out: &mut Decision,
     ) {
         let started = Instant::now();
         let outcome = catch_unwind(AssertUnwindSafe(|| {
-            self.try_decide(image, window, now, &mut *out)
+            self.try_decide(image, light_region, window, now, &mut *out)
         }));
         let reason = match outcome {
             Ok(Ok(())) => None,
@@ -512,6 +518,7 @@ impl CrossingPredictor {
     fn try_decide(
         &mut self,
         image: Option<&Rgb>,
+        light_region: Option<Roi>,
         window: &Window,
         now: f64,
         d: &mut Decision,
@@ -540,7 +547,12 @@ impl CrossingPredictor {
         };
         let pre_started = Instant::now();
         if let (Some(pre), Some(img)) = (&model.preprocess, image) {
-            pre.apply(img, &mut model.image, &mut model.scratch)?;
+            match light_region {
+                Some(region) => {
+                    pre.apply_region(img, region, &mut model.image, &mut model.scratch)?
+                }
+                None => pre.apply(img, &mut model.image, &mut model.scratch)?,
+            }
         }
         let preprocess = pre_started.elapsed();
         let inputs = ArcpInputs {

@@ -23,8 +23,9 @@
 //!         let (x, y) = (4.0 - 0.5 * t as f32, 2.0); // metres
 //!         let seen = [FrameDetection { track_id: 7, class: 0, x, y, v: None, yaw: None }];
 //!         tracks.push_frame(t, &seen)?;
-//!         // Never panics, never errors; None when the camera is down.
-//!         let d = robot.decide(Some(&camera), tracks.window()?, t);
+//!         // Never panics, never errors. The image is None when the camera is
+//!         // down; the region (a Roi) is where the map puts the light, None: all.
+//!         let d = robot.decide(Some(&camera), None, tracks.window()?, t);
 //!         let light = d.light.as_ref().map(|l| l.state);
 //!         match &d.verdict {
 //!             Verdict::Cross { p_cross, .. } => println!("t={t:.1} CROSS p={p_cross:.2} {light:?}"),

@@ -57,7 +57,7 @@ fn a_normal_decision_reports_everything() {
     let mut tracks = robot.tracker(32).unwrap();
     let now = walking(&mut tracks, 6);
     let image = camera(80, 60);
-    let d = robot.decide(Some(&image), tracks.window().unwrap(), now);
+    let d = robot.decide(Some(&image), None, tracks.window().unwrap(), now);
     assert_eq!(d.mode, Mode::Full);
     let p = d.p_cross().expect("the model ran");
     assert!(p.is_finite() && (0.0..=1.0).contains(&p));
@@ -101,7 +101,7 @@ fn missing_image_is_dont_cross() {
     let mut robot = predictor();
     let mut tracks = robot.tracker(32).unwrap();
     let now = walking(&mut tracks, 3);
-    let d = robot.decide(None, tracks.window().unwrap(), now);
+    let d = robot.decide(None, None, tracks.window().unwrap(), now);
     assert!(!d.cross());
     assert_eq!(d.verdict.reason(), Some(&Reason::MissingImage));
     assert_eq!(d.p_cross(), None);
@@ -112,7 +112,7 @@ fn missing_image_is_dont_cross() {
 fn empty_and_stale_windows_are_dont_cross() {
     let mut robot = predictor();
     let image = camera(64, 64);
-    let d = robot.decide(Some(&image), &Window::default(), 0.0);
+    let d = robot.decide(Some(&image), None, &Window::default(), 0.0);
     assert_eq!(
         d.verdict.reason(),
         Some(&Reason::EmptyWindow),
@@ -123,17 +123,17 @@ fn empty_and_stale_windows_are_dont_cross() {
     let mut tracks = robot.tracker(32).unwrap();
     let now = walking(&mut tracks, 3);
     let window = tracks.window().unwrap().clone();
-    let d = robot.decide(Some(&image), &window, now + 5.0);
+    let d = robot.decide(Some(&image), None, &window, now + 5.0);
     assert!(
         matches!(d.verdict.reason(), Some(Reason::StaleWindow { age }) if (age - 5.0).abs() < 1e-9)
     );
     // A frame from the future means the clocks disagree.
-    let d = robot.decide(Some(&image), &window, now - 1.0);
+    let d = robot.decide(Some(&image), None, &window, now - 1.0);
     assert!(matches!(
         d.verdict.reason(),
         Some(Reason::StaleWindow { .. })
     ));
-    let d = robot.decide(Some(&image), &window, f64::NAN);
+    let d = robot.decide(Some(&image), None, &window, f64::NAN);
     assert!(matches!(
         d.verdict.reason(),
         Some(Reason::StaleWindow { .. })
@@ -144,7 +144,7 @@ fn empty_and_stale_windows_are_dont_cross() {
         max_clock_skew: 0.05,
     });
     assert!(matches!(
-        lenient.decide(Some(&image), &window, now + 5.0).mode,
+        lenient.decide(Some(&image), None, &window, now + 5.0).mode,
         Mode::Full
     ));
 }
@@ -156,7 +156,7 @@ fn malformed_inputs_are_dont_cross_with_the_reason() {
     // A window shaped for another model.
     let mut other = TrackerWindow::new(9, 8, true, 16).unwrap();
     let now = walking(&mut other, 2);
-    let d = robot.decide(Some(&image), other.window().unwrap(), now);
+    let d = robot.decide(Some(&image), None, other.window().unwrap(), now);
     assert!(!d.cross());
     // The engine's typed error, not only its text.
     assert!(
@@ -170,7 +170,7 @@ fn malformed_inputs_are_dont_cross_with_the_reason() {
     let now = walking(&mut tracks, 2);
     let mut window = tracks.window().unwrap().clone();
     window.data[0] = f32::NAN;
-    let d = robot.decide(Some(&image), &window, now);
+    let d = robot.decide(Some(&image), None, &window, now);
     assert!(!d.cross());
     assert!(
         matches!(d.verdict.reason(), Some(Reason::Error(e)) if e.to_string().contains("non-finite")),
@@ -184,7 +184,7 @@ fn malformed_inputs_are_dont_cross_with_the_reason() {
         data: Vec::new(),
     };
     let mut d = Decision::default();
-    robot.decide_into(Some(&empty), tracks.window().unwrap(), now, &mut d);
+    robot.decide_into(Some(&empty), None, tracks.window().unwrap(), now, &mut d);
     assert!(
         matches!(d.verdict.reason(), Some(Reason::Error(_))),
         "{}",
@@ -195,7 +195,7 @@ fn malformed_inputs_are_dont_cross_with_the_reason() {
         (Mode::NotRun, true, true)
     );
     // And the predictor still works afterwards, into the same decision.
-    robot.decide_into(Some(&image), tracks.window().unwrap(), now, &mut d);
+    robot.decide_into(Some(&image), None, tracks.window().unwrap(), now, &mut d);
     assert_eq!(d.mode, Mode::Full);
     assert!(d.light.is_some() && d.p_cross().is_some());
 }
@@ -227,7 +227,7 @@ fn non_finite_output_is_dont_cross() {
     let mut robot = CrossingPredictor::from_bytes(&overflowing_model(), 1).unwrap();
     let mut tracks = robot.tracker(32).unwrap();
     let now = walking(&mut tracks, 3);
-    let d = robot.decide(Some(&camera(64, 64)), tracks.window().unwrap(), now);
+    let d = robot.decide(Some(&camera(64, 64)), None, tracks.window().unwrap(), now);
     assert_eq!(d.verdict.reason(), Some(&Reason::NonFiniteOutput));
     assert_eq!(d.p_cross(), None);
 }
@@ -253,12 +253,12 @@ fn the_motion_only_fallback_decides_while_the_camera_is_down() {
         .unwrap();
     let mut tracks = robot.tracker(32).unwrap();
     let now = walking(&mut tracks, 3);
-    let d = robot.decide(None, tracks.window().unwrap(), now);
+    let d = robot.decide(None, None, tracks.window().unwrap(), now);
     assert_eq!(d.mode, Mode::MotionOnly, "{}", d.verdict);
     assert!(d.light.is_none() && d.trajectories.is_some());
     assert!(d.p_cross().is_some());
     // With the camera back, the full model decides again.
-    let d = robot.decide(Some(&camera(64, 64)), tracks.window().unwrap(), now);
+    let d = robot.decide(Some(&camera(64, 64)), None, tracks.window().unwrap(), now);
     assert_eq!(d.mode, Mode::Full);
     assert!(d.light.is_some());
 }
@@ -268,7 +268,7 @@ fn a_motion_only_model_decides_without_a_camera() {
     let mut robot = CrossingPredictor::load(golden("arcp_motion_only.safetensors"), 1).unwrap();
     let mut tracks = robot.tracker(8).unwrap();
     let now = walking(&mut tracks, 2);
-    let d = robot.decide(None, tracks.window().unwrap(), now);
+    let d = robot.decide(None, None, tracks.window().unwrap(), now);
     assert_eq!(d.mode, Mode::Full, "{}", d.verdict);
     assert!(d.light.is_none() && d.trajectories.is_some());
     assert!(d.p_cross().is_some());
@@ -281,8 +281,8 @@ fn a_decision_is_owned_and_light_states_are_typed() {
     let now = walking(&mut tracks, 3);
     let image = camera(64, 64);
     // Two decisions held at once: neither borrows the predictor.
-    let first = robot.decide(Some(&image), tracks.window().unwrap(), now);
-    let second = robot.decide(None, tracks.window().unwrap(), now);
+    let first = robot.decide(Some(&image), None, tracks.window().unwrap(), now);
+    let second = robot.decide(None, None, tracks.window().unwrap(), now);
     assert_eq!(first.mode, Mode::Full);
     assert_eq!(second.mode, Mode::NotRun);
     assert!(!second.cross() && first.cross() == first.verdict.is_cross());

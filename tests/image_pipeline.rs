@@ -16,7 +16,7 @@ use image::{ExtendedColorType, ImageEncoder};
 use serde_json::Value;
 use streetcross::Error;
 use streetcross::io::image::{
-    MAX_DIMENSION, Preprocess, Rgb, center_crop_offsets, decode_bytes, decode_file,
+    Fit, MAX_DIMENSION, Preprocess, Rgb, center_crop_offsets, decode_bytes, decode_file,
     resize_bilinear_aa, resize_shorter_side,
 };
 use streetcross::io::tensor_file::read_tensors;
@@ -184,6 +184,7 @@ fn imagenet(resize: usize, size: usize) -> Preprocess {
         size,
         mean: [0.485, 0.456, 0.406],
         std: [0.229, 0.224, 0.225],
+        fit: Fit::Crop,
     }
 }
 
@@ -684,6 +685,7 @@ fn bad_settings_are_all_reported() {
         size: 0,
         mean: [0.5, f32::NAN, 0.5],
         std: [0.0, -1.0, f32::INFINITY],
+        fit: Fit::Crop,
     };
     let e = p.apply(&img, &mut out, &mut Vec::new()).unwrap_err();
     let problems = e.problems().join("\n");
@@ -833,7 +835,12 @@ fn golden_preprocessing() {
         .filter(|p| {
             p.file_name()
                 .and_then(|n| n.to_str())
-                .is_some_and(|n| n.starts_with("preprocess_") && n.ends_with(".safetensors"))
+                // fit "pad" goldens: tests/image_pad.rs
+                .is_some_and(|n| {
+                    n.starts_with("preprocess_")
+                        && !n.starts_with("preprocess_pad_")
+                        && n.ends_with(".safetensors")
+                })
         })
         .collect();
     files.sort();
@@ -854,6 +861,7 @@ fn golden_preprocessing() {
             size: meta_str(&m, "size", file).parse().unwrap(),
             mean: triple(meta_str(&m, "mean", file)),
             std: triple(meta_str(&m, "std", file)),
+            fit: Fit::Crop,
         };
         let [h, w, c] = decoded.shape[..] else {
             panic!("{name}: decoded shape {:?}", decoded.shape)

@@ -116,13 +116,13 @@ fn forward_allocates_nothing_after_the_first_call() {
     for k in 0..10 {
         let t = tick(&mut tracks, k);
         let camera = (k % 2 == 0).then_some(&image);
-        robot.decide_into(camera, tracks.window().unwrap(), t, &mut d);
+        robot.decide_into(camera, None, tracks.window().unwrap(), t, &mut d);
     }
     let n = fewest_allocations_during(|trial| {
         for k in 10 + 50 * trial..60 + 50 * trial {
             let t = tick(&mut tracks, k);
             let camera = (k % 2 == 0).then_some(&image);
-            robot.decide_into(camera, tracks.window().unwrap(), t, &mut d);
+            robot.decide_into(camera, None, tracks.window().unwrap(), t, &mut d);
             assert!(
                 matches!(d.mode, Mode::Full | Mode::MotionOnly),
                 "{}",

@@ -11,7 +11,7 @@ use std::time::Duration;
 use criterion::Criterion;
 use safetensors::Dtype;
 use safetensors::tensor::TensorView;
-use streetcross::io::image::Rgb;
+use streetcross::io::image::{Fit, Rgb};
 use streetcross::io::weights::WeightFile;
 use streetcross::kernels::conv1d::Conv1dShape;
 use streetcross::kernels::isa::Isa;
@@ -251,6 +251,7 @@ fn attenet_config(width: f32, units: [usize; 4], resize: usize, size: usize) -> 
         mean: [0.485, 0.456, 0.406],
         std: [0.229, 0.224, 0.225],
         bn_eps: 1e-5,
+        fit: Fit::Crop,
         classes: ["off", "red", "green", "yellow"].map(String::from).to_vec(),
         trained_on: String::new(),
     }

@@ -8,6 +8,7 @@ use super::args::Args;
 use super::error::{CliError, Result};
 use serde_json::json;
 use streetcross::Error;
+use streetcross::io::image::{MAX_DIMENSION, Rgb};
 use streetcross::io::weights::WeightFile;
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::arcp::ArcpInputs;
@@ -21,6 +22,10 @@ pub fn bench(mut args: Args) -> Result<()> {
     let iters: usize = args.parsed("iters", 100)?;
     let warmup: usize = args.parsed("warmup", 5)?;
     let valid: Option<usize> = args.parsed_opt("valid")?;
+    let frame = args
+        .opt("preprocess")
+        .map(|v| parse_frame(&v))
+        .transpose()?;
     let as_json = args.switch("json");
     let threads = super::threads_option(&mut args)?;
     let isa = super::isa_option(&mut args)?;
@@ -52,6 +57,9 @@ pub fn bench(mut args: Args) -> Result<()> {
             "--network {network}, but the weights hold {}",
             net.name()
         )));
+    }
+    if frame.is_some() && !matches!(net, Network::Attenet(_)) {
+        return Err(CliError::Usage("--preprocess is for AtteNet".into()));
     }
     let pool = ThreadPool::new(threads)?;
     let mut rng = 0x2545_F491_4F6C_DD1Du64;
@@ -119,9 +127,29 @@ pub fn bench(mut args: Args) -> Result<()> {
         }
         Network::Attenet(n) => {
             let s = n.config().size;
-            let image = random(batch * s * s * 3, 2.0);
+            let mut image = random(batch * s * s * 3, 2.0);
             let mut ws = n.workspace(batch);
-            time(&mut || n.forward(&pool, &image, &mut ws).map(|_| ()))?;
+            match frame {
+                // Each call preprocesses one camera image per batch element
+                // (the config's fit), then runs the network.
+                Some((width, height)) => {
+                    let pixels = random(width * height * 3, 1.0);
+                    let rgb = Rgb {
+                        width,
+                        height,
+                        data: pixels.iter().map(|v| (v + 1.0) * 127.5).collect(),
+                    };
+                    let pre = n.config().preprocess();
+                    let mut scratch = Vec::new();
+                    time(&mut || {
+                        for input in image.chunks_exact_mut(s * s * 3) {
+                            pre.apply(&rgb, input, &mut scratch)?;
+                        }
+                        n.forward(&pool, &image, &mut ws).map(|_| ())
+                    })?;
+                }
+                None => time(&mut || n.forward(&pool, &image, &mut ws).map(|_| ()))?,
+            }
         }
         Network::Arcp(n) => {
             let (window, mask) = match n.tcnn() {
@@ -154,16 +182,40 @@ pub fn bench(mut args: Args) -> Result<()> {
         if n_max.is_some() {
             doc["valid_slots"] = valid.into();
         }
+        if let Some((w, h)) = frame {
+            doc["preprocess"] = format!("{w}x{h}").into();
+        }
         println!("{doc}");
     } else {
         let slots = match n_max {
             Some(n) => format!(", {valid} of {n} slots observed"),
             None => String::new(),
         };
+        let pre = match (frame, &net) {
+            (Some((w, h)), Network::Attenet(n)) => {
+                format!(", preprocessing {w}x{h} ({})", n.config().fit.name())
+            }
+            _ => String::new(),
+        };
         println!(
-            "{}: batch {batch}{slots}, {threads} thread(s), {isa} path, {iters} calls: median {median:.3} ms, p90 {p90:.3} ms",
+            "{}: batch {batch}{slots}{pre}, {threads} thread(s), {isa} path, {iters} calls: median {median:.3} ms, p90 {p90:.3} ms",
             net.name()
         );
     }
     Ok(())
+}
+
+/// `--preprocess WxH`: a camera image size, each side in 1..=MAX_DIMENSION.
+fn parse_frame(text: &str) -> Result<(usize, usize)> {
+    let size = text
+        .split_once(['x', 'X'])
+        .and_then(|(w, h)| Some((w.trim().parse().ok()?, h.trim().parse().ok()?)))
+        .filter(|&(w, h): &(usize, usize)| {
+            (1..=MAX_DIMENSION as usize).contains(&w) && (1..=MAX_DIMENSION as usize).contains(&h)
+        });
+    size.ok_or_else(|| {
+        CliError::Usage(format!(
+            "--preprocess {text:?}: expected WIDTHxHEIGHT in pixels, each 1..={MAX_DIMENSION} (e.g. 40x91)"
+        ))
+    })
 }

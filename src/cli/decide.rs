@@ -129,7 +129,7 @@ pub fn decide(mut args: Args) -> Result<()> {
         let refused = tracks.push_frame(t, &frame).err();
         let (img, camera_error) = camera.at(t, 1.0);
         let window = tracks.window()?;
-        robot.decide_into(img.as_ref(), window, t, &mut d);
+        robot.decide_into(img.as_ref(), None, window, t, &mut d);
         let out = Printed {
             refused: refused.as_ref(),
             camera: camera_error.as_deref(),

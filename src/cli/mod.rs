@@ -75,13 +75,16 @@ also those a dense causal conv would need).
   --json   print one JSON object instead";
 
 const CLASSIFY_HELP: &str = "\
-Usage: streetcross classify --weights W IMAGE... [--json] [--threads N] [--isa NAME]
+Usage: streetcross classify --weights W IMAGE... [--roi X,Y,W,H] [--json] [--threads N] [--isa NAME]
 
-Reads each JPEG or PNG (any size; RGB, RGBA or gray), resizes the shorter side,
-centre-crops and normalises it as the AtteNet config W says, and prints the
-traffic-light state with every class probability. An image that cannot be
-read is reported and the others still run; the exit code is then 1.
-  --json   print one JSON document: {\"weights\", \"classes\", \"results\": [{\"image\", \"state\", \"probs\"} | {\"image\", \"error\"}]}";
+Reads each JPEG or PNG (any size; RGB, RGBA or gray), brings it to the network's
+input as the AtteNet config W says (fit \"crop\": shorter side resized, centre
+crop; fit \"pad\": padded to a square with the mean colour, resized), normalises
+it, and prints the traffic-light state with every class probability. An image
+that cannot be read is reported and the others still run; the exit code is then 1.
+  --roi X,Y,W,H  classify only that region of each image, in pixels: first column X,
+                 first row Y, width W, height H (an image it does not fit in is an error)
+  --json   print one JSON document: {\"weights\", \"classes\"[, \"roi\"], \"results\": [{\"image\", \"state\", \"probs\"} | {\"image\", \"error\"}]}";
 
 const DECIDE_HELP: &str = "\
 Usage: streetcross decide --weights W --tracks T [--image I | --frames DIR] [options]
@@ -217,7 +220,8 @@ legend beside the chart, title naming the scene (or track file), window and mode
 
 const BENCH_HELP: &str = "\
 Usage: streetcross bench --network ia_tcnn|attenet|arcp (--weights W | --config C.json)
-                         [--batch B] [--valid N] [--threads T] [--iters N] [--warmup K] [--isa NAME] [--json]
+                         [--batch B] [--valid N] [--preprocess WxH] [--threads T] [--iters N] [--warmup K]
+                         [--isa NAME] [--json]
 
 Times N forward passes (after K warm-up calls) on random inputs of the right
 shape with the workspace reused, and prints the median and p90 in ms. With
@@ -225,7 +229,9 @@ shape with the workspace reused, and prints the median and p90 in ms. With
 depend on values). IA-TCNN windows have every slot observed in every frame.
   --valid N  only the first N slots of each IA-TCNN window hold an agent, the
              others are empty (an agent-frame IA-TCNN runs one sequence per agent)
-  --json     one object: {\"network\", \"batch\", \"threads\", \"isa\", \"iters\", \"median_ms\", \"p90_ms\"[, \"valid_slots\"]}";
+  --preprocess WxH  AtteNet: each call first preprocesses a random W x H camera image per
+             batch element as the config says (its fit), then runs the network
+  --json     one object: {\"network\", \"batch\", \"threads\", \"isa\", \"iters\", \"median_ms\", \"p90_ms\"[, \"valid_slots\"][, \"preprocess\"]}";
 
 const COMPARE_HELP: &str = "\
 Usage: streetcross compare GOT WANT [--tol T]

@@ -1,8 +1,10 @@
 //! Image input for AtteNet (`docs/contract.md#preprocessing`): JPEG/PNG
 //! decoding under explicit limits, and the reference preprocessing
 //! (shorter side to `resize` with PyTorch's antialiased bilinear filter,
-//! centre crop `size` x `size`, scale to [0, 1], per-channel normalisation),
-//! NHWC f32.
+//! centre crop `size` x `size`, scale to [0, 1], per-channel normalisation;
+//! or, with [`Fit::Pad`], pad to a square with the mean colour and resize
+//! to `size` x `size`), NHWC f32, of a whole frame or of a region of it
+//! ([`Roi`]).
 //!
 //! Decoding rejects every hostile input with one [`Error::Invalid`] naming
 //! the source: empty, unknown format, truncated (a JPEG must reach its EOI
@@ -10,6 +12,7 @@
 //! larger than [`MAX_DIMENSION`] / [`MAX_DECODE_BYTES`] as read from the
 //! header before any pixel buffer is allocated.
 
+use std::fmt;
 use std::fs::File;
 use std::io::{Cursor, Read};
 use std::ops::Range;
@@ -32,17 +35,118 @@ pub const MAX_DECODE_BYTES: u64 = 512 * 1024 * 1024;
 /// that of a colour one.
 const MAX_PIXELS: u64 = MAX_DECODE_BYTES / 3;
 
-/// Preprocessing settings (from the AtteNet config: resize, size, mean, std).
+/// How an image of any shape becomes the network's `size` x `size` input
+/// (config `fit`, `docs/contract.md#preprocessing`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Fit {
+    /// Shorter side to `resize`, then the centred `size` x `size` crop
+    /// (the contract's preprocessing).
+    #[default]
+    Crop,
+    /// The shorter side padded symmetrically (the odd pixel at the bottom /
+    /// right) to a square with the colour `mean`, then resized to `size` x
+    /// `size`; `resize` is unused. For tight crops of one light, whose
+    /// lamps a centre crop would cut off.
+    Pad,
+}
+
+impl Fit {
+    /// Every fit, in the order of the config names.
+    pub const ALL: [Fit; 2] = [Fit::Crop, Fit::Pad];
+
+    /// The config name: `"crop"` or `"pad"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Fit::Crop => "crop",
+            Fit::Pad => "pad",
+        }
+    }
+}
+
+/// Preprocessing settings (from the AtteNet config: resize, size, mean,
+/// std, fit; [`AttenetConfig::preprocess`](crate::nets::config::AttenetConfig::preprocess)
+/// builds them).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Preprocess {
-    /// Length the shorter side is resized to.
+    /// Length the shorter side is resized to ([`Fit::Crop`] only).
     pub resize: usize,
-    /// Side of the square centre crop, at most `resize`.
+    /// Side of the network's square input; with [`Fit::Crop`] at most
+    /// `resize`.
     pub size: usize,
-    /// Per-channel mean subtracted after scaling to [0, 1], RGB order.
+    /// Per-channel mean subtracted after scaling to [0, 1], RGB order; also
+    /// the colour of the [`Fit::Pad`] border.
     pub mean: [f32; 3],
     /// Per-channel divisor applied after the mean, RGB order; each > 0.
     pub std: [f32; 3],
+    /// How the image is brought to `size` x `size`.
+    pub fit: Fit,
+}
+
+/// A rectangle of a frame, in pixels: columns `x..x + width`, rows
+/// `y..y + height` (origin at the top-left pixel). A robot whose map or
+/// detector knows where the traffic light is classifies only that region
+/// ([`Preprocess::apply_region`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Roi {
+    /// First column.
+    pub x: usize,
+    /// First row.
+    pub y: usize,
+    /// Columns, at least 1.
+    pub width: usize,
+    /// Rows, at least 1.
+    pub height: usize,
+}
+
+impl Roi {
+    /// The whole of a `width` x `height` frame.
+    pub fn full(width: usize, height: usize) -> Roi {
+        Roi {
+            x: 0,
+            y: 0,
+            width,
+            height,
+        }
+    }
+
+    /// Checks that the region is not empty and lies inside a `width` x
+    /// `height` frame; the error names both.
+    pub fn check(&self, width: usize, height: usize) -> Result<()> {
+        const WHAT: &str = "region of interest";
+        if self.width == 0 || self.height == 0 {
+            return Err(Error::invalid(
+                WHAT,
+                format!("{self} is empty (in the {width} x {height} frame)"),
+            ));
+        }
+        let right = self.x.checked_add(self.width);
+        let bottom = self.y.checked_add(self.height);
+        if right.is_none_or(|r| r > width) || bottom.is_none_or(|b| b > height) {
+            return Err(Error::invalid(
+                WHAT,
+                format!(
+                    "{self} is not inside the {width} x {height} frame: it spans columns \
+                     {}..{} and rows {}..{}",
+                    self.x,
+                    self.x.saturating_add(self.width),
+                    self.y,
+                    self.y.saturating_add(self.height)
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// `W x H at (x, y)`, as the errors name a region.
+impl fmt::Display for Roi {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{} x {} at ({}, {})",
+            self.width, self.height, self.x, self.y
+        )
+    }
 }
 
 /// Decoded pixels, RGB, row-major HxWx3, values 0..=255 as f32 (16-bit
@@ -431,7 +535,11 @@ fn push_rgb<T: Copy>(raw: &[T], channels: usize, f: impl Fn(T) -> f32, out: &mut
 /// `floor(target * long / short)`, as torchvision's `Resize(int)` computes
 /// it (Python's `int()` of a float quotient). A square stays square.
 pub fn resize_shorter_side(img: &Rgb, target: usize) -> (usize, usize) {
-    let (h, w) = (img.height, img.width);
+    shorter_side_to(img.height, img.width, target)
+}
+
+/// [`resize_shorter_side`] of an `h` x `w` image.
+fn shorter_side_to(h: usize, w: usize, target: usize) -> (usize, usize) {
     let (short, long) = if w <= h { (w, h) } else { (h, w) };
     if short == 0 {
         return (0, 0);
@@ -501,15 +609,16 @@ impl Axis {
         axis
     }
 
-    fn identity(&self) -> bool {
-        self.len_in == self.len_out
-    }
-
     /// First input index and tap count of output `i`, as ATen computes
     /// them: `center = scale * (i + 0.5)` rounded to float, then
     /// `(int64_t)(center -+ support + 0.5)`; the `as i64` casts truncate
-    /// toward zero like C's.
+    /// toward zero like C's. An axis whose size is unchanged, which ATen
+    /// skips, has the one tap `i` (its weight is then exactly 1, so the
+    /// pass copies).
     fn bounds(&self, i: usize) -> (usize, usize) {
+        if self.len_in == self.len_out {
+            return (i, 1);
+        }
         let center = (f64::from(self.scale) * (i as f64 + 0.5)) as f32;
         let lo = (f64::from(center - self.support) + 0.5) as i64;
         let hi = (f64::from(center + self.support) + 0.5) as i64;
@@ -592,8 +701,7 @@ pub fn resize_bilinear_aa(
     problems.into_result("resize")?;
     let mut work = Vec::new();
     resize_window(
-        src,
-        (h, w, channels),
+        &Source::whole(src, h, w, channels),
         (out_h, out_w),
         (0..out_h, 0..out_w),
         |v| v,
@@ -607,149 +715,168 @@ fn show_size(n: Option<usize>) -> String {
     n.map_or_else(|| "more than usize::MAX".to_string(), |n| n.to_string())
 }
 
-/// The core of [`resize_bilinear_aa`], computing only the output rows and
-/// columns of `window` into `out` (`rows.len() * cols.len() * c`), so that
-/// preprocessing resizes only what the centre crop keeps. Each input value
-/// passes through `load` first (the /255 of preprocessing, applied where
-/// the reference applies it: before filtering). `work` holds the weights
-/// and the horizontal pass.
+/// The input of a resize: `h` x `w` pixels of `c` values inside a larger
+/// row-major buffer (a region of a frame is read in place), seen as a
+/// `rows` x `cols` grid with the pixels at (`top`, `left`) and every other
+/// pixel `fill` (the pad of `fit: "pad"`, never materialised).
 ///
-/// Sizes are checked by the callers: the source holds `h * w * c` values,
-/// the window lies inside the output and all sizes are non-zero.
+/// Callers check that the pixels lie inside `data` and inside the grid.
+struct Source<'a> {
+    data: &'a [f32],
+    /// Values from the start of one row of pixels to the next.
+    stride: usize,
+    /// Index of the first value of the first pixel.
+    offset: usize,
+    h: usize,
+    w: usize,
+    c: usize,
+    top: usize,
+    left: usize,
+    rows: usize,
+    cols: usize,
+    /// The pad pixel, `c` values in the units `load` produces; empty when
+    /// the grid is exactly the pixels.
+    fill: &'a [f32],
+}
+
+impl<'a> Source<'a> {
+    /// All of an `h` x `w` image, unpadded.
+    fn whole(data: &'a [f32], h: usize, w: usize, c: usize) -> Source<'a> {
+        Source {
+            data,
+            stride: w * c,
+            offset: 0,
+            h,
+            w,
+            c,
+            top: 0,
+            left: 0,
+            rows: h,
+            cols: w,
+            fill: &[],
+        }
+    }
+
+    /// The `w * c` pixel values of grid row `r`, or `None` for a pad row.
+    fn row(&self, r: usize) -> Option<&'a [f32]> {
+        let y = r.checked_sub(self.top).filter(|&y| y < self.h)?;
+        Some(&self.data[self.offset + y * self.stride..][..self.w * self.c])
+    }
+}
+
+/// The core of [`resize_bilinear_aa`], resizing the grid of `src` to
+/// `out_h` x `out_w` but computing only the output rows and columns of
+/// `window` into `out` (`rows.len() * cols.len() * c`), so that
+/// preprocessing resizes only what the centre crop keeps. Each pixel value
+/// passes through `load` first (the /255 of preprocessing, applied where
+/// the reference applies it: before filtering; the pad is already in those
+/// units). `work` holds the weights and the horizontal pass.
+///
+/// Sizes are checked by the callers: the window lies inside the output and
+/// all sizes are non-zero.
 fn resize_window(
-    src: &[f32],
-    (h, w, c): (usize, usize, usize),
+    src: &Source<'_>,
     (out_h, out_w): (usize, usize),
     (rows, cols): (Range<usize>, Range<usize>),
     load: impl Fn(f32) -> f32 + Copy,
     out: &mut [f32],
     work: &mut Vec<f32>,
 ) {
-    let ax = Axis::new(w, out_w, cols.clone());
-    let ay = Axis::new(h, out_h, rows.clone());
-    let (x_id, y_id) = (ax.identity(), ay.identity());
+    let c = src.c;
+    let ax = Axis::new(src.cols, out_w, cols.clone());
+    let ay = Axis::new(src.rows, out_h, rows.clone());
     let cw = cols.len();
 
-    // Input rows the vertical pass reads.
-    let needed = if y_id {
-        rows.clone()
-    } else {
-        let lo = rows.clone().map(|i| ay.bounds(i).0).min().unwrap_or(0);
-        let hi = rows
-            .clone()
-            .map(|i| {
-                let (a, n) = ay.bounds(i);
-                a + n
-            })
-            .max()
-            .unwrap_or(0);
-        lo..hi.max(lo)
-    };
+    // Grid rows the vertical pass reads.
+    let lo = rows.clone().map(|i| ay.bounds(i).0).min().unwrap_or(0);
+    let hi = rows
+        .clone()
+        .map(|i| {
+            let (a, n) = ay.bounds(i);
+            a + n
+        })
+        .max()
+        .unwrap_or(0);
+    let needed = lo..hi.max(lo);
 
-    let wx_len = if x_id { 0 } else { cw * ax.taps };
-    let wy_len = if y_id { 0 } else { rows.len() * ay.taps };
-    let tmp_len = if x_id || y_id {
-        0
-    } else {
-        needed.len() * cw * c
-    };
+    let wx_len = cw * ax.taps;
+    let wy_len = rows.len() * ay.taps;
+    let tmp_len = needed.len() * cw * c;
     work.clear();
     work.resize(wx_len + wy_len + tmp_len, 0.0);
     let (wx, rest) = work.split_at_mut(wx_len);
     let (wy, tmp) = rest.split_at_mut(wy_len);
-    if !x_id {
-        ax.fill_weights(cols.clone(), wx);
-    }
-    if !y_id {
-        ay.fill_weights(rows.clone(), wy);
-    }
+    ax.fill_weights(cols.clone(), wx);
+    ay.fill_weights(rows.clone(), wy);
 
-    let row_in = w * c;
-    match (x_id, y_id) {
-        (true, true) => {
-            for (o, y) in out.chunks_exact_mut(cw * c).zip(rows) {
-                let s = &src[y * row_in + cols.start * c..][..cw * c];
-                for (d, &v) in o.iter_mut().zip(s) {
-                    *d = load(v);
-                }
-            }
-        }
-        (false, true) => {
-            let src_rows = &src[rows.start * row_in..rows.end * row_in];
-            horizontal(src_rows, row_in, c, &ax, cols, wx, load, out);
-        }
-        (true, false) => {
-            let view = Rows {
-                data: src,
-                stride: row_in,
-                offset: cols.start * c,
-                first: 0,
-            };
-            vertical(view, cw * c, &ay, rows, wy, load, out);
-        }
-        (false, false) => {
-            let src_rows = &src[needed.start * row_in..needed.end * row_in];
-            horizontal(src_rows, row_in, c, &ax, cols, wx, load, tmp);
-            let view = Rows {
-                data: tmp,
-                stride: cw * c,
-                offset: 0,
-                first: needed.start,
-            };
-            vertical(view, cw * c, &ay, rows, wy, |v| v, out);
-        }
-    }
+    horizontal(src, needed.clone(), &ax, cols, wx, load, tmp);
+    let view = Rows {
+        data: tmp,
+        stride: cw * c,
+        first: needed.start,
+    };
+    vertical(view, cw * c, &ay, rows, wy, out);
 }
 
-/// Filters every row of `src` (rows of `row_in` values) along x into the
-/// output columns `cols`, writing rows of `cols.len() * c` values to `out`.
-#[allow(clippy::too_many_arguments)]
+/// Filters the grid rows `needed` of `src` along x into the output columns
+/// `cols`, writing rows of `cols.len() * c` values to `out`. A pad row, or
+/// a tap on a pad column, reads `src.fill`, exactly as ATen reads a padded
+/// image.
 fn horizontal(
-    src: &[f32],
-    row_in: usize,
-    c: usize,
+    src: &Source<'_>,
+    needed: Range<usize>,
     ax: &Axis,
     cols: Range<usize>,
     weights: &[f32],
     load: impl Fn(f32) -> f32,
     out: &mut [f32],
 ) {
+    let c = src.c;
     let cw = cols.len();
-    for (s, o) in src.chunks_exact(row_in).zip(out.chunks_exact_mut(cw * c)) {
+    let pixels = src.left..src.left + src.w;
+    for (r, o) in needed.zip(out.chunks_exact_mut(cw * c)) {
+        let line = src.row(r);
         for ((k, px), i) in o.chunks_exact_mut(c).enumerate().zip(cols.clone()) {
             let (xmin, xsize) = ax.bounds(i);
             let wts = &weights[k * ax.taps..][..xsize];
-            let taps = &s[xmin * c..(xmin + xsize) * c];
-            // ATen: output = t0 * w0, then += tj * wj in tap order.
-            let mut pairs = taps.chunks_exact(c).zip(wts);
-            match pairs.next() {
-                Some((t, &wt)) => {
-                    for (d, &v) in px.iter_mut().zip(t) {
-                        *d = load(v) * wt;
-                    }
-                }
-                None => px.fill(0.0),
+            if xsize == 0 {
+                px.fill(0.0);
             }
-            for (t, &wt) in pairs {
-                for (d, &v) in px.iter_mut().zip(t) {
-                    *d += load(v) * wt;
+            // ATen: output = t0 * w0, then += tj * wj in tap order.
+            for (t, &wt) in wts.iter().enumerate() {
+                let j = xmin + t;
+                match line.filter(|_| pixels.contains(&j)) {
+                    Some(l) => {
+                        let v = &l[(j - src.left) * c..][..c];
+                        for (d, &v) in px.iter_mut().zip(v) {
+                            *d = if t == 0 {
+                                load(v) * wt
+                            } else {
+                                *d + load(v) * wt
+                            };
+                        }
+                    }
+                    None => {
+                        for (d, &v) in px.iter_mut().zip(src.fill) {
+                            *d = if t == 0 { v * wt } else { *d + v * wt };
+                        }
+                    }
                 }
             }
         }
     }
 }
 
-/// A row-major view: input row `r` starts at `(r - first) * stride + offset`.
+/// A row-major view: input row `r` starts at `(r - first) * stride`.
 struct Rows<'a> {
     data: &'a [f32],
     stride: usize,
-    offset: usize,
     first: usize,
 }
 
 impl Rows<'_> {
     fn row(&self, r: usize, len: usize) -> &[f32] {
-        &self.data[(r - self.first) * self.stride + self.offset..][..len]
+        &self.data[(r - self.first) * self.stride..][..len]
     }
 }
 
@@ -760,7 +887,6 @@ fn vertical(
     ay: &Axis,
     rows: Range<usize>,
     weights: &[f32],
-    load: impl Fn(f32) -> f32,
     out: &mut [f32],
 ) {
     for ((k, o), i) in out.chunks_exact_mut(row_len).enumerate().zip(rows) {
@@ -771,39 +897,53 @@ fn vertical(
         match wts.first() {
             Some(&wt) => {
                 for (d, &v) in o.iter_mut().zip(input.row(ymin, row_len)) {
-                    *d = load(v) * wt;
+                    *d = v * wt;
                 }
             }
             None => o.fill(0.0),
         }
         for (j, &wt) in wts.iter().enumerate().skip(1) {
             for (d, &v) in o.iter_mut().zip(input.row(ymin + j, row_len)) {
-                *d += load(v) * wt;
+                *d += v * wt;
             }
         }
     }
 }
 
 impl Preprocess {
-    /// Checks the settings, listing every problem: `size` 0, `resize`
-    /// below `size` or above [`MAX_DIMENSION`], a non-finite mean, a std
+    /// Checks the settings, listing every problem: `size` 0, with
+    /// [`Fit::Crop`] `resize` below `size` or above [`MAX_DIMENSION`], with
+    /// [`Fit::Pad`] `size` above [`MAX_DIMENSION`], a non-finite mean, a std
     /// that is not finite and positive.
     pub fn validate(&self) -> Result<()> {
         let mut p = Problems::new();
         if self.size == 0 {
             p.push("size is 0; the crop must be at least 1 pixel");
         }
-        if self.resize < self.size {
-            p.push(format!(
-                "resize {} is smaller than size {}: the centre crop would not fit",
-                self.resize, self.size
-            ));
-        }
-        if self.resize > MAX_DIMENSION as usize {
-            p.push(format!(
-                "resize {} is above the limit of {MAX_DIMENSION}",
-                self.resize
-            ));
+        match self.fit {
+            Fit::Crop => {
+                if self.resize < self.size {
+                    p.push(format!(
+                        "resize {} is smaller than size {}: the centre crop would not fit",
+                        self.resize, self.size
+                    ));
+                }
+                if self.resize > MAX_DIMENSION as usize {
+                    p.push(format!(
+                        "resize {} is above the limit of {MAX_DIMENSION}",
+                        self.resize
+                    ));
+                }
+            }
+            // `resize` is unused; `size` alone bounds the output.
+            Fit::Pad => {
+                if self.size > MAX_DIMENSION as usize {
+                    p.push(format!(
+                        "size {} is above the limit of {MAX_DIMENSION}",
+                        self.size
+                    ));
+                }
+            }
         }
         for (i, m) in self.mean.iter().enumerate() {
             if !m.is_finite() {
@@ -818,15 +958,41 @@ impl Preprocess {
         p.into_result("preprocess")
     }
 
-    /// Decoded image -> NHWC f32 `[size, size, 3]`: /255, resize, centre
-    /// crop, `(x - mean) / std`. Writes into `out` (len `size * size * 3`);
-    /// uses `scratch` (resized to what it needs) so a caller can reuse
-    /// buffers.
+    /// Decoded image -> NHWC f32 `[size, size, 3]`: /255, then with
+    /// [`Fit::Crop`] resize and centre crop, with [`Fit::Pad`] pad to a
+    /// square and resize, then `(x - mean) / std`. Writes into `out` (len
+    /// `size * size * 3`); uses `scratch` (resized to what it needs) so a
+    /// caller can reuse buffers.
     ///
     /// Only the cropped window of the resized image is computed; each of its
     /// values is what the full resize gives, since every output of the
-    /// separable filter depends only on its own taps.
+    /// separable filter depends only on its own taps. The pad is not
+    /// materialised: the filter reads `mean` where the padded image has it.
     pub fn apply(&self, img: &Rgb, out: &mut [f32], scratch: &mut Vec<f32>) -> Result<()> {
+        self.check_buffers(img, out)?;
+        self.preprocess(img, Roi::full(img.width, img.height), out, scratch);
+        Ok(())
+    }
+
+    /// [`apply`](Self::apply) to the `region` of the frame `img` only, as if
+    /// those pixels were an image of their own (the region is read in
+    /// place, not copied). A region that is empty or not inside the frame
+    /// is an [`Error::Invalid`] naming the region and the frame size.
+    pub fn apply_region(
+        &self,
+        img: &Rgb,
+        region: Roi,
+        out: &mut [f32],
+        scratch: &mut Vec<f32>,
+    ) -> Result<()> {
+        self.check_buffers(img, out)?;
+        region.check(img.width, img.height)?;
+        self.preprocess(img, region, out, scratch);
+        Ok(())
+    }
+
+    /// The settings, the image's size against its data, and `out`'s length.
+    fn check_buffers(&self, img: &Rgb, out: &[f32]) -> Result<()> {
         self.validate()?;
         let mut p = Problems::new();
         if img.width == 0 || img.height == 0 {
@@ -856,27 +1022,49 @@ impl Preprocess {
                 size * size * 3
             ));
         }
-        p.into_result("preprocess")?;
+        p.into_result("preprocess")
+    }
 
-        // The longer side is at least the shorter, which is resize >= size,
-        // so the crop fits.
-        let (rh, rw) = resize_shorter_side(img, self.resize);
-        let (top, left) = center_crop_offsets(rh, rw, size);
-        resize_window(
-            &img.data,
-            (img.height, img.width, 3),
-            (rh, rw),
-            (top..top + size, left..left + size),
-            |v| v / 255.0,
-            out,
-            scratch,
-        );
+    /// The pipeline on a checked, non-empty region inside `img`.
+    fn preprocess(&self, img: &Rgb, region: Roi, out: &mut [f32], scratch: &mut Vec<f32>) {
+        let (h, w, size) = (region.height, region.width, self.size);
+        let pixels = Source {
+            offset: (region.y * img.width + region.x) * 3,
+            h,
+            w,
+            rows: h,
+            cols: w,
+            ..Source::whole(&img.data, img.height, img.width, 3)
+        };
+        let load = |v: f32| v / 255.0;
+        match self.fit {
+            Fit::Crop => {
+                // The longer side is at least the shorter, which is
+                // resize >= size, so the crop fits.
+                let (rh, rw) = shorter_side_to(h, w, self.resize);
+                let (top, left) = center_crop_offsets(rh, rw, size);
+                let window = (top..top + size, left..left + size);
+                resize_window(&pixels, (rh, rw), window, load, out, scratch);
+            }
+            Fit::Pad => {
+                let side = h.max(w);
+                let padded = Source {
+                    top: (side - h) / 2,
+                    left: (side - w) / 2,
+                    rows: side,
+                    cols: side,
+                    fill: &self.mean,
+                    ..pixels
+                };
+                let window = (0..size, 0..size);
+                resize_window(&padded, (size, size), window, load, out, scratch);
+            }
+        }
         for px in out.chunks_exact_mut(3) {
             for ((v, m), s) in px.iter_mut().zip(self.mean).zip(self.std) {
                 *v = (*v - m) / s;
             }
         }
-        Ok(())
     }
 
     /// Decodes a JPEG or PNG file and preprocesses it ([`decode_file`],

@@ -5,6 +5,7 @@
 use serde_json::{Map, Value};
 
 use crate::error::Problems;
+use crate::io::image::{Fit, Preprocess};
 use crate::io::tensor_file::json_kind;
 
 /// The only config format this build reads.
@@ -459,6 +460,9 @@ pub struct AttenetConfig {
     pub std: [f32; 3],
     /// Batch-norm epsilon (default 1e-5).
     pub bn_eps: f32,
+    /// How an image becomes the `size` x `size` input (extension field
+    /// `fit`, default [`Fit::Crop`]; `resize` is unused with [`Fit::Pad`]).
+    pub fit: Fit,
     /// Class names in logit order (default off, red, green, yellow).
     pub classes: Vec<String>,
     /// Free text on the training data (default empty).
@@ -466,7 +470,7 @@ pub struct AttenetConfig {
 }
 
 /// Fields an AtteNet config may hold.
-const ATTENET_FIELDS: [&str; 12] = [
+const ATTENET_FIELDS: [&str; 13] = [
     "format_version",
     "network",
     "width",
@@ -477,6 +481,7 @@ const ATTENET_FIELDS: [&str; 12] = [
     "mean",
     "std",
     "bn_eps",
+    "fit",
     "classes",
     "trained_on",
 ];
@@ -501,9 +506,11 @@ impl AttenetConfig {
         let mean = f.finite_f32s::<3>("mean", [0.485, 0.456, 0.406], false);
         let std = f.finite_f32s::<3>("std", [0.229, 0.224, 0.225], true);
         let bn_eps = f.positive_f32("bn_eps", 1e-5);
+        let fit = f.choice("fit", Some(Fit::Crop), &Fit::ALL, Fit::name);
         let classes = f.classes("classes", &["off", "red", "green", "yellow"]);
         let trained_on = f.string("trained_on", "");
-        if let (Some(r), Some(s)) = (resize, size)
+        // With "pad" the resize is unused, so it need not hold the crop.
+        if let (Some(r), Some(s), Some(Fit::Crop)) = (resize, size, fit)
             && r < s
         {
             f.fail(format!(
@@ -531,12 +538,15 @@ impl AttenetConfig {
             mean: mean?,
             std: std?,
             bn_eps: bn_eps?,
+            fit: fit?,
             classes: classes?,
             trained_on: trained_on?,
         })
     }
 
-    /// The config as JSON, every field explicit.
+    /// The config as JSON, every field explicit but the extension `fit`,
+    /// written only when it is not the default (so a crop model's file
+    /// keeps its bytes).
     pub fn to_json(&self) -> Map<String, Value> {
         let mut m = Map::new();
         m.insert("format_version".into(), Value::from(FORMAT_VERSION));
@@ -550,9 +560,23 @@ impl AttenetConfig {
         m.insert("mean".into(), floats(&self.mean));
         m.insert("std".into(), floats(&self.std));
         m.insert("bn_eps".into(), Value::from(f64::from(self.bn_eps)));
+        if self.fit != Fit::Crop {
+            m.insert("fit".into(), Value::from(self.fit.name()));
+        }
         m.insert("classes".into(), Value::from(self.classes.clone()));
         m.insert("trained_on".into(), Value::from(self.trained_on.clone()));
         m
+    }
+
+    /// The image preprocessing this model expects.
+    pub fn preprocess(&self) -> Preprocess {
+        Preprocess {
+            resize: self.resize,
+            size: self.size,
+            mean: self.mean,
+            std: self.std,
+            fit: self.fit,
+        }
     }
 
     /// Stem channels: `round(64 * width)`, halves rounded away from zero as
@@ -1363,6 +1387,46 @@ mod tests {
             ]
         );
         assert_eq!(problems_of(json!({}))[1], "missing config field network");
+    }
+
+    #[test]
+    fn attenet_fit() {
+        let attenet = |v: Value| {
+            let mut p = Problems::new();
+            let c = AttenetConfig::from_json(&obj(v), &mut p);
+            (
+                c,
+                p.into_result("config").err().map(|e| e.problems().to_vec()),
+            )
+        };
+        let (c, _) = attenet(json!({"format_version": 1, "network": "attenet"}));
+        let c = c.unwrap();
+        assert_eq!(c.fit, Fit::Crop);
+        assert!(
+            !c.to_json().contains_key("fit"),
+            "the default is not written"
+        );
+        // With "pad" the resize is unused: below size is accepted.
+        let (c, _) = attenet(
+            json!({"format_version": 1, "network": "attenet", "fit": "pad", "resize": 8, "size": 64}),
+        );
+        let c = c.unwrap();
+        assert_eq!((c.fit, c.resize), (Fit::Pad, 8));
+        assert_eq!(c.to_json()["fit"], "pad");
+        assert_eq!(c.preprocess().fit, Fit::Pad);
+        let (again, _) = attenet(Value::Object(c.to_json()));
+        assert_eq!(again.as_ref(), Some(&c));
+        let (_, problems) =
+            attenet(json!({"format_version": 1, "network": "attenet", "fit": "stretch"}));
+        assert_eq!(
+            problems.unwrap(),
+            ["config field fit: \"stretch\" is not one of \"crop\", \"pad\""]
+        );
+        let (_, problems) = attenet(json!({"format_version": 1, "network": "attenet", "fit": 1}));
+        assert_eq!(
+            problems.unwrap(),
+            ["config field fit: expected one of \"crop\", \"pad\", got 1"]
+        );
     }
 
     #[test]
