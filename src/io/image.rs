@@ -832,32 +832,56 @@ fn horizontal(
     out: &mut [f32],
 ) {
     let c = src.c;
-    let cw = cols.len();
+    let row_len = cols.len() * c;
     let pixels = src.left..src.left + src.w;
-    for (r, o) in needed.zip(out.chunks_exact_mut(cw * c)) {
+    // Every pad row filters to the same values: computed once, then copied.
+    let mut pad_row: Option<usize> = None;
+    for (n, r) in needed.enumerate() {
         let line = src.row(r);
+        if line.is_none() {
+            if let Some(p) = pad_row {
+                out.copy_within(p * row_len..(p + 1) * row_len, n * row_len);
+                continue;
+            }
+            pad_row = Some(n);
+        }
+        let o = &mut out[n * row_len..(n + 1) * row_len];
         for ((k, px), i) in o.chunks_exact_mut(c).enumerate().zip(cols.clone()) {
             let (xmin, xsize) = ax.bounds(i);
             let wts = &weights[k * ax.taps..][..xsize];
             if xsize == 0 {
                 px.fill(0.0);
+                continue;
             }
             // ATen: output = t0 * w0, then += tj * wj in tap order.
-            for (t, &wt) in wts.iter().enumerate() {
-                let j = xmin + t;
-                match line.filter(|_| pixels.contains(&j)) {
-                    Some(l) => {
-                        let v = &l[(j - src.left) * c..][..c];
-                        for (d, &v) in px.iter_mut().zip(v) {
-                            *d = if t == 0 {
-                                load(v) * wt
-                            } else {
-                                *d + load(v) * wt
-                            };
+            match line {
+                // Every tap on the image's pixels (always without a pad).
+                Some(l) if pixels.start <= xmin && xmin + xsize <= pixels.end => {
+                    let taps = &l[(xmin - pixels.start) * c..][..xsize * c];
+                    let mut pairs = taps.chunks_exact(c).zip(wts);
+                    if let Some((t, &wt)) = pairs.next() {
+                        for (d, &v) in px.iter_mut().zip(t) {
+                            *d = load(v) * wt;
                         }
                     }
-                    None => {
-                        for (d, &v) in px.iter_mut().zip(src.fill) {
+                    for (t, &wt) in pairs {
+                        for (d, &v) in px.iter_mut().zip(t) {
+                            *d += load(v) * wt;
+                        }
+                    }
+                }
+                // Taps on the pad too: each reads a pixel or the pad colour.
+                _ => {
+                    for (t, &wt) in wts.iter().enumerate() {
+                        let j = xmin + t;
+                        let (tap, is_pixel) = match line {
+                            Some(l) if pixels.contains(&j) => {
+                                (&l[(j - pixels.start) * c..][..c], true)
+                            }
+                            _ => (src.fill, false),
+                        };
+                        for (d, &v) in px.iter_mut().zip(tap) {
+                            let v = if is_pixel { load(v) } else { v };
                             *d = if t == 0 { v * wt } else { *d + v * wt };
                         }
                     }
