@@ -56,7 +56,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from streetcross_ref.attenet import AtteNet  # noqa: E402
 from streetcross_ref.config import AtteNetConfig  # noqa: E402
 from streetcross_ref.files import load_weights, stored_weights, write_weights  # noqa: E402
-from streetcross_ref.preprocess import load_image, resize_torch  # noqa: E402
+from streetcross_ref.preprocess import load_image, preprocess  # noqa: E402
 
 # Model class order: the data has no "off" photos, so the head has the three lit states.
 CLASSES = ("red", "green", "yellow")
@@ -95,19 +95,6 @@ def jpeg_roundtrip(pixels: np.ndarray, quality: int) -> np.ndarray:
     Image.fromarray(pixels).save(buffer, format="JPEG", quality=quality)
     buffer.seek(0)
     return np.asarray(Image.open(buffer).convert("RGB"), dtype=np.uint8).copy()
-
-
-def preprocess(pixels: np.ndarray, config: AtteNetConfig) -> Tensor:
-    """SPEC's fit "pad" (TEMPORARY local copy until the reference has it)."""
-    x = torch.from_numpy(pixels.astype(np.float32)) / 255
-    h, w = x.shape[:2]
-    side = max(h, w)
-    mean = torch.tensor(config.mean, dtype=torch.float32)
-    canvas = mean.repeat(side, side, 1)
-    top, left = (side - h) // 2, (side - w) // 2
-    canvas[top : top + h, left : left + w] = x
-    out = resize_torch(canvas, config.size, config.size)
-    return ((out - mean) / torch.tensor(config.std)).contiguous()
 
 
 def load_inputs(photos: list[Photo], config: AtteNetConfig, jpeg: bool) -> tuple[Tensor, Tensor]:
@@ -414,7 +401,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def light_config(args: argparse.Namespace, mean: tuple[float, ...], std: tuple[float, ...], trained_on: str) -> AtteNetConfig:
     units = tuple(int(u) for u in args.units.split(","))
-    return AtteNetConfig(width=args.width, units=units, size=args.size, resize=args.size, mean=mean, std=std,
+    return AtteNetConfig(width=args.width, units=units, size=args.size, resize=args.size, mean=mean, std=std, fit="pad",
                          classes=CLASSES, trained_on=trained_on)
 
 

@@ -30,7 +30,7 @@
 use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
-use crate::io::image::{Preprocess, Rgb, decode_bytes, decode_file};
+use crate::io::image::{Rgb, decode_bytes, decode_file};
 use crate::kernels::ThreadPool;
 use crate::nets::attenet::Attenet;
 
@@ -852,17 +852,6 @@ impl LightModel<'_> {
     }
 }
 
-/// The preprocessing an AtteNet's config asks for.
-pub fn attenet_preprocess(net: &Attenet) -> Preprocess {
-    let c = net.config();
-    Preprocess {
-        resize: c.resize,
-        size: c.size,
-        mean: c.mean,
-        std: c.std,
-    }
-}
-
 /// Decodes photo `index` of a split and applies `perturbation`.
 fn load_photo(photo: &LightPhoto, index: usize, perturbation: Perturbation) -> Result<Rgb> {
     let img = decode_file(&photo.path)?;
@@ -901,7 +890,7 @@ pub fn evaluate(
             }
         }
         LightModel::Attenet(net) => {
-            let pre = attenet_preprocess(net);
+            let pre = net.config().preprocess();
             pre.validate()?;
             let batch = batch.max(1).min(photos.len().max(1));
             let per_image = pre.size * pre.size * 3;

@@ -1,6 +1,7 @@
 """The traffic-light trainer: the shared val rule, meaning-preserving augmentation, the ablation's networks, export."""
 
 import argparse
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -56,15 +57,14 @@ def lamp_image(config: AtteNetConfig, row: int) -> torch.Tensor:
 
 def test_augmentation_keeps_the_lamp_in_its_third():
     """Brightness, blur, noise, small scale / shift / turn and a horizontal flip never move the top lamp to the bottom."""
-    config = small_config()
+    config = dataclasses.replace(small_config(), mean=(0.1, 0.1, 0.1))  # a dark pad, as the dark housing
     gen = torch.Generator().manual_seed(3)
     for row in (0, 2):
         x = lamp_image(config, row)[None].repeat(64, 1, 1, 1)
         y = T.augment(x, config, gen)
         assert y.shape == x.shape and torch.isfinite(y).all()
-        brightness = y.mean(dim=(2, 3))  # [B, rows]
-        top, bottom = brightness[:, : config.size // 2].mean(1), brightness[:, config.size // 2 :].mean(1)
-        assert ((top > bottom) == (row == 0)).all()
+        brightest_row = y.mean(dim=3).amax(dim=2).argmax(dim=1)  # the lamp (brighter than pad and housing)
+        assert ((brightest_row < config.size // 2) == (row == 0)).all()
 
 
 def test_pad_is_the_mean_colour_and_zero_after_normalising():
