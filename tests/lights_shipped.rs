@@ -99,7 +99,7 @@ fn engine_class_equals_trainer_class_on_every_test_photo() {
             }
         }
         // PIL and the image crate decode JPEG with different IDCTs (pixels
-        // differ by a level or two): 0.025 at most measured; the classes must
+        // differ by a level or two): 0.03 at most measured; the classes must
         // be the same.
         assert!(
             worst < 0.05,
@@ -124,12 +124,12 @@ fn shipped_light_model_test_figures() {
         &|_, _| {},
     )
     .unwrap();
-    // The figures README quotes (295 of 297; one red arrow read as green).
+    // The figures README quotes (295 of 297; two green arrows read as red, no red as green).
     assert_eq!(report.photos.len(), 297);
     assert!(
         (report.accuracy - 295.0 / 297.0).abs() < 1e-9,
         "{}",
         report.accuracy
     );
-    assert_eq!(report.red_as_green, 1);
+    assert_eq!(report.red_as_green, 0);
 }

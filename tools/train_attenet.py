@@ -124,7 +124,7 @@ def channel_stats(photos: list[Photo]) -> tuple[tuple[float, ...], tuple[float, 
 # augmentation (batched; the images are normalised, so the pad colour is 0)
 
 
-def augment(x: Tensor, config: AtteNetConfig, generator: torch.Generator) -> Tensor:
+def augment(x: Tensor, config: AtteNetConfig, generator: torch.Generator, brightness: tuple[float, float] = (0.55, 1.5)) -> Tensor:
     """Meaning-preserving jitter of ``x [B, S, S, 3]`` (normalised NHWC); returns the same shape."""
     b = x.shape[0]
     mean = torch.tensor(config.mean).view(1, 3, 1, 1)
@@ -134,8 +134,8 @@ def augment(x: Tensor, config: AtteNetConfig, generator: torch.Generator) -> Ten
         return torch.rand((b, *shape), generator=generator) * (hi - lo) + lo
 
     img = x.permute(0, 3, 1, 2) * std + mean  # [0, 1], NCHW
-    # Photometric: brightness x[0.55, 1.5], contrast about the image mean x[0.7, 1.3].
-    img = img * u(0.55, 1.5, 1, 1, 1)
+    # Photometric: brightness x[lo, hi] (default [0.55, 1.5]), contrast about the image mean x[0.7, 1.3].
+    img = img * u(*brightness, 1, 1, 1)
     mu = img.mean(dim=(1, 2, 3), keepdim=True)
     img = ((img - mu) * u(0.7, 1.3, 1, 1, 1) + mu).clamp(0, 1)
     # Gaussian blur (sigma 0.3-1.5 px) on a third of the batch: one 5-tap separable kernel per image.
@@ -326,7 +326,7 @@ def train(args: argparse.Namespace, config: AtteNetConfig, train_x: Tensor, trai
             if train_x.shape[1] > 1:  # JPEG-recompressed versions on 30% of the samples
                 jpeg = torch.rand(len(idx), generator=generator) < 0.3
                 version = torch.where(jpeg, torch.randint(1, train_x.shape[1], (len(idx),), generator=generator), version)
-            x = augment(train_x[idx, version], config, generator)
+            x = augment(train_x[idx, version], config, generator, args.brightness)
             logits = model(x)["logits"]
             loss = F.cross_entropy(logits, train_y[idx], label_smoothing=args.label_smoothing)
             optimizer.zero_grad(set_to_none=True)
@@ -387,6 +387,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--dropout", type=float, default=0.2)
     p.add_argument("--label-smoothing", type=float, default=0.05)
     p.add_argument("--yellow-repeat", type=int, default=6)
+    p.add_argument("--brightness", type=lambda v: tuple(float(x) for x in v.split(",")), default=(0.55, 1.5),
+                   help="LO,HI: the brightness jitter's range (a factor on the [0, 1] image)")
     p.add_argument("--no-jpeg", action="store_true", help="skip the JPEG re-compression augmentation")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
@@ -417,7 +419,7 @@ def main(argv: list[str] | None = None) -> int:
     mean, std = channel_stats(train_photos)
     trained_on = (f"udacity_mit traffic lights, training split minus val (every 5th name per class); "
                   f"train_attenet.py --variant {args.variant} --width {args.width} --units {args.units} --size {args.size} "
-                  f"--epochs {args.epochs} --seed {args.seed}")
+                  f"--epochs {args.epochs} --brightness {args.brightness[0]},{args.brightness[1]} --seed {args.seed}")
     config = light_config(args, mean, std, trained_on)
     t0 = time.time()
     train_x, train_y = load_inputs(train_photos, config, jpeg=not args.no_jpeg)
