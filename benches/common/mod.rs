@@ -57,6 +57,7 @@ fn ia_tcnn_config(profile: Profile, n_max: usize, t_obs: usize, t_pred: usize) -
         neighbours: DEFAULT_NEIGHBOURS,
         heading_min_step: DEFAULT_HEADING_MIN_STEP,
         sigma_floor: DEFAULT_SIGMA_FLOOR,
+        frame_interval: None,
         input_scale: 1.0,
         trained_on: String::new(),
     }

@@ -241,6 +241,10 @@ pub struct IaTcnnConfig {
     /// position covariance gets `(sigma_floor * (k + 1))^2 I` added
     /// (default 0, none); only written to JSON when it is not the default.
     pub sigma_floor: f32,
+    /// Seconds between observed frames, the rate the model was trained at
+    /// (default `None`: not stated, and nothing checks the spacing); only
+    /// written to JSON when set (`docs/contract.md#frame-interval`).
+    pub frame_interval: Option<f32>,
     /// Scale applied to x, y and v after subtracting the origin (default 1).
     pub input_scale: f32,
     /// Free text on the training data (default empty).
@@ -248,7 +252,7 @@ pub struct IaTcnnConfig {
 }
 
 /// Fields an IA-TCNN config may hold.
-const IA_TCNN_FIELDS: [&str; 20] = [
+const IA_TCNN_FIELDS: [&str; 21] = [
     "format_version",
     "network",
     "variant",
@@ -267,6 +271,7 @@ const IA_TCNN_FIELDS: [&str; 20] = [
     "neighbours",
     "heading_min_step",
     "sigma_floor",
+    "frame_interval",
     "input_scale",
     "trained_on",
 ];
@@ -309,6 +314,12 @@ impl IaTcnnConfig {
         let neighbours = f.count("neighbours", DEFAULT_NEIGHBOURS);
         let heading_min_step = f.non_negative_f32("heading_min_step", DEFAULT_HEADING_MIN_STEP);
         let sigma_floor = f.non_negative_f32("sigma_floor", DEFAULT_SIGMA_FLOOR);
+        // Absent means "not stated", not a default rate.
+        let frame_interval = if obj.contains_key("frame_interval") {
+            f.positive_f32("frame_interval", 1.0).map(Some)
+        } else {
+            Some(None)
+        };
         let input_scale = f.positive_f32("input_scale", 1.0);
         let trained_on = f.string("trained_on", "");
         // Sizes are >= 1 here, so `2..` is every count other than one.
@@ -337,6 +348,7 @@ impl IaTcnnConfig {
             neighbours: neighbours?,
             heading_min_step: heading_min_step?,
             sigma_floor: sigma_floor?,
+            frame_interval: frame_interval?,
             input_scale: input_scale?,
             trained_on: trained_on?,
         })
@@ -344,8 +356,8 @@ impl IaTcnnConfig {
 
     /// The config as JSON, every field of `docs/contract.md#config` explicit, including
     /// `"format_version": 1` and `"network": "ia_tcnn"`; the extensions
-    /// `residual_base`, `frame`, `neighbours`, `heading_min_step` and
-    /// `sigma_floor` only when they are not the default (so older files stay
+    /// `residual_base`, `frame`, `neighbours`, `heading_min_step`,
+    /// `sigma_floor` and `frame_interval` only when they are not the default (so older files stay
     /// byte-identical).
     pub fn to_json(&self) -> Map<String, Value> {
         let mut m = Map::new();
@@ -379,6 +391,9 @@ impl IaTcnnConfig {
         }
         if self.sigma_floor != DEFAULT_SIGMA_FLOOR {
             m.insert("sigma_floor".into(), f64::from(self.sigma_floor).into());
+        }
+        if let Some(dt) = self.frame_interval {
+            m.insert("frame_interval".into(), f64::from(dt).into());
         }
         m.insert("input_scale".into(), f64::from(self.input_scale).into());
         m.insert("trained_on".into(), self.trained_on.clone().into());
@@ -1291,6 +1306,7 @@ mod tests {
             neighbours: 0,
             heading_min_step: 0.5,
             sigma_floor: 0.03,
+            frame_interval: Some(0.4),
             input_scale: 0.1,
             trained_on: "fsc".into(),
         };
@@ -1530,6 +1546,33 @@ mod tests {
             problems_of(v),
             ["config field neighbours: 65537 is over the limit of 65536"]
         );
+    }
+
+    #[test]
+    fn frame_interval_is_optional_and_positive() {
+        let mut p = Problems::new();
+        let c = IaTcnnConfig::from_json(&obj(minimal()), &mut p).unwrap();
+        assert_eq!(c.frame_interval, None);
+        assert!(!c.to_json().contains_key("frame_interval"));
+        let mut v = minimal();
+        v["frame_interval"] = json!(0.4);
+        let c = IaTcnnConfig::from_json(&obj(v.clone()), &mut p).unwrap();
+        assert!(p.is_empty());
+        assert_eq!(c.frame_interval, Some(0.4));
+        assert_eq!(
+            c.to_json()["frame_interval"].as_f64().map(|x| x as f32),
+            Some(0.4)
+        );
+        for bad in [json!(0), json!(-0.4), json!("0.4"), json!(null)] {
+            v["frame_interval"] = bad.clone();
+            let p = problems_of(v.clone());
+            assert!(
+                p.len() == 1
+                    && p[0]
+                        .starts_with("config field frame_interval: expected a finite number > 0"),
+                "{bad}: {p:?}"
+            );
+        }
     }
 
     #[test]

@@ -56,6 +56,9 @@ class IATCNNConfig:
     # Extension: metres per predicted step; step k's position covariance gets
     # (sigma_floor * (k + 1))^2 I added on output (see ia_tcnn.apply_sigma_floor).
     sigma_floor: float = 0.0
+    # Extension: seconds between observed frames; None = not stated (the engine then
+    # checks no spacing). Not used by the network, only by the engine's fail-safe.
+    frame_interval: float | None = None
 
     def __post_init__(self) -> None:
         problems = _field_problems({name: getattr(self, name) for name in _SPEC_ORDER})
@@ -114,7 +117,7 @@ class IATCNNConfig:
         """Every SPEC field explicitly, defaults included, in SPEC order.
 
         The extensions (``residual_base``, ``frame``, ``neighbours``,
-        ``heading_min_step``, ``sigma_floor``) are written only when they differ from their
+        ``heading_min_step``, ``sigma_floor``, ``frame_interval``) are written only when they differ from their
         defaults, so a default model's file stays byte-identical and readable
         by any reader of the paper's fields.
         """
@@ -148,7 +151,7 @@ class IATCNNConfig:
         if missing:
             problems.append(f"missing fields {missing}")
         values = {name: data[name] for name in _SPEC_ORDER if name in data}
-        for name in ("input_scale", "heading_min_step", "sigma_floor"):
+        for name in ("input_scale", "heading_min_step", "sigma_floor", "frame_interval"):
             number = values.get(name)
             if isinstance(number, int) and not isinstance(number, bool):
                 values[name] = float(number)  # some encoders write 1.0 as 1
@@ -167,11 +170,11 @@ class IATCNNConfig:
 _SPEC_ORDER = (
     "variant", "profile", "n_max", "t_obs", "t_pred", "kernel", "filters",
     "convs_per_block", "mask_channel", "residual", "residual_base", "origin", "input_scale", "trained_on",
-    "frame", "neighbours", "heading_min_step", "sigma_floor",
+    "frame", "neighbours", "heading_min_step", "sigma_floor", "frame_interval",
 )
 # Extension fields and their defaults: written to a file only when not the default.
 _EXTENSIONS = {"residual_base": "last_position", "frame": "scene", "neighbours": 7, "heading_min_step": 0.01,
-               "sigma_floor": 0.0}
+               "sigma_floor": 0.0, "frame_interval": None}
 _REQUIRED = ("profile", "n_max", "t_obs", "t_pred")
 _DEFAULTS = {f.name: f.default for f in fields(IATCNNConfig) if f.name not in _REQUIRED}
 assert set(_SPEC_ORDER) == {f.name for f in fields(IATCNNConfig)}
@@ -207,6 +210,9 @@ def _field_problems(config: dict[str, Any]) -> list[str]:
     floor = config["sigma_floor"]
     if not isinstance(floor, float) or not math.isfinite(floor) or floor < 0:
         problems.append(f"sigma_floor must be a finite number >= 0 (metres per step), got {floor!r}")
+    interval = config["frame_interval"]
+    if interval is not None and (not isinstance(interval, float) or not math.isfinite(interval) or interval <= 0):
+        problems.append(f"frame_interval must be a finite number > 0 (seconds), got {interval!r}")
     if not isinstance(config["trained_on"], str):
         problems.append(f"trained_on must be a string, got {config['trained_on']!r}")
     if config["variant"] == "ia_linconv" and config["convs_per_block"] != 1:
