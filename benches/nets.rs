@@ -36,7 +36,7 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use criterion::{Criterion, SamplingMode, Throughput, criterion_group, criterion_main};
-use streetcross::crossing::{CrossingPredictor, Decision, Mode, Timings};
+use streetcross::crossing::{CrossingPredictor, Decision, Mode, Safety, Timings};
 use streetcross::kernels::ThreadPool;
 use streetcross::kernels::isa::Isa;
 use streetcross::nets::config::{AttenetConfig, Frame, FusionPool, IaTcnnConfig};
@@ -340,8 +340,13 @@ fn bench_decide(c: &mut Criterion) {
                 // and check once.
                 let (robot, scene) = robot.get_or_insert_with(|| {
                     let bytes = bytes.get_or_insert_with(|| common::random_arcp_bytes(pool, 3));
-                    let mut robot =
-                        CrossingPredictor::from_bytes(bytes, threads).expect("valid ARCP bytes");
+                    // Random weights: allowed to decide, so that the whole path runs.
+                    let mut robot = CrossingPredictor::from_bytes(bytes, threads)
+                        .expect("valid ARCP bytes")
+                        .with_safety(Safety {
+                            allow_untrained: true,
+                            ..Safety::default()
+                        });
                     let scene = common::WindowAt::walking(&robot, 30, 25, 3001);
                     let d = robot.decide(Some(&image), None, &scene.window, scene.now);
                     assert_eq!(d.mode, Mode::Full, "{id}: {}", d.verdict);

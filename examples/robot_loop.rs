@@ -11,7 +11,7 @@
 
 use std::collections::BTreeMap;
 
-use streetcross::crossing::{CrossingPredictor, Decision};
+use streetcross::crossing::{CrossingPredictor, Decision, Safety};
 use streetcross::io::image::decode_file;
 use streetcross::io::tracks::read_csv;
 use streetcross::nets::tracker::FrameDetection;
@@ -41,6 +41,17 @@ fn run() -> streetcross::Result<()> {
         .unwrap_or_else(|| "tests/golden/images/scene_rgb.png".into());
 
     let mut robot = CrossingPredictor::load(&weights, 2)?;
+    if let Some(trained_on) = robot.untrained() {
+        // By default an untrained model only ever says Don't cross; this
+        // demo lets it decide, and says so loudly.
+        eprintln!(
+            "WARNING: UNTRAINED model (trained_on: {trained_on:?}): decisions are not meaningful"
+        );
+        robot.set_safety(Safety {
+            allow_untrained: true,
+            ..robot.safety()
+        });
+    }
     // Kept across ticks: after the first, a decision allocates nothing.
     let mut decision = Decision::default();
     let mut window = robot.tracker(64)?;
@@ -65,8 +76,16 @@ fn run() -> streetcross::Result<()> {
 
     for (tick, (millis, detections)) in frames.iter().enumerate() {
         let now = *millis as f64 / 1e3;
-        if let Err(e) = window.push_frame(now, detections) {
-            eprintln!("t={now:.1}: frame refused: {e}");
+        match window.push_frame(now, detections) {
+            // The decision knows too (Don't cross): these agents are unseen.
+            Ok(report) if report.over_capacity > 0 => {
+                eprintln!(
+                    "t={now:.1}: {} detections over capacity",
+                    report.over_capacity
+                )
+            }
+            Ok(_) => {}
+            Err(e) => eprintln!("t={now:.1}: frame refused: {e}"),
         }
         let camera_up = tick % 4 != 3;
         robot.decide_into(

@@ -4,7 +4,10 @@
 //! [`CrossingPredictor::decide`] never panics and never returns an error:
 //! a missing image, an empty, stale or malformed window, a non-finite
 //! output, or any engine error yields [`Verdict::DontCross`] with the
-//! [`Reason`]. The verdict is one enum, so "cross" can never sit beside a
+//! [`Reason`]. So do agents the network would not see, frames not spaced
+//! at the model's `frame_interval`, implausible positions, speeds or image
+//! sizes, an untrained model and a missed deadline, each with bounds in
+//! [`Safety`] (`docs/contract.md#decision-and-fail-safe`). The verdict is one enum, so "cross" can never sit beside a
 //! reason that says otherwise. [`CrossingPredictor::decide_into`] fills a
 //! [`Decision`] the caller keeps; after the first call it allocates nothing
 //! on the normal path.
@@ -19,7 +22,8 @@
 //! for tick in 0..8 {
 //!     let t = tick as f64 * 0.4;
 //!     let seen = [FrameDetection { track_id: 7, class: 0, x: 4.0 - 0.5 * t as f32, y: 2.0, v: None, yaw: None }];
-//!     tracks.push_frame(t, &seen)?;
+//!     let report = tracks.push_frame(t, &seen)?;
+//!     assert_eq!(report.over_capacity, 0);
 //! }
 //! // No camera image: a fail-safe Don't cross, with the reason.
 //! let decision = robot.decide(None, None, tracks.window()?, 2.8);
@@ -128,6 +132,69 @@ pub enum Reason {
     Error(Arc<Error>),
     /// The engine panicked (a bug); the predictor stays usable.
     Panicked,
+    /// More agents were seen than the network can take: the ones left out
+    /// are agents it did not see.
+    TooManyAgents {
+        /// Agents seen: in a slot, dropped for want of a slot, or never
+        /// stored by the tracker (at least).
+        seen: usize,
+        /// Agent slots the model holds, `N_max`.
+        slots: usize,
+        /// Of `seen`, detections the tracker did not store (its per-frame
+        /// capacity), the most of any one frame.
+        not_stored: usize,
+    },
+    /// The window's frames are not spaced at the model's frame interval.
+    FrameSpacing {
+        /// The observed spacing furthest from `expected`, seconds.
+        measured: f64,
+        /// The model's `frame_interval`, seconds.
+        expected: f64,
+    },
+    /// An agent's position is farther than [`Safety::max_distance`].
+    ImplausiblePosition {
+        /// Its track id (`None`: a window without slot ids).
+        track_id: Option<u64>,
+        /// Its x, metres.
+        x: f32,
+        /// Its y, metres.
+        y: f32,
+        /// The bound on |x| and |y|, metres.
+        limit: f32,
+    },
+    /// An agent's speed (measured, or between two of its frames) is above
+    /// [`Safety::max_speed`].
+    ImplausibleSpeed {
+        /// Its track id (`None`: a window without slot ids).
+        track_id: Option<u64>,
+        /// The speed, m/s.
+        speed: f32,
+        /// The bound, m/s.
+        limit: f32,
+    },
+    /// The camera image (or the light region) is smaller than
+    /// [`Safety::min_image_side`] on a side.
+    ImageTooSmall {
+        /// Its width, pixels.
+        width: usize,
+        /// Its height, pixels.
+        height: usize,
+        /// The smallest side accepted, pixels.
+        min_side: usize,
+    },
+    /// The model's weights are not trained (its `trained_on` says so) and
+    /// [`Safety::allow_untrained`] is off.
+    UntrainedModel {
+        /// The `trained_on` text that says so.
+        trained_on: Arc<str>,
+    },
+    /// The decision took longer than [`Safety::deadline`].
+    DeadlineMissed {
+        /// The time the decision took.
+        took: Duration,
+        /// The deadline.
+        deadline: Duration,
+    },
 }
 
 /// Errors compare by their message (the engine's [`Error`] holds an
@@ -148,6 +215,77 @@ impl PartialEq for Reason {
             ) => a == b && t == u,
             (StaleWindow { age: a }, StaleWindow { age: b }) => a == b,
             (Error(a), Error(b)) => Arc::ptr_eq(a, b) || a.to_string() == b.to_string(),
+            (
+                TooManyAgents {
+                    seen: a,
+                    slots: b,
+                    not_stored: c,
+                },
+                TooManyAgents {
+                    seen: x,
+                    slots: y,
+                    not_stored: z,
+                },
+            ) => (a, b, c) == (x, y, z),
+            (
+                FrameSpacing {
+                    measured: a,
+                    expected: b,
+                },
+                FrameSpacing {
+                    measured: x,
+                    expected: y,
+                },
+            ) => (a, b) == (x, y),
+            (
+                ImplausiblePosition {
+                    track_id: a,
+                    x: b,
+                    y: c,
+                    limit: d,
+                },
+                ImplausiblePosition {
+                    track_id: e,
+                    x: f,
+                    y: g,
+                    limit: h,
+                },
+            ) => (a, b, c, d) == (e, f, g, h),
+            (
+                ImplausibleSpeed {
+                    track_id: a,
+                    speed: b,
+                    limit: c,
+                },
+                ImplausibleSpeed {
+                    track_id: x,
+                    speed: y,
+                    limit: z,
+                },
+            ) => (a, b, c) == (x, y, z),
+            (
+                ImageTooSmall {
+                    width: a,
+                    height: b,
+                    min_side: c,
+                },
+                ImageTooSmall {
+                    width: x,
+                    height: y,
+                    min_side: z,
+                },
+            ) => (a, b, c) == (x, y, z),
+            (UntrainedModel { trained_on: a }, UntrainedModel { trained_on: b }) => a == b,
+            (
+                DeadlineMissed {
+                    took: a,
+                    deadline: b,
+                },
+                DeadlineMissed {
+                    took: x,
+                    deadline: y,
+                },
+            ) => (a, b) == (x, y),
             (MissingImage, MissingImage)
             | (EmptyWindow, EmptyWindow)
             | (NonFiniteOutput, NonFiniteOutput)
@@ -176,8 +314,89 @@ impl fmt::Display for Reason {
             Reason::NonFiniteOutput => f.write_str("the network produced a non-finite probability"),
             Reason::Error(e) => write!(f, "{e}"),
             Reason::Panicked => f.write_str("internal error: the engine panicked"),
+            Reason::TooManyAgents {
+                seen,
+                slots,
+                not_stored,
+            } => {
+                write!(
+                    f,
+                    "{seen} agents seen, the model holds {slots}: the network would not see them all"
+                )?;
+                if *not_stored > 0 {
+                    write!(
+                        f,
+                        " ({not_stored} detections beyond the tracker's capacity)"
+                    )?;
+                }
+                Ok(())
+            }
+            Reason::FrameSpacing { measured, expected } => write!(
+                f,
+                "frames are {measured:.3} s apart, the model expects {expected:.3} s"
+            ),
+            Reason::ImplausiblePosition {
+                track_id,
+                x,
+                y,
+                limit,
+            } => write!(
+                f,
+                "{} at ({x}, {y}) m, beyond the plausible {limit} m",
+                Agent(*track_id)
+            ),
+            Reason::ImplausibleSpeed {
+                track_id,
+                speed,
+                limit,
+            } => write!(
+                f,
+                "{} moves at {speed} m/s, above the plausible {limit} m/s",
+                Agent(*track_id)
+            ),
+            Reason::ImageTooSmall {
+                width,
+                height,
+                min_side,
+            } => write!(
+                f,
+                "the camera image is {width} x {height} pixels, smaller than {min_side} x {min_side}"
+            ),
+            Reason::UntrainedModel { trained_on } => write!(
+                f,
+                "UNTRAINED model (trained_on: {trained_on:?}): its decisions mean nothing"
+            ),
+            Reason::DeadlineMissed { took, deadline } => write!(
+                f,
+                "the decision took {:.1} ms, past the deadline of {:.1} ms",
+                took.as_secs_f64() * 1e3,
+                deadline.as_secs_f64() * 1e3
+            ),
         }
     }
+}
+
+/// An agent by track id, for messages.
+struct Agent(Option<u64>);
+
+impl fmt::Display for Agent {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.0 {
+            Some(id) => write!(f, "track {id}"),
+            None => f.write_str("an agent"),
+        }
+    }
+}
+
+/// Whether a config's `trained_on` says the weights are not trained: empty,
+/// or containing "random", "untrained" or "seeded" (any case). The
+/// example models and test goldens say "random init, seed N".
+pub fn untrained(trained_on: &str) -> bool {
+    let t = trained_on.to_ascii_lowercase();
+    t.trim().is_empty()
+        || ["random", "untrained", "seeded"]
+            .iter()
+            .any(|w| t.contains(w))
 }
 
 /// Which model made the decision.
@@ -279,7 +498,9 @@ pub struct Decision {
     /// Every slot's predicted trajectory, when the motion stream ran
     /// (`batch` 1, positions in the caller's frame).
     pub trajectories: Option<Prediction>,
-    /// Agents that did not fit in the window's slots.
+    /// Agents that did not fit in the window's slots, listed with
+    /// [`Reason::TooManyAgents`]; a decision of the model has none (a
+    /// window with dropped agents is not decided on).
     pub dropped_agents: Vec<u64>,
     /// Time per stage.
     pub timings: Timings,
@@ -314,13 +535,35 @@ impl Decision {
     }
 }
 
-/// Tunables of the fail-safe checks.
+/// Tunables of the fail-safe checks (`docs/contract.md#decision-and-fail-safe`).
+/// Build one with `..Safety::default()` so that new checks keep their
+/// defaults.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Safety {
-    /// Oldest acceptable newest frame, seconds before `now`.
+    /// Oldest acceptable newest frame, seconds before `now` (default 1).
     pub max_window_age: f64,
-    /// How far in the future a frame time may be (clock skew), seconds.
+    /// How far in the future a frame time may be (clock skew), seconds
+    /// (default 0.05).
     pub max_clock_skew: f64,
+    /// Largest relative difference between two observed frames' spacing
+    /// and the model's `frame_interval` (default 0.25: 0.3 to 0.5 s at
+    /// 0.4 s). Unused for a model whose config states no interval.
+    pub frame_interval_tolerance: f64,
+    /// Bound on an agent's |x| and |y| in the window, metres (default
+    /// 1000: the robot's frame, a kilometre either way).
+    pub max_distance: f32,
+    /// Bound on an agent's speed, measured or between two of its frames,
+    /// m/s (default 60, above any road vehicle in a city).
+    pub max_speed: f32,
+    /// Smallest side of the camera image (or of the light region, when
+    /// one is given), pixels (default 8).
+    pub min_image_side: usize,
+    /// Whether a model whose `trained_on` says it is untrained (see
+    /// [`untrained`]) may decide (default false: it gives Don't cross).
+    pub allow_untrained: bool,
+    /// Longest a decision may take; a later one whose model ran is Don't
+    /// cross with [`Reason::DeadlineMissed`] (default `None`: no deadline).
+    pub deadline: Option<Duration>,
 }
 
 impl Default for Safety {
@@ -328,6 +571,12 @@ impl Default for Safety {
         Safety {
             max_window_age: 1.0,
             max_clock_skew: 0.05,
+            frame_interval_tolerance: 0.25,
+            max_distance: 1000.0,
+            max_speed: 60.0,
+            min_image_side: 8,
+            allow_untrained: false,
+            deadline: None,
         }
     }
 }
@@ -340,18 +589,39 @@ struct Model {
     preprocess: Option<Preprocess>,
     image: Vec<f32>,
     scratch: Vec<f32>,
+    /// The first `trained_on` (ARCP's, IA-TCNN's, AtteNet's) that says the
+    /// weights are untrained.
+    untrained: Option<Arc<str>>,
+    /// The IA-TCNN's `frame_interval`, seconds.
+    frame_interval: Option<f64>,
 }
 
 impl Model {
     fn new(net: Arcp) -> Model {
         let preprocess = net.attenet().map(|a| a.config().preprocess());
         let image = vec![0.0; preprocess.as_ref().map_or(0, |p| p.size * p.size * 3)];
+        let texts = [
+            Some(net.config().trained_on.as_str()),
+            net.tcnn().map(|t| t.config().trained_on.as_str()),
+            net.attenet().map(|a| a.config().trained_on.as_str()),
+        ];
+        let untrained = texts
+            .into_iter()
+            .flatten()
+            .find(|t| untrained(t))
+            .map(Arc::from);
+        let frame_interval = net
+            .tcnn()
+            .and_then(|t| t.config().frame_interval)
+            .map(f64::from);
         Model {
             ws: net.workspace(1),
             net,
             preprocess,
             image,
             scratch: Vec::new(),
+            untrained,
+            frame_interval,
         }
     }
 }
@@ -434,6 +704,26 @@ impl CrossingPredictor {
         self
     }
 
+    /// Changes the fail-safe tunables of a predictor in use.
+    pub fn set_safety(&mut self, safety: Safety) {
+        self.safety = safety;
+    }
+
+    /// The fail-safe tunables in force.
+    pub fn safety(&self) -> Safety {
+        self.safety
+    }
+
+    /// The `trained_on` of the first loaded model (main, then motion-only;
+    /// ARCP, then its sub-networks) that says its weights are untrained
+    /// (see [`untrained`]); `None` when every model says it is trained.
+    pub fn untrained(&self) -> Option<&str> {
+        self.full
+            .untrained
+            .as_deref()
+            .or_else(|| self.motion_only.as_ref()?.untrained.as_deref())
+    }
+
     /// A streaming track window shaped for this model, holding at most
     /// `max_detections` detections per frame.
     pub fn tracker(&self, max_detections: usize) -> Result<TrackerWindow> {
@@ -499,7 +789,16 @@ impl CrossingPredictor {
         if let Some(reason) = reason {
             self.fail(out, reason);
         }
-        out.timings.total = started.elapsed();
+        let took = started.elapsed();
+        out.timings.total = took;
+        // A fail-safe reason found before inference is kept: it is the
+        // more useful one, and that decision is Don't cross already.
+        if let Some(deadline) = self.safety.deadline
+            && took > deadline
+            && out.mode != Mode::NotRun
+        {
+            self.fail(out, Reason::DeadlineMissed { took, deadline });
+        }
     }
 
     /// Resets `d` to a fail-safe Don't cross.
@@ -545,6 +844,38 @@ impl CrossingPredictor {
             }
             (None, None) => (&mut self.full, Mode::Full),
         };
+        let safety = self.safety;
+        let refusal = match &model.untrained {
+            Some(t) if !safety.allow_untrained => Some(Reason::UntrainedModel {
+                trained_on: Arc::clone(t),
+            }),
+            _ => None,
+        }
+        .or_else(|| {
+            model
+                .net
+                .tcnn()
+                .and_then(|_| check_window(window, model, &safety))
+        })
+        .or_else(|| {
+            let img = image.filter(|_| model.preprocess.is_some())?;
+            let (width, height) =
+                light_region.map_or((img.width, img.height), |r| (r.width, r.height));
+            (width.min(height) < safety.min_image_side).then_some(Reason::ImageTooSmall {
+                width,
+                height,
+                min_side: safety.min_image_side,
+            })
+        });
+        if let Some(reason) = refusal {
+            let too_many = matches!(reason, Reason::TooManyAgents { .. });
+            self.fail(d, reason);
+            if too_many {
+                // Who was left out; a failure path, so it may allocate.
+                d.dropped_agents.clone_from(&window.dropped);
+            }
+            return Ok(());
+        }
         let pre_started = Instant::now();
         if let (Some(pre), Some(img)) = (&model.preprocess, image) {
             match light_region {
@@ -610,4 +941,77 @@ impl CrossingPredictor {
         d.dropped_agents.clone_from(&window.dropped);
         Ok(())
     }
+}
+
+/// The fail-safe checks of a motion window before it reaches the network:
+/// agents left out, frame spacing, implausible positions and speeds. Values
+/// that are not finite are left to the engine, which names them.
+fn check_window(window: &Window, model: &Model, safety: &Safety) -> Option<Reason> {
+    let in_slots = window.slots.iter().flatten().count();
+    if !window.dropped.is_empty() || window.over_capacity > 0 {
+        return Some(Reason::TooManyAgents {
+            seen: in_slots + window.dropped.len() + window.over_capacity,
+            slots: window.n_max,
+            not_stored: window.over_capacity,
+        });
+    }
+    let times = &window.frame_times;
+    let observed = &times[window.extrapolated_frames.min(times.len())..];
+    if let Some(expected) = model.frame_interval {
+        let worst = observed
+            .windows(2)
+            .map(|w| w[1] - w[0])
+            .max_by(|a, b| (a - expected).abs().total_cmp(&(b - expected).abs()));
+        // Written so that a NaN tolerance refuses rather than passes.
+        let within = |m: f64| (m - expected).abs() <= safety.frame_interval_tolerance * expected;
+        if let Some(measured) = worst.filter(|&m| !within(m)) {
+            return Some(Reason::FrameSpacing { measured, expected });
+        }
+    }
+    let (t_obs, nf) = (window.t_obs, window.features);
+    if nf < 2
+        || window.data.len() < window.n_max * t_obs * nf
+        || window.mask.len() < window.n_max * t_obs
+    {
+        return None; // misshapen: the engine's error says how
+    }
+    for r in 0..window.n_max {
+        let track_id = window.slots.get(r).copied().flatten();
+        let mut prev: Option<(usize, f32, f32)> = None;
+        for f in 0..t_obs {
+            if window.mask[r * t_obs + f] == 0.0 {
+                continue;
+            }
+            let px = &window.data[(r * t_obs + f) * nf..(r * t_obs + f + 1) * nf];
+            let (x, y) = (px[0], px[1]);
+            if !(x.is_finite() && y.is_finite()) {
+                return None;
+            }
+            if x.abs() > safety.max_distance || y.abs() > safety.max_distance {
+                return Some(Reason::ImplausiblePosition {
+                    track_id,
+                    x,
+                    y,
+                    limit: safety.max_distance,
+                });
+            }
+            let measured = if nf == 5 { Some(px[2].abs()) } else { None };
+            let between = prev.and_then(|(g, gx, gy)| {
+                let dt = times.get(f)? - times.get(g)?;
+                let dist = (f64::from(x) - f64::from(gx)).hypot(f64::from(y) - f64::from(gy));
+                (dt > 0.0).then(|| (dist / dt) as f32)
+            });
+            for speed in [measured, between].into_iter().flatten() {
+                if speed.is_finite() && speed > safety.max_speed {
+                    return Some(Reason::ImplausibleSpeed {
+                        track_id,
+                        speed,
+                        limit: safety.max_speed,
+                    });
+                }
+            }
+            prev = Some((f, x, y));
+        }
+    }
+    None
 }

@@ -9,20 +9,25 @@
 //! The same code as README's "Using the library" (a test keeps them equal):
 //!
 //! ```rust
-//! use streetcross::crossing::{CrossingPredictor, Verdict};
+//! use std::time::Duration;
+//! use streetcross::crossing::{CrossingPredictor, Safety, Verdict};
 //! use streetcross::io::image::decode_file;
 //! use streetcross::nets::tracker::FrameDetection;
 //!
 //! fn main() -> streetcross::Result<()> {
 //!     // ARCP weights (here a small test model with random weights), 2 threads.
 //!     let mut robot = CrossingPredictor::load("tests/golden/arcp_avg.safetensors", 2)?;
+//!     // An untrained model gives Don't cross unless allowed (here: a demo).
+//!     let safety = Safety { allow_untrained: true, deadline: Some(Duration::from_millis(200)), ..Safety::default() };
+//!     robot.set_safety(safety);
 //!     let mut tracks = robot.tracker(64)?; // streaming window, bounded memory
 //!     let camera = decode_file("tests/golden/images/scene_rgb.png".as_ref())?;
 //!     for tick in 0..8 {
 //!         let t = tick as f64 * 0.4; // seconds, on the tracker's clock
 //!         let (x, y) = (4.0 - 0.5 * t as f32, 2.0); // metres
 //!         let seen = [FrameDetection { track_id: 7, class: 0, x, y, v: None, yaw: None }];
-//!         tracks.push_frame(t, &seen)?;
+//!         // Detections beyond capacity also reach the window: Don't cross.
+//!         let _report = tracks.push_frame(t, &seen)?;
 //!         // Never panics, never errors. The image is None when the camera is
 //!         // down; the region (a Roi) is where the map puts the light, None: all.
 //!         let d = robot.decide(Some(&camera), None, tracks.window()?, t);

@@ -251,6 +251,7 @@ fn decide_replays_the_tracks_one_decision_per_tick() {
         "examples/data/street_scene.csv",
         "--image",
         "tests/golden/images/scene_rgb.png",
+        "--allow-untrained",
         "--json",
     ]);
     assert!(o.status.success(), "{}", text(&o));
@@ -422,6 +423,7 @@ fn decide_picks_the_newest_camera_frame_and_refuses_old_ones() {
         "examples/data/street_scene.csv",
         "--frames",
         dir.to_str().unwrap(),
+        "--allow-untrained",
         "--json",
     ]);
     assert!(o.status.success(), "{}", text(&o));

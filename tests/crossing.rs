@@ -42,20 +42,33 @@ fn walking(tracks: &mut TrackerWindow, agents: u64) -> f64 {
                 yaw: None,
             })
             .collect();
-        tracks.push_frame(t, &frame).unwrap();
+        let report = tracks.push_frame(t, &frame).unwrap();
+        assert_eq!(report.over_capacity, 0);
     }
     t
 }
 
+/// The goldens are seeded random models: allowed to decide here, where the
+/// paths and not the decisions are under test (`tests/fail_safe.rs` checks
+/// that they are refused by default).
+fn untrained_allowed() -> Safety {
+    Safety {
+        allow_untrained: true,
+        ..Safety::default()
+    }
+}
+
 fn predictor() -> CrossingPredictor {
-    CrossingPredictor::load(golden("arcp_avg.safetensors"), 2).unwrap()
+    CrossingPredictor::load(golden("arcp_avg.safetensors"), 2)
+        .unwrap()
+        .with_safety(untrained_allowed())
 }
 
 #[test]
 fn a_normal_decision_reports_everything() {
     let mut robot = predictor();
     let mut tracks = robot.tracker(32).unwrap();
-    let now = walking(&mut tracks, 6);
+    let now = walking(&mut tracks, 3);
     let image = camera(80, 60);
     let d = robot.decide(Some(&image), None, tracks.window().unwrap(), now);
     assert_eq!(d.mode, Mode::Full);
@@ -91,8 +104,8 @@ fn a_normal_decision_reports_everything() {
     assert!(light.probs.iter().all(|&q| q <= best));
     let traj = d.trajectories.expect("the motion stream ran");
     assert_eq!(traj.mean.len(), 4 * 6 * 3);
-    // N_max is 4: two of the six agents are dropped, and said so.
-    assert_eq!(d.dropped_agents.len(), 2);
+    // Three agents in N_max 4 slots: none dropped.
+    assert!(d.dropped_agents.is_empty());
     assert!(d.timings.total >= d.timings.motion + d.timings.image);
 }
 
@@ -141,7 +154,7 @@ fn empty_and_stale_windows_are_dont_cross() {
     // A longer allowance accepts the same window.
     let mut lenient = predictor().with_safety(Safety {
         max_window_age: 10.0,
-        max_clock_skew: 0.05,
+        ..untrained_allowed()
     });
     assert!(matches!(
         lenient.decide(Some(&image), None, &window, now + 5.0).mode,
@@ -185,6 +198,23 @@ fn malformed_inputs_are_dont_cross_with_the_reason() {
     };
     let mut d = Decision::default();
     robot.decide_into(Some(&empty), None, tracks.window().unwrap(), now, &mut d);
+    assert_eq!(
+        d.verdict.reason(),
+        Some(&Reason::ImageTooSmall {
+            width: 0,
+            height: 0,
+            min_side: 8
+        }),
+        "{}",
+        d.verdict
+    );
+    // Pixels that do not match the size the image claims.
+    let short = Rgb {
+        width: 64,
+        height: 64,
+        data: vec![0.0; 10],
+    };
+    robot.decide_into(Some(&short), None, tracks.window().unwrap(), now, &mut d);
     assert!(
         matches!(d.verdict.reason(), Some(Reason::Error(_))),
         "{}",
@@ -224,7 +254,9 @@ fn overflowing_model() -> Vec<u8> {
 
 #[test]
 fn non_finite_output_is_dont_cross() {
-    let mut robot = CrossingPredictor::from_bytes(&overflowing_model(), 1).unwrap();
+    let mut robot = CrossingPredictor::from_bytes(&overflowing_model(), 1)
+        .unwrap()
+        .with_safety(untrained_allowed());
     let mut tracks = robot.tracker(32).unwrap();
     let now = walking(&mut tracks, 3);
     let d = robot.decide(Some(&camera(64, 64)), None, tracks.window().unwrap(), now);
@@ -265,7 +297,9 @@ fn the_motion_only_fallback_decides_while_the_camera_is_down() {
 
 #[test]
 fn a_motion_only_model_decides_without_a_camera() {
-    let mut robot = CrossingPredictor::load(golden("arcp_motion_only.safetensors"), 1).unwrap();
+    let mut robot = CrossingPredictor::load(golden("arcp_motion_only.safetensors"), 1)
+        .unwrap()
+        .with_safety(untrained_allowed());
     let mut tracks = robot.tracker(8).unwrap();
     let now = walking(&mut tracks, 2);
     let d = robot.decide(None, None, tracks.window().unwrap(), now);

@@ -14,7 +14,7 @@ use image::ImageEncoder;
 use image::codecs::png::PngEncoder;
 use serde_json::Value;
 use streetcross::Error;
-use streetcross::crossing::{CrossingPredictor, Reason, Verdict};
+use streetcross::crossing::{CrossingPredictor, Reason, Safety, Verdict};
 use streetcross::io::image::{Fit, Preprocess, Rgb, Roi, decode_file};
 use streetcross::io::tensor_file::{read_tensors, write_tensors};
 use streetcross::kernels::{Isa, ThreadPool};
@@ -284,7 +284,13 @@ fn cli_roi_errors() {
 /// a region outside the camera image is a fail-safe Don't cross.
 #[test]
 fn decide_with_a_light_region() {
-    let mut robot = CrossingPredictor::load(golden("arcp_avg.safetensors"), 1).unwrap();
+    // A seeded random model: it may decide only when allowed to.
+    let mut robot = CrossingPredictor::load(golden("arcp_avg.safetensors"), 1)
+        .unwrap()
+        .with_safety(Safety {
+            allow_untrained: true,
+            ..Safety::default()
+        });
     let mut tracks = robot.tracker(16).unwrap();
     let mut now = 0.0;
     for tick in 0..8 {
@@ -297,7 +303,7 @@ fn decide_with_a_light_region() {
             v: None,
             yaw: None,
         }];
-        tracks.push_frame(now, &seen).unwrap();
+        let _ = tracks.push_frame(now, &seen).unwrap();
     }
     let frame = scene();
     let window = tracks.window().unwrap();

@@ -6,7 +6,7 @@
 mod common;
 
 use common::{first_of_batch, isas_to_test, read_io};
-use streetcross::crossing::{CrossingPredictor, Decision, Mode};
+use streetcross::crossing::{CrossingPredictor, Decision, Mode, Safety};
 use streetcross::io::image::Rgb;
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::attenet::Attenet;
@@ -90,10 +90,18 @@ fn forward_allocates_nothing_after_the_first_call() {
     }
     // A robot loop: push a frame, take the window, decide; camera up, then
     // down (the motion-only fallback).
+    // Every fail-safe check runs on this path: the model's frame interval is
+    // not stated (goldens), so the spacing check is the only one skipped;
+    // the deadline is set but generous.
     let mut robot = CrossingPredictor::load(common::golden("arcp_avg.safetensors"), 2)
         .unwrap()
         .with_motion_only(common::golden("arcp_motion_fallback.safetensors"))
-        .unwrap();
+        .unwrap()
+        .with_safety(Safety {
+            allow_untrained: true,
+            deadline: Some(std::time::Duration::from_secs(60)),
+            ..Safety::default()
+        });
     let mut tracks = robot.tracker(16).unwrap();
     let image = Rgb {
         width: 80,
@@ -104,7 +112,8 @@ fn forward_allocates_nothing_after_the_first_call() {
     let mut tick = |tracks: &mut streetcross::nets::tracker::TrackerWindow, k: usize| {
         let t = k as f64 * 0.4;
         frame.clear();
-        frame.extend((0..6u64).map(|id| FrameDetection {
+        // Four agents fill the model's four slots: none dropped.
+        frame.extend((0..4u64).map(|id| FrameDetection {
             track_id: id,
             class: 0,
             x: id as f32 + 0.3 * t as f32,
@@ -112,7 +121,8 @@ fn forward_allocates_nothing_after_the_first_call() {
             v: None,
             yaw: None,
         }));
-        tracks.push_frame(t, &frame).unwrap();
+        let report = tracks.push_frame(t, &frame).unwrap();
+        assert_eq!(report.over_capacity, 0);
         t
     };
     let mut d = Decision::default();

@@ -153,9 +153,9 @@ fn tracks_appear_vanish_reappear_and_move_up_as_frames_age_out() {
 #[test]
 fn slot_class_is_the_newest_detections_class() {
     let mut tr = TrackerWindow::new(2, 3, false, 4).unwrap();
-    tr.push_frame(0.0, &[fd(1, 7, 0.0, 0.0)]).unwrap();
-    tr.push_frame(1.0, &[fd(1, 8, 1.0, 0.0)]).unwrap();
-    tr.push_frame(2.0, &[fd(2, 3, 1.0, 0.0)]).unwrap();
+    let _ = tr.push_frame(0.0, &[fd(1, 7, 0.0, 0.0)]).unwrap();
+    let _ = tr.push_frame(1.0, &[fd(1, 8, 1.0, 0.0)]).unwrap();
+    let _ = tr.push_frame(2.0, &[fd(2, 3, 1.0, 0.0)]).unwrap();
     tr.window().unwrap();
     assert_eq!(tr.slot_classes(), &[Some(8), Some(3)]);
 }
@@ -163,12 +163,14 @@ fn slot_class_is_the_newest_detections_class() {
 #[test]
 fn agents_beyond_n_max_are_listed_in_dropped() {
     let mut tr = TrackerWindow::new(2, 2, false, 8).unwrap();
-    tr.push_frame(
-        0.0,
-        &[fd(4, 0, 4.0, 0.0), fd(3, 0, 3.0, 0.0), fd(8, 0, 8.0, 0.0)],
-    )
-    .unwrap();
-    tr.push_frame(1.0, &[fd(1, 0, 1.0, 0.0), fd(3, 0, 3.5, 0.0)])
+    let _ = tr
+        .push_frame(
+            0.0,
+            &[fd(4, 0, 4.0, 0.0), fd(3, 0, 3.0, 0.0), fd(8, 0, 8.0, 0.0)],
+        )
+        .unwrap();
+    let _ = tr
+        .push_frame(1.0, &[fd(1, 0, 1.0, 0.0), fd(3, 0, 3.5, 0.0)])
         .unwrap();
     let w = tr.window().unwrap();
     assert_eq!(w.slots, [Some(3), Some(4)]);
@@ -177,7 +179,7 @@ fn agents_beyond_n_max_are_listed_in_dropped() {
     assert_eq!(w.feature(1, 0), &[4.0, 0.0]);
 
     // Once frame 0 ages out, 1 and 3 tie on the first frame.
-    tr.push_frame(2.0, &[fd(1, 0, 1.5, 0.0)]).unwrap();
+    let _ = tr.push_frame(2.0, &[fd(1, 0, 1.5, 0.0)]).unwrap();
     let w = tr.window().unwrap();
     assert_eq!(w.slots, [Some(1), Some(3)]);
     assert!(w.dropped.is_empty());
@@ -227,16 +229,17 @@ fn assert_unchanged(tr: &mut TrackerWindow, twin: &mut TrackerWindow, before: &W
     assert_eq!(tr.window().unwrap(), before);
     let next = tr.latest_time().unwrap() + 0.5;
     let frame = [fd(7, 0, 9.0, 9.0), fd(8, 0, 1.0, 2.0)];
-    tr.push_frame(next, &frame).unwrap();
-    twin.push_frame(next, &frame).unwrap();
+    let _ = tr.push_frame(next, &frame).unwrap();
+    let _ = twin.push_frame(next, &frame).unwrap();
     assert_eq!(tr.window().unwrap(), twin.window().unwrap());
     assert_eq!(tr.slot_classes(), twin.slot_classes());
 }
 
 fn started() -> TrackerWindow {
     let mut tr = TrackerWindow::new(4, 3, true, 4).unwrap();
-    tr.push_frame(0.0, &[fd(7, 1, 0.0, 0.0)]).unwrap();
-    tr.push_frame(1.0, &[fd(7, 1, 1.0, 0.0), fd(3, 2, 5.0, 5.0)])
+    let _ = tr.push_frame(0.0, &[fd(7, 1, 0.0, 0.0)]).unwrap();
+    let _ = tr
+        .push_frame(1.0, &[fd(7, 1, 1.0, 0.0), fd(3, 2, 5.0, 5.0)])
         .unwrap();
     tr
 }
@@ -340,9 +343,11 @@ fn the_same_track_twice_in_a_frame_is_rejected() {
 #[test]
 fn pose_features_from_given_speed_and_yaw() {
     let mut tr = TrackerWindow::new(2, 2, true, 4).unwrap();
-    tr.push_frame(0.0, &[posed(1, 1.0, 2.0, Some(2.0), Some(FRAC_PI_2))])
+    let _ = tr
+        .push_frame(0.0, &[posed(1, 1.0, 2.0, Some(2.0), Some(FRAC_PI_2))])
         .unwrap();
-    tr.push_frame(0.5, &[posed(1, 3.0, 2.0, Some(2.5), Some(0.0))])
+    let _ = tr
+        .push_frame(0.5, &[posed(1, 3.0, 2.0, Some(2.5), Some(0.0))])
         .unwrap();
     let w = tr.window().unwrap();
     assert_eq!(w.features, 5);
@@ -370,7 +375,7 @@ fn pose_features_from_finite_differences_match_the_builder() {
             posed(2, 4.0, 4.0, None, None),
             posed(3, -(f as f32), 1.0, Some(7.0), None),
         ];
-        tr.push_frame(t, &dets).unwrap();
+        let _ = tr.push_frame(t, &dets).unwrap();
         frames.push((t, dets));
     }
     let w = tr.window().unwrap().clone();
@@ -408,7 +413,7 @@ fn fewer_than_t_obs_frames_fill_the_last_frames() {
 
     // One frame: 1 s period.
     let mut frames = vec![(3.0, vec![fd(6, 2, 1.0, 1.0)])];
-    tr.push_frame(3.0, &frames[0].1).unwrap();
+    let _ = tr.push_frame(3.0, &frames[0].1).unwrap();
     let w = tr.window().unwrap();
     assert_eq!(w.frame_times, [-1.0, 0.0, 1.0, 2.0, 3.0]);
     assert_eq!(mask_row(w, 0), [0.0, 0.0, 0.0, 0.0, 1.0]);
@@ -417,7 +422,7 @@ fn fewer_than_t_obs_frames_fill_the_last_frames() {
     // Three frames: mean period 0.5 s.
     for (t, x) in [(3.25, 2.0), (4.0, 3.0)] {
         let dets = vec![fd(6, 2, x, 1.0), fd(1, 2, -x, 0.0)];
-        tr.push_frame(t, &dets).unwrap();
+        let _ = tr.push_frame(t, &dets).unwrap();
         frames.push((t, dets));
     }
     let w = tr.window().unwrap();
@@ -476,7 +481,7 @@ fn window_is_rebuilt_only_when_frames_change() {
     let mut tr = started();
     let a = tr.window().unwrap().clone();
     assert_eq!(tr.window().unwrap(), &a);
-    tr.push_frame(2.0, &[]).unwrap();
+    let _ = tr.push_frame(2.0, &[]).unwrap();
     let b = tr.window().unwrap();
     assert_ne!(b, &a);
     assert_eq!(b.frame_times, [0.0, 1.0, 2.0]);
@@ -491,6 +496,8 @@ fn random_scene(seed: u64, n_max: usize, t_obs: usize, pose: bool, cap: usize) {
     let mut tr = TrackerWindow::new(n_max, t_obs, pose, cap).unwrap();
     let builder = WindowBuilder::new(n_max, t_obs, pose).unwrap();
     let mut history: Vec<(f64, Vec<FrameDetection>)> = Vec::new();
+    // Detections over capacity per pushed frame.
+    let mut overs: Vec<usize> = Vec::new();
     let mut present = [false; TRACKS];
     let mut pos = [(0.0f32, 0.0f32); TRACKS];
     let mut t = rng.unit_f64() * 100.0 - 50.0;
@@ -500,6 +507,7 @@ fn random_scene(seed: u64, n_max: usize, t_obs: usize, pose: bool, cap: usize) {
         if tick % 211 == 210 {
             tr.clear();
             history.clear();
+            overs.clear();
             t -= 1000.0;
         }
         t += 0.05 + rng.unit_f64() * 0.5;
@@ -561,6 +569,7 @@ fn random_scene(seed: u64, n_max: usize, t_obs: usize, pose: bool, cap: usize) {
         let kept = dets.len().min(cap);
         assert_eq!(r, report(kept, dets.len() - kept));
         over += usize::from(r.over_capacity > 0);
+        overs.push(dets.len() - kept);
         dets.truncate(kept);
         history.push((t, dets));
 
@@ -568,9 +577,17 @@ fn random_scene(seed: u64, n_max: usize, t_obs: usize, pose: bool, cap: usize) {
         assert_eq!(tr.frames(), stored.len());
         short += usize::from(stored.len() < t_obs);
         let times: Vec<f64> = stored.iter().map(|f| f.0).collect();
-        let want = builder
+        let mut want = builder
             .build(&flatten(stored), &expected_times(&times, t_obs))
             .unwrap();
+        // What only the streaming window knows: its unfilled leading frames
+        // and the detections it did not store.
+        want.extrapolated_frames = t_obs - stored.len();
+        want.over_capacity = overs[overs.len() - stored.len()..]
+            .iter()
+            .copied()
+            .max()
+            .unwrap_or(0);
         let got = tr.window().unwrap();
         assert_eq!(got, &want, "seed {seed} tick {tick}");
         dropped += usize::from(!got.dropped.is_empty());

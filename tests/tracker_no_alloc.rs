@@ -49,7 +49,7 @@ fn push_and_window_allocate_nothing_after_warm_up() {
     // Warm-up: a full window, built once.
     for tick in 0..8 {
         let n = scene(tick, &mut frame);
-        tr.push_frame(tick as f64 * 0.1, &frame[..n]).unwrap();
+        let _ = tr.push_frame(tick as f64 * 0.1, &frame[..n]).unwrap();
     }
     tr.window().unwrap();
 

@@ -23,6 +23,9 @@ pub fn classify(mut args: Args) -> Result<()> {
     }
     let net = Attenet::load(&weights, isa)?;
     let c = net.config();
+    if streetcross::crossing::untrained(&c.trained_on) {
+        super::decide::warn_untrained(&c.trained_on);
+    }
     let pre = c.preprocess();
     let pool = ThreadPool::new(threads)?;
     let mut ws = net.workspace(1);

@@ -7,7 +7,9 @@ use super::args::Args;
 use super::error::{CliError, Result};
 use serde_json::json;
 use streetcross::Error;
-use streetcross::crossing::{CrossingPredictor, Decision, Light, LightState, Mode};
+use streetcross::crossing::{
+    CrossingPredictor, Decision, Light, LightState, Mode, Safety, untrained,
+};
 use streetcross::io::image::{Rgb, decode_file};
 use streetcross::io::tracks::{SOCIAL_GAN_FPS, TrackTable, read_csv, read_social_gan};
 use streetcross::kernels::ThreadPool;
@@ -95,6 +97,7 @@ pub fn decide(mut args: Args) -> Result<()> {
     let frames = args.opt("frames");
     let motion_only = args.opt("motion-only");
     let as_json = args.switch("json");
+    let allow_untrained = args.switch("allow-untrained");
     let threads = super::threads_option(&mut args)?;
     args.finish()?;
 
@@ -103,6 +106,15 @@ pub fn decide(mut args: Args) -> Result<()> {
     let mut robot = CrossingPredictor::load(&weights, threads)?;
     if let Some(m) = motion_only {
         robot = robot.with_motion_only(m)?;
+    }
+    if let Some(t) = robot.untrained() {
+        warn_untrained(t);
+        if allow_untrained {
+            robot.set_safety(Safety {
+                allow_untrained: true,
+                ..robot.safety()
+            });
+        }
     }
     let max_detections = table.track_ids().len().max(1);
     let mut tracks = robot.tracker(max_detections)?;
@@ -138,6 +150,13 @@ pub fn decide(mut args: Args) -> Result<()> {
         print_decision(t, &d, &out, as_json);
     }
     Ok(())
+}
+
+/// The loud warning of every command that runs untrained weights.
+pub fn warn_untrained(trained_on: &str) {
+    eprintln!(
+        "WARNING: UNTRAINED model (trained_on: {trained_on:?}): its outputs are not predictions"
+    );
 }
 
 /// What a tick reports beside its decision.
@@ -258,6 +277,9 @@ pub fn predict(mut args: Args) -> Result<()> {
             )));
         }
     };
+    if untrained(&net.config().trained_on) {
+        warn_untrained(&net.config().trained_on);
+    }
     predict_with(&net, &table, at, as_json, threads)
 }
 

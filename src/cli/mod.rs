@@ -103,6 +103,8 @@ Decisions are fail-safe: any problem gives DON'T CROSS with the reason.
   --frames DIR       camera frames named by timestamp in seconds (12.4.jpg); each tick
                      uses the newest frame at or before it, if at most 1 s old
   --motion-only W2   an ARCP(MP) model that decides while there is no camera image
+  --allow-untrained  let a model whose trained_on says it is untrained decide (else
+                     every tick is DON'T CROSS; UNTRAINED is printed on stderr either way)
   --json             one JSON object per tick (JSON Lines)
   --threads N        threads to run on (default: all cores)";
 
@@ -406,7 +408,7 @@ fn dispatch(raw: &[String]) -> Result<()> {
         "compare" => compare::compare(Args::parse(rest, &[])?),
         "bench" => bench::bench(Args::parse(rest, &["json"])?),
         "classify" => classify::classify(Args::parse(rest, &["json"])?),
-        "decide" => decide::decide(Args::parse(rest, &["json"])?),
+        "decide" => decide::decide(Args::parse(rest, &["json", "allow-untrained"])?),
         "predict" => decide::predict(Args::parse(rest, &["json"])?),
         "eval-trajectories" => {
             eval::eval_trajectories(Args::parse(rest, &["json", "fit-on-eval"])?)

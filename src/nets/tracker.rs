@@ -18,11 +18,13 @@
 //! frames are empty and their times are extrapolated backwards at the mean
 //! stored frame period (1 s with one stored frame), the rule of
 //! [`WindowBuilder::build_latest`]; with no stored frame the window's times
-//! are `-(t_obs - 1), ..., -1, 0`.
+//! are `-(t_obs - 1), ..., -1, 0`. [`Window::extrapolated_frames`] counts
+//! those leading frames.
 //!
 //! # Capacity
 //! A frame keeps its first `max_detections` detections; the others are
-//! counted in [`PushReport::over_capacity`], never silently lost. They are
+//! counted in [`PushReport::over_capacity`] and, while the frame is in the
+//! window, in [`Window::over_capacity`], never silently lost. They are
 //! still checked (finite values, not repeating a kept detection's track), so
 //! a broken tracker is noticed, but they are not stored.
 //!
@@ -83,8 +85,11 @@ pub struct FrameDetection {
     pub yaw: Option<f32>,
 }
 
-/// What happened to a pushed frame.
+/// What happened to a pushed frame. Detections over capacity are also
+/// carried into the built [`Window::over_capacity`], so a decision on the
+/// window knows of them even when this report is dropped.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[must_use = "detections over capacity are agents the network will not see"]
 pub struct PushReport {
     /// Detections kept: the first `max_detections` of the frame.
     pub accepted: usize,
@@ -105,6 +110,8 @@ pub struct TrackerWindow {
     counts: Vec<usize>,
     /// Time of each ring frame.
     times: Vec<f64>,
+    /// Detections over capacity of each ring frame.
+    over: Vec<usize>,
     /// Ring index of the oldest stored frame.
     oldest: usize,
     /// Number of stored frames, at most `t_obs`.
@@ -175,6 +182,8 @@ impl TrackerWindow {
         counts.resize(t_obs, 0);
         let mut times = reserve(t_obs, "frame times")?;
         times.resize(t_obs, 0.0);
+        let mut over = reserve(t_obs, "over-capacity counts")?;
+        over.resize(t_obs, 0);
         // The window's vectors at the largest size `build_into` can need
         // (`slots` and `dropped` hold up to one entry per stored detection
         // while it works), so even the first build allocates nothing.
@@ -192,6 +201,7 @@ impl TrackerWindow {
             ring,
             counts,
             times,
+            over,
             oldest: 0,
             stored: 0,
             seen: reserve(max_detections, "duplicate check")?,
@@ -246,6 +256,7 @@ impl TrackerWindow {
         self.ring[base..base + kept].copy_from_slice(&detections[..kept]);
         self.counts[slot] = kept;
         self.times[slot] = t;
+        self.over[slot] = detections.len() - kept;
         self.fresh = false;
         Ok(PushReport {
             accepted: kept,
@@ -388,6 +399,11 @@ impl TrackerWindow {
         self.slot_classes.clear();
         self.builder
             .build_into(&self.flat, &self.frame_times, &mut self.window)?;
+        self.window.extrapolated_frames = t_obs - self.stored;
+        self.window.over_capacity = (0..self.stored)
+            .map(|k| self.over[self.ring_index(k)])
+            .max()
+            .unwrap_or(0);
         // Per track, the newest detection comes first.
         self.classes.sort_unstable();
         let classes = &self.classes;

@@ -84,6 +84,15 @@ pub struct Window {
     pub dropped: Vec<u64>,
     /// The `t_obs` frame times used, ascending.
     pub frame_times: Vec<f64>,
+    /// Leading frames whose times were extrapolated, not observed (a
+    /// window of fewer frames than `t_obs`); their spacing says nothing
+    /// about the tracker's frame rate.
+    pub extrapolated_frames: usize,
+    /// Detections that were never stored, so appear in no slot and not in
+    /// `dropped`: the most any one frame of the window had beyond the
+    /// tracker's per-frame capacity (a lower bound on the agents missing;
+    /// 0 for windows built from a list of detections).
+    pub over_capacity: usize,
 }
 
 impl Window {
@@ -179,7 +188,11 @@ impl WindowBuilder {
             let (first, last) = (frames.first().copied(), frames.last().copied());
             leading_frame_times(self.t_obs, frames.len(), first.zip(last), &mut all);
             all.extend_from_slice(&frames);
+            let extrapolated = self.t_obs - frames.len();
             frames = all;
+            let mut w = self.build(detections, &frames)?;
+            w.extrapolated_frames = extrapolated;
+            return Ok(w);
         }
         self.build(detections, &frames)
     }
@@ -194,6 +207,8 @@ impl WindowBuilder {
         frame_times: &[f64],
         out: &mut Window,
     ) -> Result<()> {
+        out.extrapolated_frames = 0;
+        out.over_capacity = 0;
         let result = self.fill(detections, frame_times, out);
         if result.is_err() {
             out.data.clear();
