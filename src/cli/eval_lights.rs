@@ -11,6 +11,7 @@ use super::error::{CliError, Result};
 use super::plot_lights;
 use serde_json::{Value, json};
 use streetcross::Error;
+use streetcross::crossing::untrained;
 use streetcross::eval::lights::{
     self, ColorRule, DEFAULT_BATCH, LightModel, LightSplit, LightsReport, Perturbation,
 };
@@ -75,12 +76,6 @@ fn load_net(w: &str, isa: streetcross::Isa, defaulted: bool) -> Result<Network> 
             "{w} is an IA-TCNN model: eval-lights needs AtteNet weights (or an ARCP with one)"
         ),
     }))
-}
-
-/// Whether a config's `trained_on` says the weights are not trained.
-fn untrained(trained_on: &str) -> bool {
-    let t = trained_on.to_ascii_lowercase();
-    t.trim().is_empty() || t.contains("untrained") || t.contains("random")
 }
 
 /// Where the pictures go, checked before any work.
@@ -443,6 +438,7 @@ mod tests {
         assert!(untrained(""));
         assert!(untrained("random init, seed 3"));
         assert!(untrained("UNTRAINED example"));
+        assert!(untrained("seeded random weights"));
         assert!(!untrained(
             "udacity_mit training (train part), best epoch 12 of 30"
         ));
