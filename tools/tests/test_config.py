@@ -98,3 +98,15 @@ def test_derived_sizes():
     assert (pose.features, pose.head_params, pose.in_channels, pose.length) == (5, 10, 24, 18)
     xy = IATCNNConfig.from_dict({**REQUIRED, "mask_channel": False})
     assert (xy.features, xy.head_params, xy.in_channels, xy.length) == (2, 6, 10, 20)
+
+
+def test_frame_interval_is_written_only_when_set_and_must_be_positive():
+    """``frame_interval`` (seconds between frames, the engine's spacing check): absent by default, strict when given."""
+    plain = IATCNNConfig.from_dict(REQUIRED)
+    assert plain.frame_interval is None and "frame_interval" not in plain.to_dict()
+    timed = IATCNNConfig.from_dict({**REQUIRED, "frame_interval": 0.4})
+    assert timed.to_dict()["frame_interval"] == 0.4
+    assert IATCNNConfig.from_dict(json.loads(timed.to_json())) == timed
+    for bad in (-1.0, 0.0, float("inf"), "0.4"):
+        with pytest.raises(ConfigError, match="frame_interval"):
+            IATCNNConfig.from_dict({**REQUIRED, "frame_interval": bad})
