@@ -242,7 +242,7 @@ pub struct Conv1dArgs<'a> {
 const SEQUENCES_PER_ITEM: usize = 8;
 
 /// Runs `conv` on `args`, spread over `pool`. Each parallel item is one
-/// panel of output channels for up to [`SEQUENCES_PER_ITEM`] sequences, and
+/// panel of output channels for up to `SEQUENCES_PER_ITEM` sequences, and
 /// each output value is summed in the same order whatever the item, so any
 /// thread count gives identical results.
 pub fn conv1d(pool: &ThreadPool, conv: &PackedConv1d, args: Conv1dArgs<'_>) -> Result<()> {

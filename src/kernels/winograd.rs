@@ -25,7 +25,7 @@
 //! **Layout.** Weights are packed at load time per transform point into
 //! panels of `NR` output channels, `[point][panel][c_in][NR]`, the layout of
 //! a 1x1 conv's, so the GEMM is the register-tiled microkernel
-//! [`accumulate`] of `tile.rs` with the tiles as its rows. A call runs in
+//! `accumulate` of `tile.rs` with the tiles as its rows. A call runs in
 //! two passes of fixed items:
 //! 1. one item per tile row: the input transform, vectorised over channels
 //!    (contiguous in NHWC), into `V [point][tile][c_in rounded up to LANES]`
