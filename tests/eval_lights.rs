@@ -19,21 +19,6 @@ use streetcross::io::image::Rgb;
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::attenet::Attenet;
 
-/// The shared photos, or `None` (with a message) when they are absent.
-fn shared() -> Option<PathBuf> {
-    let dir =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/traffic_lights/udacity_mit");
-    if lights::locate(&dir).is_ok() {
-        Some(dir)
-    } else {
-        println!(
-            "skipping: traffic-light photos not found under {} (they are not shipped)",
-            dir.display()
-        );
-        None
-    }
-}
-
 fn scratch(name: &str) -> PathBuf {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
         .join("eval_lights")
@@ -217,7 +202,9 @@ fn bad_probability_rows_are_errors() {
 
 #[test]
 fn split_rule_on_the_shared_photos() {
-    let Some(dir) = shared() else { return };
+    let Some(dir) = common::light_photos() else {
+        return;
+    };
     let count = |split| {
         let photos = lights::list_photos(&dir, split).unwrap();
         Lamp::ALL.map(|l| photos.iter().filter(|p| p.label == l).count())
@@ -366,7 +353,9 @@ const COLOR_RULE_VAL_FLOOR: f64 = 0.975;
 
 #[test]
 fn color_rule_on_the_shared_photos() {
-    let Some(dir) = shared() else { return };
+    let Some(dir) = common::light_photos() else {
+        return;
+    };
     let pool = ThreadPool::new(1).unwrap();
     let model = LightModel::ColorRule(ColorRule::default());
     for (split, floor) in [

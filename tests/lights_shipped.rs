@@ -7,6 +7,8 @@
 
 use std::path::{Path, PathBuf};
 
+mod common;
+
 use serde_json::Value;
 use streetcross::Isa;
 use streetcross::eval::lights::{self, LightModel, LightSplit, Perturbation};
@@ -19,19 +21,6 @@ const TRAINER_PREDICTIONS: &str = "tests/golden/attenet_lights_test_predictions.
 
 fn root(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
-}
-
-fn shared_photos() -> Option<PathBuf> {
-    let dir = root("../shared/data/traffic_lights/udacity_mit");
-    if lights::locate(&dir).is_ok() {
-        Some(dir)
-    } else {
-        println!(
-            "skipping: traffic-light photos not found under {} (they are not shipped)",
-            dir.display()
-        );
-        None
-    }
 }
 
 /// (photo path relative to the data folder, trainer's class, trainer's probabilities).
@@ -64,7 +53,9 @@ fn shipped_light_model_is_a_trained_three_class_pad_model() {
 
 #[test]
 fn engine_class_equals_trainer_class_on_every_test_photo() {
-    let Some(data) = shared_photos() else { return };
+    let Some(data) = common::light_photos() else {
+        return;
+    };
     let want: std::collections::HashMap<PathBuf, (String, Vec<f32>)> = trainer_predictions()
         .into_iter()
         .map(|(photo, class, probs)| (data.join(photo), (class, probs)))
@@ -111,7 +102,9 @@ fn engine_class_equals_trainer_class_on_every_test_photo() {
 
 #[test]
 fn shipped_light_model_test_figures() {
-    let Some(data) = shared_photos() else { return };
+    let Some(data) = common::light_photos() else {
+        return;
+    };
     let photos = lights::list_photos(&data, LightSplit::Test).unwrap();
     let net = Attenet::load(root(SHIPPED), Isa::detect()).unwrap();
     let pool = ThreadPool::new(2).unwrap();

@@ -5,11 +5,11 @@
 //! The library does the work; this file reads options, fits the baselines
 //! where they need it and prints.
 
-use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 
 use super::args::Args;
 use super::error::{CliError, Result};
+use super::with_progress;
 use serde_json::{Value, json};
 use streetcross::eval::datasets::{
     self, Dataset, DatasetResult, Split, TRAJNET_T_OBS, TRAJNET_T_PRED, TrajnetOptions,
@@ -555,7 +555,7 @@ fn eval_eth_ucy(mut args: Args) -> Result<()> {
             )
             .into());
         }
-        let mut r = with_progress(scene, |progress| {
+        let mut r = with_progress(scene, "windows", |progress| {
             eval::evaluate_windows(scene, &test.windows, model, threads, progress)
         })?;
         r.frame_step = test.frame_step();
@@ -774,7 +774,7 @@ fn eval_dataset(mut args: Args, dataset: Dataset) -> Result<()> {
         }
     };
     let label = format!("{dataset} {split}");
-    let r = with_progress(&label, |progress| {
+    let r = with_progress(&label, "windows", |progress| {
         datasets::evaluate_dataset(dataset, split, &data, model, threads, progress)
     })?;
     warn_unscored(&label, r.unscored_dropped);
@@ -884,7 +884,7 @@ fn eval_trajnet(mut args: Args) -> Result<()> {
         }
     };
     let spec = td.spec();
-    let r = with_progress(&name, |progress| {
+    let r = with_progress(&name, "windows", |progress| {
         datasets::evaluate_spec_windows(&spec, &td.windows, model, threads, progress)
     })?;
     warn_unscored(&name, r.unscored_dropped);
@@ -902,26 +902,6 @@ fn eval_trajnet(mut args: Args) -> Result<()> {
         as_json,
     );
     Ok(())
-}
-
-/// Runs `evaluate` with a `{label}: done/total windows` line on stderr when
-/// it is a terminal, cleared afterwards.
-fn with_progress<R>(
-    label: &str,
-    evaluate: impl FnOnce(&dyn Fn(usize, usize)) -> streetcross::Result<R>,
-) -> Result<R> {
-    let show = std::io::stderr().is_terminal();
-    let progress = |done: usize, total: usize| {
-        if show {
-            eprint!("\r{label}: {done}/{total} windows");
-            let _ = std::io::stderr().flush();
-        }
-    };
-    let result = evaluate(&progress);
-    if show {
-        eprint!("\r\x1b[K");
-    }
-    Ok(result?)
 }
 
 /// Says on stderr how many scored agents the slots could not hold.

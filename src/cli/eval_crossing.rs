@@ -4,11 +4,9 @@
 //! library labels and scores; this file reads options, prints the table
 //! or JSON and draws the confusion picture.
 
-use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
-use plotters::style::register_font;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use serde_json::json;
 
@@ -16,6 +14,9 @@ use super::args::Args;
 use super::decide::read_tracks;
 use super::error::{CliError, Result};
 use super::eval::{shared_data_dir, split_option};
+use super::plot::{draw_err, png_bytes, register_builtin_font, write_png};
+use super::with_progress;
+use streetcross::Isa;
 use streetcross::crossing::LightState;
 use streetcross::eval::Model;
 use streetcross::eval::crossing::{
@@ -27,13 +28,9 @@ use streetcross::eval::datasets::{Dataset, Split};
 use streetcross::nets::Network;
 use streetcross::nets::baselines::ConstantVelocity;
 use streetcross::nets::ia_tcnn::IaTcnn;
-use streetcross::{Error, Isa};
 
 /// The shipped DUT motion model, the default of `--model ia_tcnn`.
 const SHIPPED_DUT_WEIGHTS: &str = "weights/dut/ia_tcnn.safetensors";
-
-/// The font of the confusion picture (the one `plot-trajectories` uses).
-const FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans-subset.ttf");
 
 /// Size of the confusion picture, pixels.
 const PICTURE: (u32, u32) = (720, 600);
@@ -282,18 +279,11 @@ pub fn eval_crossing(mut args: Args) -> Result<()> {
             threads,
         }),
     };
-    let show = std::io::stderr().is_terminal();
-    let mut progress = |done: usize, total: usize| {
-        if show {
-            eprint!("\r{dataset_label}: {done}/{total} ticks");
-            let _ = std::io::stderr().flush();
-        }
-    };
-    let result = evaluate(&bench, chosen.as_mut(), &mut progress);
-    if show {
-        eprint!("\r\x1b[K");
-    }
-    let mut result = result?;
+    let mut result = with_progress(&dataset_label, "ticks", |progress| {
+        evaluate(&bench, chosen.as_mut(), &mut |done, total| {
+            progress(done, total)
+        })
+    })?;
     result.benchmark = dataset_label;
     if result.dropped_agents > 0 {
         eprintln!(
@@ -447,10 +437,6 @@ fn print_result(r: &CrossingResult, bench: &Benchmark, sigma_k: f64, as_json: bo
     );
 }
 
-fn draw_err(e: impl std::fmt::Display) -> Error {
-    Error::invalid("confusion picture", e.to_string())
-}
-
 /// Draws the 2 x 2 confusion matrix (labels across, calls down, as the
 /// paper's figures) with counts and shares of each label, to a PNG.
 fn write_confusion(path: &str, r: &CrossingResult) -> Result<()> {
@@ -462,8 +448,7 @@ fn write_confusion(path: &str, r: &CrossingResult) -> Result<()> {
             "--confusion {path:?}: the picture is a PNG, name a .png file"
         )));
     }
-    register_font("sans-serif", FontStyle::Normal, FONT)
-        .map_err(|_| Error::invalid("confusion picture", "the built-in font cannot be read"))?;
+    register_builtin_font()?;
     let (w, h) = PICTURE;
     let mut buf = vec![255u8; (w * h * 3) as usize];
     {
@@ -555,15 +540,5 @@ fn write_confusion(path: &str, r: &CrossingResult) -> Result<()> {
             .map_err(draw_err)?;
         root.present().map_err(draw_err)?;
     }
-    let mut png = Vec::new();
-    image::ImageEncoder::write_image(
-        image::codecs::png::PngEncoder::new(&mut png),
-        &buf,
-        w,
-        h,
-        image::ExtendedColorType::Rgb8,
-    )
-    .map_err(|e| Error::invalid("confusion picture", format!("PNG encoding failed: {e}")))?;
-    std::fs::write(path, png).map_err(|e| Error::io(path, e))?;
-    Ok(())
+    write_png(Path::new(path), &png_bytes(&buf, w, h)?)
 }

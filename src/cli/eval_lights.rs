@@ -3,12 +3,13 @@
 //! ([`streetcross::eval::lights`]). The library does the work; this file
 //! reads options, prints the tables and writes the pictures.
 
-use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 
 use super::args::Args;
 use super::error::{CliError, Result};
+use super::plot::write_png;
 use super::plot_lights;
+use super::with_progress;
 use serde_json::{Value, json};
 use streetcross::Error;
 use streetcross::crossing::untrained;
@@ -187,7 +188,7 @@ pub fn eval_lights(mut args: Args) -> Result<()> {
     let mut reports = Vec::with_capacity(perturbations.len());
     for &p in &perturbations {
         let label = format!("{} {split} {p}", info.model);
-        let report = with_progress(&label, |progress| {
+        let report = with_progress(&label, "photos", |progress| {
             lights::evaluate(&model, &photos, p, batch, &pool, progress)
         })?;
         reports.push((p, report));
@@ -227,36 +228,6 @@ fn data_name(dir: &Path) -> String {
         || dir.display().to_string(),
         |n| n.to_string_lossy().into_owned(),
     )
-}
-
-/// Writes a picture, creating missing folders as `plot-trajectories` does.
-fn write_png(out: &Path, png: &[u8]) -> Result<()> {
-    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    }
-    std::fs::write(out, png).map_err(|e| Error::io(out, e))?;
-    eprintln!("wrote {}", out.display());
-    Ok(())
-}
-
-/// Runs `evaluate` with a `{label}: done/total photos` line on stderr when
-/// it is a terminal, cleared afterwards.
-fn with_progress<R>(
-    label: &str,
-    evaluate: impl FnOnce(&dyn Fn(usize, usize)) -> streetcross::Result<R>,
-) -> Result<R> {
-    let show = std::io::stderr().is_terminal();
-    let progress = |done: usize, total: usize| {
-        if show {
-            eprint!("\r{label}: {done}/{total} photos");
-            let _ = std::io::stderr().flush();
-        }
-    };
-    let result = evaluate(&progress);
-    if show {
-        eprint!("\r\x1b[K");
-    }
-    Ok(result?)
 }
 
 /// A share as `0.123`, `-` when undefined.

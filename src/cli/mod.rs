@@ -457,3 +457,34 @@ fn threads_option(args: &mut Args) -> Result<usize> {
     }
     Ok(n)
 }
+
+/// Creates the folders above `path` that are missing, so an output may name
+/// a new folder.
+fn create_parent_dir(path: &std::path::Path) -> Result<()> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| streetcross::Error::io(dir, e))?;
+    }
+    Ok(())
+}
+
+/// Runs `evaluate` with a `{label}: done/total {unit}` line on stderr when it
+/// is a terminal, cleared afterwards.
+fn with_progress<R>(
+    label: &str,
+    unit: &str,
+    evaluate: impl FnOnce(&dyn Fn(usize, usize)) -> streetcross::Result<R>,
+) -> Result<R> {
+    use std::io::{IsTerminal, Write};
+    let show = std::io::stderr().is_terminal();
+    let progress = |done: usize, total: usize| {
+        if show {
+            eprint!("\r{label}: {done}/{total} {unit}");
+            let _ = std::io::stderr().flush();
+        }
+    };
+    let result = evaluate(&progress);
+    if show {
+        eprint!("\r\x1b[K");
+    }
+    Ok(result?)
+}

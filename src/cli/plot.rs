@@ -179,17 +179,7 @@ pub fn plot_trajectories(mut args: Args) -> Result<()> {
             tracks_figure(&tracks, at, &model, with_cv, threads)?
         }
     };
-    let png = render(&figure)?;
-    // Missing folders are created, as `run --output` does.
-    if let Some(dir) = Path::new(&out)
-        .parent()
-        .filter(|d| !d.as_os_str().is_empty())
-    {
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    }
-    std::fs::write(&out, png).map_err(|e| Error::io(&out, e))?;
-    eprintln!("wrote {out} ({WIDTH}x{HEIGHT})");
-    Ok(())
+    write_png(Path::new(&out), &render(&figure)?)
 }
 
 /// Loads `path` as an IA-TCNN of the `xy` profile.
@@ -629,10 +619,24 @@ pub(super) fn draw_err(e: impl std::fmt::Display) -> Error {
     Error::invalid("plot", e.to_string())
 }
 
-/// Draws `fig` and encodes it as PNG.
-fn render(fig: &Figure) -> Result<Vec<u8>> {
+/// Makes the built-in font plotters' "sans-serif" (every picture uses it).
+pub(super) fn register_builtin_font() -> Result<()> {
     register_font("sans-serif", FontStyle::Normal, FONT)
         .map_err(|_| Error::invalid("plot", "the built-in font cannot be read"))?;
+    Ok(())
+}
+
+/// Writes a PNG to `out`, creating missing folders, and says so on stderr.
+pub(super) fn write_png(out: &Path, png: &[u8]) -> Result<()> {
+    super::create_parent_dir(out)?;
+    std::fs::write(out, png).map_err(|e| Error::io(out, e))?;
+    eprintln!("wrote {}", out.display());
+    Ok(())
+}
+
+/// Draws `fig` and encodes it as PNG.
+fn render(fig: &Figure) -> Result<Vec<u8>> {
+    register_builtin_font()?;
     let mut buf = vec![255u8; (WIDTH * HEIGHT * 3) as usize];
     {
         let root = BitMapBackend::with_buffer(&mut buf, (WIDTH, HEIGHT)).into_drawing_area();

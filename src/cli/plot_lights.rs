@@ -3,12 +3,10 @@
 //! map with counts. Same font and PNG encoding as `plot-trajectories`.
 
 use plotters::prelude::*;
-use plotters::style::register_font;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::error::Result;
-use super::plot::{FONT, draw_err, png_bytes};
-use streetcross::Error;
+use super::plot::{draw_err, png_bytes, register_builtin_font};
 use streetcross::eval::lights::{Lamp, LightsReport};
 
 /// Size of the precision-recall picture.
@@ -48,12 +46,6 @@ fn class_color(name: &str, i: usize) -> RGBColor {
     }
 }
 
-fn register() -> Result<()> {
-    register_font("sans-serif", FontStyle::Normal, FONT)
-        .map_err(|_| Error::invalid("plot", "the built-in font cannot be read"))?;
-    Ok(())
-}
-
 /// The step line of a curve, whose area is its average precision: on
 /// recall `(R_{n-1}, R_n]` the precision is `P_n`, from recall 0.
 fn steps(points: &[(f64, f64)]) -> Vec<(f64, f64)> {
@@ -69,7 +61,7 @@ fn steps(points: &[(f64, f64)]) -> Vec<(f64, f64)> {
 
 /// One line per class with a curve, labelled with its average precision.
 pub fn pr_curves_png(report: &LightsReport, title: &str) -> Result<Vec<u8>> {
-    register()?;
+    register_builtin_font()?;
     let (w, h) = (PR_WIDTH, PR_HEIGHT);
     let mut buf = vec![255u8; (w * h * 3) as usize];
     {
@@ -158,7 +150,7 @@ fn heat(share: f64) -> RGBColor {
 /// each cell its count and its share of the row, shaded by that share; the
 /// red-read-as-green cell is outlined.
 pub fn confusion_png(report: &LightsReport, title: &str) -> Result<Vec<u8>> {
-    register()?;
+    register_builtin_font()?;
     let n = report.classes.len() as u32;
     let (w, h) = confusion_size(n);
     let mut buf = vec![255u8; (w * h * 3) as usize];

@@ -63,12 +63,7 @@ pub fn run(mut args: Args) -> Result<()> {
         ("weights".to_string(), weights.clone()),
         ("isa".to_string(), isa.name().to_string()),
     ]);
-    if let Some(dir) = Path::new(&output)
-        .parent()
-        .filter(|d| !d.as_os_str().is_empty())
-    {
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    }
+    super::create_parent_dir(Path::new(&output))?;
     write_tensors(Path::new(&output), &list, Some(&metadata))?;
     println!(
         "{}: batch {batch}, {} path, {threads} thread(s), forward {:.3} ms (first call, includes warm-up) -> {output}",

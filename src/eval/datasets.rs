@@ -780,13 +780,30 @@ impl<'a> TrackIndex<'a> {
         time_of: &dyn Fn(u64) -> f64,
         fps: f64,
     ) -> Vec<Detection> {
-        let mut rows: Vec<usize> = obs
+        self.detections(&self.rows_in(obs), pose, lag, time_of, fps)
+    }
+
+    /// Indices of the rows at the frames `frames`, in file order.
+    fn rows_in(&self, frames: &[u64]) -> Vec<usize> {
+        let mut rows: Vec<usize> = frames
             .iter()
             .filter_map(|f| self.by_frame.get(f))
             .flatten()
             .copied()
             .collect();
         rows.sort_unstable();
+        rows
+    }
+
+    /// The detections of `rows`, as [`Self::observed`] describes.
+    fn detections(
+        &self,
+        rows: &[usize],
+        pose: bool,
+        lag: u64,
+        time_of: &dyn Fn(u64) -> f64,
+        fps: f64,
+    ) -> Vec<Detection> {
         rows.iter()
             .map(|&i| {
                 let r = &self.rows[i];
@@ -821,13 +838,7 @@ impl<'a> TrackIndex<'a> {
     ) -> Option<DatasetWindow> {
         let pose = p.pose;
         let (obs, fut) = seq.split_at(p.t_obs);
-        let mut rows: Vec<usize> = obs
-            .iter()
-            .filter_map(|f| self.by_frame.get(f))
-            .flatten()
-            .copied()
-            .collect();
-        rows.sort_unstable();
+        let rows = self.rows_in(obs);
         let mut ids: Vec<u64> = rows.iter().map(|&i| self.rows[i].track_id).collect();
         ids.sort_unstable();
         ids.dedup();
@@ -845,7 +856,7 @@ impl<'a> TrackIndex<'a> {
         if agents.iter().filter(|a| a.scored).count() < p.min_scored {
             return None;
         }
-        let observed = self.observed(obs, pose, lag, time_of, fps);
+        let observed = self.detections(&rows, pose, lag, time_of, fps);
         Some(DatasetWindow {
             split,
             key,

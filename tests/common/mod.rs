@@ -159,3 +159,19 @@ pub fn assert_border_untouched(what: &str, buf: &[f32], layout: ImageLayout) {
         );
     }
 }
+
+/// The traffic-light photos (`../shared/data/traffic_lights/udacity_mit`,
+/// not shipped), or `None` after saying so: tests on them then pass.
+pub fn light_photos() -> Option<PathBuf> {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data/traffic_lights/udacity_mit");
+    if streetcross::eval::lights::locate(&dir).is_ok() {
+        Some(dir)
+    } else {
+        println!(
+            "skipping: traffic-light photos not found under {} (they are not shipped)",
+            dir.display()
+        );
+        None
+    }
+}
