@@ -11,7 +11,9 @@ use streetcross::Error;
 use streetcross::io::image::{MAX_DIMENSION, Rgb};
 use streetcross::io::weights::WeightFile;
 use streetcross::kernels::ThreadPool;
+use streetcross::kernels::calibrate::Selection;
 use streetcross::nets::arcp::ArcpInputs;
+use streetcross::nets::config::Frame;
 use streetcross::nets::{Network, random_weights};
 
 pub fn bench(mut args: Args) -> Result<()> {
@@ -27,6 +29,7 @@ pub fn bench(mut args: Args) -> Result<()> {
         .map(|v| parse_frame(&v))
         .transpose()?;
     let as_json = args.switch("json");
+    let calibrate = args.switch("calibrate");
     let threads = super::threads_option(&mut args)?;
     let isa = super::isa_option(&mut args)?;
     args.finish()?;
@@ -51,7 +54,28 @@ pub fn bench(mut args: Args) -> Result<()> {
             ));
         }
     };
-    let net = Network::from_weights(&file, isa)?;
+    let pool = ThreadPool::new(threads)?;
+    let mut net = Network::from_weights(&file, isa)?;
+    if calibrate {
+        // Each conv layer's algorithm timed at this call's threads and
+        // batch: an agent-frame IA-TCNN runs one sequence per valid agent.
+        let tcnn = match &net {
+            Network::IaTcnn(n) => Some(n.config()),
+            Network::Arcp(n) => n.tcnn().map(|t| t.config()),
+            _ => None,
+        };
+        let agent = tcnn.is_some_and(|c| c.frame == Frame::Agent);
+        let per_call = match (agent, valid) {
+            (true, Some(v)) => batch * v.max(1),
+            (true, None) => batch * tcnn.map_or(1, |c| c.n_max),
+            (false, _) => batch,
+        };
+        let selection = Selection::Measure {
+            pool: &pool,
+            batch: per_call,
+        };
+        net = Network::from_weights_with(&file, isa, selection)?;
+    }
     if net.name() != network {
         return Err(CliError::Usage(format!(
             "--network {network}, but the weights hold {}",
@@ -67,7 +91,6 @@ pub fn bench(mut args: Args) -> Result<()> {
     if frame.is_some() && !matches!(net, Network::Attenet(_)) {
         return Err(CliError::Usage("--preprocess is for AtteNet".into()));
     }
-    let pool = ThreadPool::new(threads)?;
     let mut rng = 0x2545_F491_4F6C_DD1Du64;
     let mut random = |n: usize, scale: f32| -> Vec<f32> {
         (0..n)
@@ -186,7 +209,8 @@ pub fn bench(mut args: Args) -> Result<()> {
     let (median, p90) = (at(0.5), at(0.9));
     if as_json {
         let mut doc = json!({"network": net.name(), "batch": batch, "threads": threads, "isa": isa.name(),
-                         "iters": iters, "median_ms": median, "p90_ms": p90});
+                         "iters": iters, "median_ms": median, "p90_ms": p90,
+                         "calibrated": calibrate, "conv_algorithms": conv_algorithms(&net)});
         if n_max.is_some() {
             doc["valid_slots"] = valid.into();
         }
@@ -226,4 +250,21 @@ fn parse_frame(text: &str) -> Result<(usize, usize)> {
             "--preprocess {text:?}: expected WIDTHxHEIGHT in pixels, each 1..={MAX_DIMENSION} (e.g. 40x91)"
         ))
     })
+}
+
+/// The algorithm of every conv layer chosen at load, in order: IA-TCNN's
+/// causal convs, then AtteNet's 3x3 convs.
+fn conv_algorithms(net: &Network) -> Vec<&'static str> {
+    let (tcnn, attenet) = match net {
+        Network::IaTcnn(n) => (Some(n), None),
+        Network::Attenet(n) => (None, Some(n)),
+        Network::Arcp(n) => (n.tcnn(), n.attenet()),
+        Network::Ncp(n) => (Some(n.tcnn()), Some(n.attenet())),
+        Network::Forest(_) => (None, None),
+    };
+    let mut names = tcnn.map_or(Vec::new(), |t| t.conv_algorithms());
+    if let Some(a) = attenet {
+        names.extend(a.conv3x3_choices().iter().map(|(_, c)| c.chosen.name()));
+    }
+    names
 }

@@ -7,18 +7,37 @@ use super::error::{CliError, Result};
 use serde_json::{Value, json};
 use streetcross::Isa;
 use streetcross::io::weights::WeightFile;
+use streetcross::kernels::ThreadPool;
+use streetcross::kernels::algorithm::{Conv1dAlgorithm, Conv3x3Algorithm};
+use streetcross::kernels::calibrate::{LayerChoice, Selection};
 use streetcross::nets::config::Frame;
 use streetcross::nets::{Network, forest};
 
 pub fn inspect(mut args: Args) -> Result<()> {
     let as_json = args.switch("json");
+    let calibrate = args.switch("calibrate");
+    let (threads, batch, isa) = if calibrate {
+        let threads = super::threads_option(&mut args)?;
+        let batch: usize = args.parsed("batch", 1)?;
+        (threads, batch.max(1), super::isa_option(&mut args)?)
+    } else {
+        (1, 1, Isa::Scalar)
+    };
     args.finish()?;
     let [path] = args.positionals() else {
         return Err(CliError::Usage("inspect takes one weight file".into()));
     };
     let file = WeightFile::open(Path::new(path))?;
-    // Building the network checks the config against the tensors.
-    let net = Network::from_weights(&file, Isa::Scalar)?;
+    // Building the network checks the config against the tensors; with
+    // --calibrate it also times every conv algorithm on this CPU.
+    let pool = ThreadPool::new(threads)?;
+    let selection = if calibrate {
+        Selection::Measure { pool: &pool, batch }
+    } else {
+        Selection::Rule
+    };
+    let net = Network::from_weights_with(&file, isa, selection)?;
+    let calibration = calibrate.then(|| calibration_rows(&net));
     let macs = match &net {
         Network::IaTcnn(n) => n.macs_per_scene(),
         Network::Attenet(n) => (n.macs_per_image(), n.macs_per_image()),
@@ -65,6 +84,14 @@ pub fn inspect(mut args: Args) -> Result<()> {
             "macs_per_scene_dense": macs.1,
             "conv_algorithms": algorithms,
         });
+        if let Some(rows) = &calibration {
+            out["calibration"] = json!({
+                "isa": isa.name(),
+                "threads": threads,
+                "batch": batch,
+                "layers": rows.iter().map(CalibrationRow::to_json).collect::<Vec<_>>(),
+            });
+        }
         if let Some(c) = tcnn {
             out["frame"] = c.frame.name().into();
         }
@@ -111,8 +138,11 @@ pub fn inspect(mut args: Args) -> Result<()> {
             c.neighbours, c.heading_min_step
         );
     }
-    if !algorithms.is_empty() {
+    if !algorithms.is_empty() && calibration.is_none() {
         println!("IA-TCNN conv layers run: {}", algorithms.join(", "));
+    }
+    if let Some(rows) = &calibration {
+        print_calibration(rows, isa, threads, batch);
     }
     let per = if agent.is_some() { "agent" } else { "scene" };
     match &net {
@@ -154,4 +184,107 @@ pub fn inspect(mut args: Args) -> Result<()> {
         ),
     }
     Ok(())
+}
+
+/// One conv layer's algorithm choice as `inspect --calibrate` shows it.
+struct CalibrationRow {
+    layer: String,
+    by_rule: &'static str,
+    chosen: &'static str,
+    /// `(algorithm, median µs)`, every candidate timed.
+    timings: Vec<(&'static str, f64)>,
+}
+
+impl CalibrationRow {
+    fn new<A: Copy + PartialEq>(
+        layer: String,
+        c: &LayerChoice<A>,
+        name: fn(A) -> &'static str,
+    ) -> Self {
+        CalibrationRow {
+            layer,
+            by_rule: name(c.by_rule),
+            chosen: name(c.chosen),
+            timings: c
+                .timings
+                .iter()
+                .map(|t| (name(t.algorithm), t.median_us))
+                .collect(),
+        }
+    }
+
+    fn to_json(&self) -> Value {
+        let timings: serde_json::Map<String, Value> = self
+            .timings
+            .iter()
+            .map(|&(a, us)| (a.to_string(), json!(us)))
+            .collect();
+        json!({
+            "layer": self.layer,
+            "by_rule": self.by_rule,
+            "chosen": self.chosen,
+            "median_us": timings,
+        })
+    }
+}
+
+/// Every conv layer whose algorithm is chosen at load: IA-TCNN's causal
+/// convs and AtteNet's 3x3 convs, of the network or its sub-networks.
+fn calibration_rows(net: &Network) -> Vec<CalibrationRow> {
+    let (tcnn, attenet) = match net {
+        Network::IaTcnn(n) => (Some(n), None),
+        Network::Attenet(n) => (None, Some(n)),
+        Network::Arcp(n) => (n.tcnn(), n.attenet()),
+        Network::Ncp(n) => (Some(n.tcnn()), Some(n.attenet())),
+        Network::Forest(_) => (None, None),
+    };
+    let mut rows = Vec::new();
+    if let Some(t) = tcnn {
+        for (i, c) in t.conv_choices().iter().enumerate() {
+            rows.push(CalibrationRow::new(
+                format!("ia_tcnn conv {i}"),
+                c,
+                Conv1dAlgorithm::name,
+            ));
+        }
+    }
+    if let Some(a) = attenet {
+        for (unit, c) in a.conv3x3_choices() {
+            rows.push(CalibrationRow::new(
+                format!("attenet {unit}.conv2"),
+                c,
+                Conv3x3Algorithm::name,
+            ));
+        }
+    }
+    rows
+}
+
+fn print_calibration(rows: &[CalibrationRow], isa: Isa, threads: usize, batch: usize) {
+    println!(
+        "conv algorithms timed on this CPU ({} path, {threads} thread(s), batch {batch}; median µs of 9 calls; the rule's pick is kept unless another is 5% faster):",
+        isa.name()
+    );
+    if rows.is_empty() {
+        println!("  (no conv layer with a choice)");
+    }
+    for r in rows {
+        let times: Vec<String> = r
+            .timings
+            .iter()
+            .map(|(a, us)| format!("{a} {us:.1}"))
+            .collect();
+        let note = if r.chosen == r.by_rule {
+            "= rule"
+        } else {
+            "rule: "
+        };
+        let rule = if r.chosen == r.by_rule { "" } else { r.by_rule };
+        println!(
+            "  {:<28} {:<14} ({note}{rule})  {}",
+            r.layer,
+            r.chosen,
+            times.join(", ")
+        );
+    }
 }

@@ -100,12 +100,19 @@ Options:
   --tol T          tolerance for --check (default 1e-4)";
 
 const INSPECT_HELP: &str = "\
-Usage: streetcross inspect W [--json]
+Usage: streetcross inspect W [--json] [--calibrate [--threads T] [--batch B] [--isa NAME]]
 
 Prints the config, every tensor (name, dtype, shape), the parameter count and
-the file size of weight file W, and the multiply-adds per input (for IA-TCNN
-also those a dense causal conv would need).
-  --json   print one JSON object instead";
+the file size of weight file W, the multiply-adds per input (for IA-TCNN
+also those a dense causal conv would need) and the algorithm each conv layer
+runs (IA-TCNN's causal convs: direct or Toom-Cook; AtteNet's 3x3: direct or
+Winograd), as the cost rule picks it at load.
+  --json       print one JSON object instead
+  --calibrate  time every candidate algorithm of each of those layers on this CPU
+               (T threads, default every core; B sequences or images a call,
+               default 1: the scene window or crop; for an agent-frame IA-TCNN
+               give the agent count) and print each layer's times, the rule's
+               pick and the fastest (`bench --calibrate` runs with the latter)";
 
 const CLASSIFY_HELP: &str = "\
 Usage: streetcross classify --weights W IMAGE... [--roi X,Y,W,H] [--json] [--threads N] [--isa NAME]
@@ -408,7 +415,7 @@ legend beside the chart, title naming the scene (or track file), window and mode
 const BENCH_HELP: &str = "\
 Usage: streetcross bench --network ia_tcnn|attenet|arcp (--weights W | --config C.json)
                          [--batch B] [--valid N] [--preprocess WxH] [--threads T] [--iters N] [--warmup K]
-                         [--isa NAME] [--json]
+                         [--isa NAME] [--calibrate] [--json]
 
 Times N forward passes (after K warm-up calls) on random inputs of the right
 shape with the workspace reused, and prints the median and p90 in ms. With
@@ -418,7 +425,11 @@ depend on values). IA-TCNN windows have every slot observed in every frame.
              others are empty (an agent-frame IA-TCNN runs one sequence per agent)
   --preprocess WxH  AtteNet: each call first preprocesses a random W x H camera image per
              batch element as the config says (its fit), then runs the network
-  --json     one object: {\"network\", \"batch\", \"threads\", \"isa\", \"iters\", \"median_ms\", \"p90_ms\"[, \"valid_slots\"][, \"preprocess\"]}";
+  --calibrate  choose each conv layer's algorithm by timing every candidate at
+             these threads and this batch on this CPU (see `inspect --calibrate`)
+             instead of by the cost rule
+  --json     one object: {\"network\", \"batch\", \"threads\", \"isa\", \"iters\", \"median_ms\", \"p90_ms\",
+             \"conv_algorithms\"[, \"valid_slots\"][, \"preprocess\"]}";
 
 const COMPARE_HELP: &str = "\
 Usage: streetcross compare GOT WANT [--tol T]
@@ -497,9 +508,9 @@ fn dispatch(raw: &[String]) -> Result<()> {
             &["quiet", "allow-untrained", "no-motion-only"],
         )?),
         "run" => run::run(Args::parse(rest, &[])?),
-        "inspect" => inspect::inspect(Args::parse(rest, &["json"])?),
+        "inspect" => inspect::inspect(Args::parse(rest, &["json", "calibrate"])?),
         "compare" => compare::compare(Args::parse(rest, &[])?),
-        "bench" => bench::bench(Args::parse(rest, &["json"])?),
+        "bench" => bench::bench(Args::parse(rest, &["json", "calibrate"])?),
         "classify" => classify::classify(Args::parse(rest, &["json"])?),
         "decide" => decide::decide(Args::parse(rest, &["json", "allow-untrained"])?),
         "predict" => decide::predict(Args::parse(rest, &["json"])?),

@@ -7,6 +7,7 @@
 
 pub mod algorithm;
 pub mod buffer;
+pub mod calibrate;
 pub mod conv1d;
 pub mod conv2d;
 pub mod isa;

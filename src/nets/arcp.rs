@@ -12,6 +12,7 @@ use std::time::Instant;
 
 use crate::error::{Error, Result};
 use crate::io::weights::{TensorTaker, WeightFile};
+use crate::kernels::calibrate::Selection;
 use crate::kernels::conv1d::{Conv1dArgs, PackedConv1d, SeqLayout, conv1d};
 use crate::kernels::isa::Isa;
 use crate::kernels::tile::Activation;
@@ -114,18 +115,39 @@ impl Arcp {
     /// Builds ARCP and its sub-networks from an opened weight file; every
     /// problem is reported together.
     pub fn from_weights(file: &WeightFile, isa: Isa) -> Result<Arcp> {
+        Arcp::from_weights_with(file, isa, Selection::Rule)
+    }
+
+    /// [`Arcp::from_weights`] with the sub-networks' conv algorithms chosen
+    /// by `selection` (timed on this CPU with [`Selection::Measure`]).
+    pub fn from_weights_with(
+        file: &WeightFile,
+        isa: Isa,
+        selection: Selection<'_>,
+    ) -> Result<Arcp> {
         let pick = |c| match c {
             NetworkConfig::Arcp(c) => Some(c),
             _ => None,
         };
-        build_from_file(file, isa, "arcp", pick, Arcp::build)
+        build_from_file(file, isa, selection, "arcp", pick, Arcp::build)
     }
 
-    pub(crate) fn build(config: ArcpConfig, isa: Isa, take: &mut TensorTaker<'_>) -> Option<Arcp> {
+    pub(crate) fn build(
+        config: ArcpConfig,
+        isa: Isa,
+        selection: Selection<'_>,
+        take: &mut TensorTaker<'_>,
+    ) -> Option<Arcp> {
         take.set_prefix("tcnn.");
-        let tcnn = config.tcnn.clone().map(|c| IaTcnn::build(c, isa, take));
+        let tcnn = config
+            .tcnn
+            .clone()
+            .map(|c| IaTcnn::build(c, isa, selection, take));
         take.set_prefix("attenet.");
-        let attenet = config.attenet.clone().map(|c| Attenet::build(c, isa, take));
+        let attenet = config
+            .attenet
+            .clone()
+            .map(|c| Attenet::build(c, isa, selection, take));
         take.set_prefix("");
         let (f5_h, f5_w, f5_channels) = match &attenet {
             Some(Some(a)) => a.features_shape(),

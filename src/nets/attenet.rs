@@ -15,6 +15,7 @@
 use crate::error::{Error, Result};
 use crate::io::weights::{TensorTaker, WeightFile};
 use crate::kernels::algorithm::{Conv3x3Algorithm, Conv3x3Args, PackedConv3x3};
+use crate::kernels::calibrate::{Conv3x3Call, LayerChoice, Selection};
 use crate::kernels::conv1d::{Conv1dArgs, PackedConv1d, SeqLayout, conv1d};
 use crate::kernels::conv2d::{Conv2dArgs, Conv2dShape, ImageLayout, PackedConv2d, conv2d};
 use crate::kernels::isa::Isa;
@@ -114,8 +115,11 @@ struct Unit {
     c_in: usize,
     planes: usize,
     conv1: PackedConv2d,
-    /// The 3x3 conv, packed for [`Conv3x3Algorithm::choose`]'s algorithm.
+    /// The 3x3 conv, packed for the algorithm chosen at load
+    /// ([`Conv3x3Algorithm::choose`]'s rule, or timed: [`Selection`]).
     conv2: PackedConv3x3,
+    /// How `conv2`'s algorithm was chosen.
+    conv2_choice: LayerChoice<Conv3x3Algorithm>,
     conv3: PackedConv2d,
     se_fc1: PackedConv1d,
     se_fc2: PackedConv1d,
@@ -224,11 +228,21 @@ impl Attenet {
     /// Builds the network from an opened weight file; every problem with
     /// the config and the tensors is reported together.
     pub fn from_weights(file: &WeightFile, isa: Isa) -> Result<Attenet> {
+        Attenet::from_weights_with(file, isa, Selection::Rule)
+    }
+
+    /// [`Attenet::from_weights`] with each 3x3 conv's algorithm chosen by
+    /// `selection` (timed on this CPU with [`Selection::Measure`]).
+    pub fn from_weights_with(
+        file: &WeightFile,
+        isa: Isa,
+        selection: Selection<'_>,
+    ) -> Result<Attenet> {
         let pick = |c| match c {
             NetworkConfig::Attenet(c) => Some(c),
             _ => None,
         };
-        build_from_file(file, isa, "attenet", pick, Attenet::build)
+        build_from_file(file, isa, selection, "attenet", pick, Attenet::build)
     }
 
     /// Builds the network for `config` from the tensors `take` hands out
@@ -237,6 +251,7 @@ impl Attenet {
     pub(crate) fn build(
         config: AttenetConfig,
         isa: Isa,
+        selection: Selection<'_>,
         take: &mut TensorTaker<'_>,
     ) -> Option<Attenet> {
         let eps = config.bn_eps;
@@ -277,15 +292,27 @@ impl Attenet {
                     bn2.as_ref(),
                 );
                 let conv2_name = format!("{name}.conv2");
-                let algorithm = Conv3x3Algorithm::choose(conv2_shape, hw);
-                let conv2 = take_conv_with(
-                    take,
-                    isa,
-                    &conv2_name,
-                    conv2_shape,
-                    bn3.as_ref(),
-                    |isa, shape, w, b| algorithm.pack(isa, shape, w, b),
-                );
+                let call = Conv3x3Call {
+                    shape: conv2_shape,
+                    hw,
+                };
+                let conv2_choice = match call.choose(isa, selection) {
+                    Ok(choice) => Some(choice),
+                    Err(e) => {
+                        take.problem(format!("{conv2_name}: {e}"));
+                        None
+                    }
+                };
+                let conv2 = conv2_choice.as_ref().and_then(|choice| {
+                    take_conv_with(
+                        take,
+                        isa,
+                        &conv2_name,
+                        conv2_shape,
+                        bn3.as_ref(),
+                        |isa, shape, w, b| choice.chosen.pack(isa, shape, w, b),
+                    )
+                });
                 let conv3 = take_conv(
                     take,
                     isa,
@@ -317,8 +344,17 @@ impl Attenet {
                     Some(se_fc1),
                     Some(se_fc2),
                     Some(shortcut),
-                ) = (bn1, conv1, conv2, conv3, se_fc1, se_fc2, shortcut)
-                {
+                    Some(conv2_choice),
+                ) = (
+                    bn1,
+                    conv1,
+                    conv2,
+                    conv3,
+                    se_fc1,
+                    se_fc2,
+                    shortcut,
+                    conv2_choice,
+                ) {
                     units.push(Unit {
                         name,
                         in_hw: hw,
@@ -327,6 +363,7 @@ impl Attenet {
                         planes,
                         conv1,
                         conv2,
+                        conv2_choice,
                         conv3,
                         se_fc1,
                         se_fc2,
@@ -359,6 +396,16 @@ impl Attenet {
     /// The network's config.
     pub fn config(&self) -> &AttenetConfig {
         &self.config
+    }
+
+    /// Each bottleneck unit's name and how its 3x3 conv's algorithm was
+    /// chosen: the rule's pick and, when measured at load, every
+    /// candidate's time.
+    pub fn conv3x3_choices(&self) -> Vec<(&str, &LayerChoice<Conv3x3Algorithm>)> {
+        self.units
+            .iter()
+            .map(|u| (u.name.as_str(), &u.conv2_choice))
+            .collect()
     }
 
     /// The kernel path the weights are packed for.

@@ -18,6 +18,7 @@
 use crate::error::{Error, Problems, Result};
 use crate::io::tracks::AgentClass;
 use crate::io::weights::{TensorTaker, WeightFile};
+use crate::kernels::calibrate::Selection;
 use crate::kernels::isa::Isa;
 use crate::nets::baselines::Corridor;
 use crate::nets::config::{FeatureConfig, ForestConfig, NetworkConfig};
@@ -363,9 +364,14 @@ impl Forest {
             NetworkConfig::Forest(c) => Some(c),
             _ => None,
         };
-        build_from_file(file, Isa::Scalar, "forest", pick, |c, _, take| {
-            Forest::build(c, take)
-        })
+        build_from_file(
+            file,
+            Isa::Scalar,
+            Selection::Rule,
+            "forest",
+            pick,
+            |c, _, _, take| Forest::build(c, take),
+        )
     }
 
     pub(crate) fn build(config: ForestConfig, take: &mut TensorTaker<'_>) -> Option<Forest> {

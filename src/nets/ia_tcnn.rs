@@ -23,6 +23,7 @@
 use crate::error::{Error, Problems, Result};
 use crate::io::weights::{TensorTaker, WeightFile};
 use crate::kernels::algorithm::{Conv1dAlgorithm, PackedConv1dLayer};
+use crate::kernels::calibrate::{Conv1dCall, LayerChoice, Selection};
 use crate::kernels::conv1d::{
     Activation, Conv1dArgs, Conv1dShape, PackedConv1d, SeqLayout, conv1d,
 };
@@ -42,11 +43,14 @@ use crate::nets::layers::build_from_file;
 pub struct IaTcnn {
     config: IaTcnnConfig,
     isa: Isa,
-    /// Each conv layer packed for the algorithm estimated fastest on this
-    /// network's window (chosen at load time by [`Conv1dAlgorithm::choose`]:
-    /// the window's length, its known-zero prediction frames and the steps
-    /// the head reads are fixed by the config).
+    /// Each conv layer packed for the algorithm chosen at load time for
+    /// this network's window (the window's length, its known-zero
+    /// prediction frames and the steps the head reads are fixed by the
+    /// config): by [`Conv1dAlgorithm::choose`]'s cost rule, or timed on this
+    /// CPU ([`Selection::Measure`]).
     convs: Vec<PackedConv1dLayer>,
+    /// How each of `convs` was chosen.
+    choices: Vec<LayerChoice<Conv1dAlgorithm>>,
     blocks: [Block; 3],
     head: PackedConv1d,
 }
@@ -231,11 +235,21 @@ impl IaTcnn {
     /// Builds the network from an opened weight file. Every problem with the
     /// config and the tensors is reported together in one error.
     pub fn from_weights(file: &WeightFile, isa: Isa) -> Result<IaTcnn> {
+        IaTcnn::from_weights_with(file, isa, Selection::Rule)
+    }
+
+    /// [`IaTcnn::from_weights`] with each conv layer's algorithm chosen by
+    /// `selection` (timed on this CPU with [`Selection::Measure`]).
+    pub fn from_weights_with(
+        file: &WeightFile,
+        isa: Isa,
+        selection: Selection<'_>,
+    ) -> Result<IaTcnn> {
         let pick = |c| match c {
             NetworkConfig::IaTcnn(c) => Some(c),
             _ => None,
         };
-        build_from_file(file, isa, "ia_tcnn", pick, IaTcnn::build)
+        build_from_file(file, isa, selection, "ia_tcnn", pick, IaTcnn::build)
     }
 
     /// Builds the network for `config` from the tensors `take` hands out
@@ -244,11 +258,13 @@ impl IaTcnn {
     pub(crate) fn build(
         config: IaTcnnConfig,
         isa: Isa,
+        selection: Selection<'_>,
         take: &mut TensorTaker<'_>,
     ) -> Option<IaTcnn> {
         let dilations = config.dilations();
         let filters = config.filters;
         let mut convs = Vec::with_capacity(dilations.len());
+        let mut choices = Vec::with_capacity(dilations.len());
         let mut names = Vec::with_capacity(dilations.len());
         let mut blocks = Vec::with_capacity(3);
         let block_act = match config.variant {
@@ -292,9 +308,21 @@ impl IaTcnn {
             let bias = take.get(&format!("{name}.bias"), &[filters]);
             if let (Some(w), Some(bias)) = (w, bias) {
                 let (in_valid, out_start) = window_of(&config, i, names.len());
-                let cost = ToomCost::of(shape, config.seq_len(), in_valid, out_start);
-                match Conv1dAlgorithm::choose(&cost).pack(isa, shape, w, bias) {
-                    Ok(p) => convs.push(p),
+                let call = Conv1dCall {
+                    shape,
+                    len: config.seq_len(),
+                    in_valid,
+                    out_start,
+                };
+                let packed = call.choose(isa, selection).and_then(|choice| {
+                    let conv = choice.chosen.pack(isa, shape, w, bias)?;
+                    Ok((conv, choice))
+                });
+                match packed {
+                    Ok((conv, choice)) => {
+                        convs.push(conv);
+                        choices.push(choice);
+                    }
                     Err(e) => pack_errors.push(format!("{name}: {e}")),
                 }
             }
@@ -343,6 +371,7 @@ impl IaTcnn {
             config,
             isa,
             convs,
+            choices,
             blocks: blocks.try_into().ok()?,
             head: head?,
         })
@@ -413,6 +442,12 @@ impl IaTcnn {
             .iter()
             .map(|conv| conv.algorithm().name())
             .collect()
+    }
+
+    /// How each conv layer's algorithm was chosen: the rule's pick and,
+    /// when measured at load, every candidate's time.
+    pub fn conv_choices(&self) -> &[LayerChoice<Conv1dAlgorithm>] {
+        &self.choices
     }
 
     /// Conv layer `i`'s valid input steps and first computed step in a

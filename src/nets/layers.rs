@@ -5,6 +5,7 @@
 use crate::error::{Error, Problems, Result};
 use crate::io::weights::{TensorTaker, WeightFile};
 use crate::kernels::Isa;
+use crate::kernels::calibrate::Selection;
 use crate::kernels::conv1d::PackedConv1d;
 use crate::nets::config::NetworkConfig;
 
@@ -14,9 +15,10 @@ use crate::nets::config::NetworkConfig;
 pub(crate) fn build_from_file<C, N>(
     file: &WeightFile,
     isa: Isa,
+    selection: Selection<'_>,
     name: &str,
     pick: fn(NetworkConfig) -> Option<C>,
-    build: fn(C, Isa, &mut TensorTaker<'_>) -> Option<N>,
+    build: fn(C, Isa, Selection<'_>, &mut TensorTaker<'_>) -> Option<N>,
 ) -> Result<N> {
     let isa = isa.require()?;
     let mut problems = Problems::new();
@@ -31,7 +33,7 @@ pub(crate) fn build_from_file<C, N>(
         ));
     };
     let mut take = file.taker();
-    let net = build(config, isa, &mut take);
+    let net = build(config, isa, selection, &mut take);
     take.finish()?;
     net.ok_or_else(|| Error::invalid(file.source(), "a layer could not be built"))
 }

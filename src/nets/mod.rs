@@ -18,6 +18,7 @@ use std::path::Path;
 use crate::error::Result;
 use crate::io::weights::WeightFile;
 use crate::kernels::Isa;
+use crate::kernels::calibrate::Selection;
 use crate::nets::arcp::Arcp;
 use crate::nets::attenet::Attenet;
 use crate::nets::config::NetworkConfig;
@@ -47,13 +48,40 @@ impl Network {
         Network::from_weights(&WeightFile::open(path.as_ref())?, isa)
     }
 
+    /// [`Network::load`] with each conv layer's algorithm chosen by
+    /// `selection`: [`Selection::Measure`] times every candidate on this
+    /// CPU, with the pool and batch the network will run at.
+    pub fn load_with(
+        path: impl AsRef<Path>,
+        isa: Isa,
+        selection: Selection<'_>,
+    ) -> Result<Network> {
+        Network::from_weights_with(&WeightFile::open(path.as_ref())?, isa, selection)
+    }
+
     /// Builds the network an opened weight file holds.
     pub fn from_weights(file: &WeightFile, isa: Isa) -> Result<Network> {
+        Network::from_weights_with(file, isa, Selection::Rule)
+    }
+
+    /// [`Network::from_weights`] with conv algorithms chosen by `selection`.
+    pub fn from_weights_with(
+        file: &WeightFile,
+        isa: Isa,
+        selection: Selection<'_>,
+    ) -> Result<Network> {
+        let sel = selection;
         match file.config().get("network").and_then(|v| v.as_str()) {
-            Some("ia_tcnn") => Ok(Network::IaTcnn(IaTcnn::from_weights(file, isa)?)),
-            Some("attenet") => Ok(Network::Attenet(Attenet::from_weights(file, isa)?)),
-            Some("arcp") => Ok(Network::Arcp(Box::new(Arcp::from_weights(file, isa)?))),
-            Some("ncp") => Ok(Network::Ncp(Box::new(Ncp::from_weights(file, isa)?))),
+            Some("ia_tcnn") => Ok(Network::IaTcnn(IaTcnn::from_weights_with(file, isa, sel)?)),
+            Some("attenet") => Ok(Network::Attenet(Attenet::from_weights_with(
+                file, isa, sel,
+            )?)),
+            Some("arcp") => Ok(Network::Arcp(Box::new(Arcp::from_weights_with(
+                file, isa, sel,
+            )?))),
+            Some("ncp") => Ok(Network::Ncp(Box::new(Ncp::from_weights_with(
+                file, isa, sel,
+            )?))),
             Some("forest") => {
                 isa.require()?;
                 Ok(Network::Forest(Forest::from_weights(file)?))
@@ -111,10 +139,14 @@ pub fn random_weights(
             WeightFile::from_tensors("<random>", config.clone(), std::mem::take(&mut tensors))?;
         let mut take = file.taker();
         match parsed.clone() {
-            NetworkConfig::IaTcnn(c) => drop(IaTcnn::build(c, Isa::Scalar, &mut take)),
-            NetworkConfig::Attenet(c) => drop(Attenet::build(c, Isa::Scalar, &mut take)),
-            NetworkConfig::Arcp(c) => drop(Arcp::build(c, Isa::Scalar, &mut take)),
-            NetworkConfig::Ncp(c) => drop(Ncp::build(c, Isa::Scalar, &mut take)),
+            NetworkConfig::IaTcnn(c) => {
+                drop(IaTcnn::build(c, Isa::Scalar, Selection::Rule, &mut take))
+            }
+            NetworkConfig::Attenet(c) => {
+                drop(Attenet::build(c, Isa::Scalar, Selection::Rule, &mut take))
+            }
+            NetworkConfig::Arcp(c) => drop(Arcp::build(c, Isa::Scalar, Selection::Rule, &mut take)),
+            NetworkConfig::Ncp(c) => drop(Ncp::build(c, Isa::Scalar, Selection::Rule, &mut take)),
             NetworkConfig::Forest(_) => {
                 return Err(crate::Error::invalid(
                     "config",

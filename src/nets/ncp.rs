@@ -12,6 +12,7 @@
 use crate::error::{Error, Result};
 use crate::io::weights::{TensorTaker, WeightFile};
 use crate::kernels::ThreadPool;
+use crate::kernels::calibrate::Selection;
 use crate::kernels::conv1d::{Conv1dArgs, PackedConv1d, SeqLayout, conv1d};
 use crate::kernels::isa::Isa;
 use crate::kernels::tile::Activation;
@@ -82,18 +83,29 @@ impl Ncp {
     /// Builds NCP and its sub-networks from an opened weight file; every
     /// problem is reported together.
     pub fn from_weights(file: &WeightFile, isa: Isa) -> Result<Ncp> {
+        Ncp::from_weights_with(file, isa, Selection::Rule)
+    }
+
+    /// [`Ncp::from_weights`] with the sub-networks' conv algorithms chosen
+    /// by `selection` (timed on this CPU with [`Selection::Measure`]).
+    pub fn from_weights_with(file: &WeightFile, isa: Isa, selection: Selection<'_>) -> Result<Ncp> {
         let pick = |c| match c {
             NetworkConfig::Ncp(c) => Some(c),
             _ => None,
         };
-        build_from_file(file, isa, "ncp", pick, Ncp::build)
+        build_from_file(file, isa, selection, "ncp", pick, Ncp::build)
     }
 
-    pub(crate) fn build(config: NcpConfig, isa: Isa, take: &mut TensorTaker<'_>) -> Option<Ncp> {
+    pub(crate) fn build(
+        config: NcpConfig,
+        isa: Isa,
+        selection: Selection<'_>,
+        take: &mut TensorTaker<'_>,
+    ) -> Option<Ncp> {
         take.set_prefix("tcnn.");
-        let tcnn = IaTcnn::build(config.tcnn.clone(), isa, take);
+        let tcnn = IaTcnn::build(config.tcnn.clone(), isa, selection, take);
         take.set_prefix("attenet.");
-        let attenet = Attenet::build(config.attenet.clone(), isa, take);
+        let attenet = Attenet::build(config.attenet.clone(), isa, selection, take);
         take.set_prefix("");
         let classes = config.attenet.classes.len();
         // G: per slot and predicted step, the means, sigmas and rho (ARCP's G).
