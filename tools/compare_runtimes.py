@@ -535,6 +535,7 @@ ISA_ENV = {
 }
 ISA_UNRESTRICTED = {"avx2": ["onnxruntime"], "avx512": ["onnxruntime"], "native": []}
 _ISA = ["native"]  # set by main from --isa
+_ENGINE_CALIBRATE = [False]  # set by main from --engine-calibrate
 
 
 def isa_env() -> dict:
@@ -566,6 +567,8 @@ def run_engine_bench(engine: Path, case: Path, meta: dict, threads: int, iters: 
     ]
     if meta.get("valid") is not None:
         cmd += ["--valid", str(meta["valid"])]
+    if _ENGINE_CALIBRATE[0]:
+        cmd += ["--calibrate"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=3600, env={**os.environ, **isa_env()})
     if proc.returncode != 0:
         tail = (proc.stderr.strip().splitlines() or proc.stdout.strip().splitlines() or ["(no output)"])[0]
@@ -573,7 +576,8 @@ def run_engine_bench(engine: Path, case: Path, meta: dict, threads: int, iters: 
     for line in reversed(proc.stdout.strip().splitlines()):
         if line.startswith("{"):
             out = json.loads(line)
-            return {"median_ms": out["median_ms"], "p90_ms": out["p90_ms"], "iters": out.get("iters"), "isa": out.get("isa")}
+            return {"median_ms": out["median_ms"], "p90_ms": out["p90_ms"], "iters": out.get("iters"), "isa": out.get("isa"),
+                    "conv_algorithms": out.get("conv_algorithms")}
     return {"error": f"engine bench exited 0 but printed no JSON object (stdout {proc.stdout.strip()[:200]!r}); "
                      "does this binary have the bench command yet?"}
 
@@ -713,6 +717,9 @@ def parse_args(argv):
     parser.add_argument("--isa", choices=tuple(ISA_ENV), default="native",
                         help="restrict every runtime to this instruction set where it allows it "
                              "(see ISA_ENV; default: %(default)s)")
+    parser.add_argument("--engine-calibrate", action="store_true",
+                        help="time the engine with `bench --calibrate`: each conv layer's algorithm measured on "
+                             "this CPU at load instead of chosen by the cost rule")
     parser.add_argument("--worker", choices=PEERS, help=argparse.SUPPRESS)
     parser.add_argument("--case", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -730,6 +737,7 @@ def main(argv=None) -> int:
         print(RESULT_MARK + json.dumps(result), flush=True)
         return 0
     _ISA[0] = args.isa
+    _ENGINE_CALIBRATE[0] = args.engine_calibrate
     needs = {"avx2": "avx2", "avx512": "avx512f"}.get(args.isa)
     if needs is not None and needs not in cpu_flags():
         print(f"compare_runtimes.py: --isa {args.isa}: this CPU lacks it (flags {cpu_flags()})", file=sys.stderr)
@@ -771,6 +779,7 @@ def main(argv=None) -> int:
             "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "machine": {"cpu": cpu_model(), "cores": os.cpu_count(), "isa_flags": cpu_flags(),
                         "python": platform.python_version()},
+            "engine_calibrate": args.engine_calibrate,
             "isa": {"requested": args.isa, "environment": isa_env(), "not_restricted": ISA_UNRESTRICTED[args.isa]},
             "iters": args.iters,
             "cnn_iters": args.cnn_iters,
