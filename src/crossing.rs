@@ -43,6 +43,7 @@ use std::time::{Duration, Instant};
 use crate::error::{Error, Result};
 use crate::io::image::{Preprocess, Rgb, Roi};
 use crate::io::weights::WeightFile;
+use crate::kernels::calibrate::Selection;
 use crate::kernels::{Isa, ThreadPool};
 use crate::nets::arcp::{Arcp, ArcpInputs, ArcpWorkspace};
 use crate::nets::ia_tcnn::Prediction;
@@ -646,6 +647,24 @@ impl CrossingPredictor {
     /// Loads an ARCP weight file; the engine runs on `threads` threads.
     pub fn load(path: impl AsRef<Path>, threads: usize) -> Result<Self> {
         Self::from_file(&WeightFile::open(path.as_ref())?, threads)
+    }
+
+    /// [`load`](Self::load) with every conv layer's algorithm chosen by
+    /// timing the candidates on this CPU at `threads` threads, for windows
+    /// of about `agents` agents ([`Selection::Measure`]): faster where the
+    /// cost rule's fit does not match this CPU, for a longer load (tens of
+    /// ms for the shipped models) whose choice can differ from one load to
+    /// the next (outputs within the golden tolerance either way).
+    pub fn load_calibrated(path: impl AsRef<Path>, threads: usize, agents: usize) -> Result<Self> {
+        let file = WeightFile::open(path.as_ref())?;
+        let pool = ThreadPool::new(threads)?;
+        let selection = Selection::Measure {
+            pool: &pool,
+            batch: 1,
+            agents: agents.max(1),
+        };
+        let net = Arcp::from_weights_with(&file, Isa::selected()?, selection)?;
+        Self::from_shared(Arc::new(net), threads)
     }
 
     /// [`load`](Self::load) from the bytes of a weight file.

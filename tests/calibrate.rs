@@ -28,14 +28,18 @@ fn measured_ia_tcnn_matches_the_golden() {
             let pool = ThreadPool::new(threads).unwrap();
             let selection = Selection::Measure {
                 pool: &pool,
-                batch: 3,
+                batch: 1,
+                agents: 3,
             };
             let net = IaTcnn::from_weights_with(&file, isa, selection).unwrap();
             for c in net.conv_choices() {
                 let timed: Vec<_> = c.timings.iter().map(|t| t.algorithm).collect();
                 assert_eq!(timed, Conv1dAlgorithm::ALL, "{case}");
                 assert!(timed.contains(&c.chosen), "{case}");
-                assert_eq!((c.threads, c.batch), (threads, 3), "{case}");
+                // Sequences a call: 3 agents in the agent frame, 1 window
+                // in the scene frame.
+                let sequences = if case.contains("agent") { 3 } else { 1 };
+                assert_eq!((c.threads, c.batch), (threads, sequences), "{case}");
             }
             let chosen: Vec<_> = net.conv_choices().iter().map(|c| c.chosen.name()).collect();
             assert_eq!(net.conv_algorithms(), chosen, "{case}");
@@ -68,6 +72,7 @@ fn measured_attenet_matches_the_golden() {
     let selection = Selection::Measure {
         pool: &pool,
         batch: 1,
+        agents: 1,
     };
     let net = Attenet::from_weights_with(&file, isa, selection).unwrap();
     let choices = net.conv3x3_choices();

@@ -65,14 +65,15 @@ pub fn bench(mut args: Args) -> Result<()> {
             _ => None,
         };
         let agent = tcnn.is_some_and(|c| c.frame == Frame::Agent);
-        let per_call = match (agent, valid) {
-            (true, Some(v)) => batch * v.max(1),
-            (true, None) => batch * tcnn.map_or(1, |c| c.n_max),
-            (false, _) => batch,
+        let agents = match (agent, valid) {
+            (true, Some(v)) => v.max(1),
+            (true, None) => tcnn.map_or(1, |c| c.n_max),
+            (false, _) => 1,
         };
         let selection = Selection::Measure {
             pool: &pool,
-            batch: per_call,
+            batch,
+            agents,
         };
         net = Network::from_weights_with(&file, isa, selection)?;
     }

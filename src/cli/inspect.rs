@@ -10,34 +10,42 @@ use streetcross::io::weights::WeightFile;
 use streetcross::kernels::ThreadPool;
 use streetcross::kernels::algorithm::{Conv1dAlgorithm, Conv3x3Algorithm};
 use streetcross::kernels::calibrate::{LayerChoice, Selection};
-use streetcross::nets::config::Frame;
+use streetcross::nets::config::{Frame, IaTcnnConfig};
 use streetcross::nets::{Network, forest};
 
 pub fn inspect(mut args: Args) -> Result<()> {
     let as_json = args.switch("json");
     let calibrate = args.switch("calibrate");
-    let (threads, batch, isa) = if calibrate {
+    let (threads, batch, agents, isa) = if calibrate {
         let threads = super::threads_option(&mut args)?;
         let batch: usize = args.parsed("batch", 1)?;
-        (threads, batch.max(1), super::isa_option(&mut args)?)
+        let agents: Option<usize> = args.parsed_opt("agents")?;
+        (threads, batch.max(1), agents, super::isa_option(&mut args)?)
     } else {
-        (1, 1, Isa::Scalar)
+        (1, 1, None, Isa::Scalar)
     };
     args.finish()?;
     let [path] = args.positionals() else {
         return Err(CliError::Usage("inspect takes one weight file".into()));
     };
     let file = WeightFile::open(Path::new(path))?;
-    // Building the network checks the config against the tensors; with
-    // --calibrate it also times every conv algorithm on this CPU.
-    let pool = ThreadPool::new(threads)?;
-    let selection = if calibrate {
-        Selection::Measure { pool: &pool, batch }
-    } else {
-        Selection::Rule
-    };
-    let net = Network::from_weights_with(&file, isa, selection)?;
-    let calibration = calibrate.then(|| calibration_rows(&net));
+    // Building the network checks the config against the tensors.
+    let mut net = Network::from_weights(&file, isa)?;
+    let mut calibration = None;
+    if calibrate {
+        // Rebuilt with every conv algorithm timed on this CPU; an
+        // agent-frame IA-TCNN at half its slots unless --agents says.
+        let n_max = tcnn_config(&net).map_or(1, |c| c.n_max);
+        let agents = agents.unwrap_or(n_max.div_ceil(2)).max(1);
+        let pool = ThreadPool::new(threads)?;
+        let selection = Selection::Measure {
+            pool: &pool,
+            batch,
+            agents,
+        };
+        net = Network::from_weights_with(&file, isa, selection)?;
+        calibration = Some((calibration_rows(&net), agents));
+    }
     let macs = match &net {
         Network::IaTcnn(n) => n.macs_per_scene(),
         Network::Attenet(n) => (n.macs_per_image(), n.macs_per_image()),
@@ -60,12 +68,7 @@ pub fn inspect(mut args: Args) -> Result<()> {
     };
     // The IA-TCNN's frame, with its defaults filled in (a file may leave
     // them out).
-    let tcnn = match &net {
-        Network::IaTcnn(n) => Some(n.config()),
-        Network::Arcp(n) => n.tcnn().map(|t| t.config()),
-        Network::Ncp(n) => Some(n.tcnn().config()),
-        Network::Attenet(_) | Network::Forest(_) => None,
-    };
+    let tcnn = tcnn_config(&net);
     let agent = tcnn.filter(|c| c.frame == Frame::Agent);
     let tensors: Vec<Value> = file
         .infos()
@@ -84,11 +87,12 @@ pub fn inspect(mut args: Args) -> Result<()> {
             "macs_per_scene_dense": macs.1,
             "conv_algorithms": algorithms,
         });
-        if let Some(rows) = &calibration {
+        if let Some((rows, agents)) = &calibration {
             out["calibration"] = json!({
                 "isa": isa.name(),
                 "threads": threads,
                 "batch": batch,
+                "agents": agents,
                 "layers": rows.iter().map(CalibrationRow::to_json).collect::<Vec<_>>(),
             });
         }
@@ -141,8 +145,9 @@ pub fn inspect(mut args: Args) -> Result<()> {
     if !algorithms.is_empty() && calibration.is_none() {
         println!("IA-TCNN conv layers run: {}", algorithms.join(", "));
     }
-    if let Some(rows) = &calibration {
-        print_calibration(rows, isa, threads, batch);
+    if let Some((rows, agents)) = &calibration {
+        let agent_frame = agent.is_some();
+        print_calibration(rows, isa, threads, batch, agent_frame.then_some(*agents));
     }
     let per = if agent.is_some() { "agent" } else { "scene" };
     match &net {
@@ -260,9 +265,16 @@ fn calibration_rows(net: &Network) -> Vec<CalibrationRow> {
     rows
 }
 
-fn print_calibration(rows: &[CalibrationRow], isa: Isa, threads: usize, batch: usize) {
+fn print_calibration(
+    rows: &[CalibrationRow],
+    isa: Isa,
+    threads: usize,
+    batch: usize,
+    agents: Option<usize>,
+) {
+    let agents = agents.map_or(String::new(), |a| format!(", {a} agents a window"));
     println!(
-        "conv algorithms timed on this CPU ({} path, {threads} thread(s), batch {batch}; median µs of 9 calls; the rule's pick is kept unless another is 5% faster):",
+        "conv algorithms timed on this CPU ({} path, {threads} thread(s), batch {batch}{agents}; median µs of 9 calls; the rule's pick is kept unless another is 5% faster):",
         isa.name()
     );
     if rows.is_empty() {
@@ -286,5 +298,15 @@ fn print_calibration(rows: &[CalibrationRow], isa: Isa, threads: usize, batch: u
             r.chosen,
             times.join(", ")
         );
+    }
+}
+
+/// The network's IA-TCNN config (its own or its motion stream's).
+fn tcnn_config(net: &Network) -> Option<&IaTcnnConfig> {
+    match net {
+        Network::IaTcnn(n) => Some(n.config()),
+        Network::Arcp(n) => n.tcnn().map(|t| t.config()),
+        Network::Ncp(n) => Some(n.tcnn().config()),
+        Network::Attenet(_) | Network::Forest(_) => None,
     }
 }

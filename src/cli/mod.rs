@@ -100,7 +100,7 @@ Options:
   --tol T          tolerance for --check (default 1e-4)";
 
 const INSPECT_HELP: &str = "\
-Usage: streetcross inspect W [--json] [--calibrate [--threads T] [--batch B] [--isa NAME]]
+Usage: streetcross inspect W [--json] [--calibrate [--threads T] [--batch B] [--agents A] [--isa NAME]]
 
 Prints the config, every tensor (name, dtype, shape), the parameter count and
 the file size of weight file W, the multiply-adds per input (for IA-TCNN
@@ -109,10 +109,10 @@ runs (IA-TCNN's causal convs: direct or Toom-Cook; AtteNet's 3x3: direct or
 Winograd), as the cost rule picks it at load.
   --json       print one JSON object instead
   --calibrate  time every candidate algorithm of each of those layers on this CPU
-               (T threads, default every core; B sequences or images a call,
-               default 1: the scene window or crop; for an agent-frame IA-TCNN
-               give the agent count) and print each layer's times, the rule's
-               pick and the fastest (`bench --calibrate` runs with the latter)";
+               (T threads, default every core; B windows or images a call, default
+               1; an agent-frame IA-TCNN runs A sequences a window, default half
+               its slots) and print each layer's times, the rule's pick and the
+               fastest (`bench --calibrate` runs with the latter)";
 
 const CLASSIFY_HELP: &str = "\
 Usage: streetcross classify --weights W IMAGE... [--roi X,Y,W,H] [--json] [--threads N] [--isa NAME]

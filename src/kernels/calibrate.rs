@@ -40,14 +40,16 @@ pub enum Selection<'a> {
     /// The cost rules: deterministic, no time spent at load.
     #[default]
     Rule,
-    /// Every candidate timed on `pool` at `batch` sequences or images a
-    /// call; the fastest kept (the rule's unless another is 5% faster).
+    /// Every candidate timed on `pool` at the call size the network will
+    /// run; the fastest kept (the rule's unless another is 5% faster).
     Measure {
         /// The pool the network will run on (its thread count matters).
         pool: &'a ThreadPool,
-        /// Sequences (IA-TCNN) or images (AtteNet) per call: 1 for the
-        /// robot's scene window or crop, the agent count in the agent frame.
+        /// Windows or images per call: 1 for the robot.
         batch: usize,
+        /// Agents per window: an agent-frame IA-TCNN runs one sequence per
+        /// agent (`batch * agents` a call); the scene frame ignores it.
+        agents: usize,
     },
 }
 
@@ -69,7 +71,7 @@ pub struct LayerChoice<A> {
     pub by_rule: A,
     /// Every candidate's time, when measured (empty under the rule).
     pub timings: Vec<Timing<A>>,
-    /// Threads and batch of the measurement (0 under the rule).
+    /// Threads of the measurement (0 under the rule).
     pub threads: usize,
     /// Sequences or images per timed call (0 under the rule).
     pub batch: usize,
@@ -115,6 +117,8 @@ impl<A: Copy + PartialEq> LayerChoice<A> {
 /// One causal Conv1D layer's call, as its network makes it.
 #[derive(Clone, Copy, Debug)]
 pub struct Conv1dCall {
+    /// Sequences per call (timed with this many; the rule assumes 1).
+    pub sequences: usize,
     /// The layer.
     pub shape: Conv1dShape,
     /// Steps per sequence.
@@ -134,10 +138,10 @@ impl Conv1dCall {
     ) -> Result<LayerChoice<Conv1dAlgorithm>> {
         let cost = ToomCost::of(self.shape, self.len, self.in_valid, self.out_start);
         let by_rule = Conv1dAlgorithm::choose(&cost);
-        let Selection::Measure { pool, batch } = selection else {
+        let Selection::Measure { pool, .. } = selection else {
             return Ok(LayerChoice::rule(by_rule));
         };
-        let batch = batch.max(1);
+        let batch = self.sequences.max(1);
         let shape = self.shape;
         let weight = placeholder(shape.c_out * shape.c_in * shape.kernel);
         let bias = placeholder(shape.c_out);
@@ -197,7 +201,7 @@ impl Conv3x3Call {
         selection: Selection<'_>,
     ) -> Result<LayerChoice<Conv3x3Algorithm>> {
         let by_rule = Conv3x3Algorithm::choose(self.shape, self.hw);
-        let Selection::Measure { pool, batch } = selection else {
+        let Selection::Measure { pool, batch, .. } = selection else {
             return Ok(LayerChoice::rule(by_rule));
         };
         let batch = batch.max(1);
@@ -315,6 +319,7 @@ mod tests {
         let isa = Isa::detect();
         let pool = ThreadPool::new(1).unwrap();
         let call = Conv1dCall {
+            sequences: 2,
             shape: Conv1dShape {
                 c_in: 16,
                 c_out: 16,
@@ -334,6 +339,7 @@ mod tests {
                 Selection::Measure {
                     pool: &pool,
                     batch: 2,
+                    agents: 1,
                 },
             )
             .unwrap();
@@ -353,6 +359,7 @@ mod tests {
                 Selection::Measure {
                     pool: &pool,
                     batch: 1,
+                    agents: 1,
                 },
             )
             .unwrap();
@@ -368,6 +375,7 @@ mod tests {
                 Selection::Measure {
                     pool: &pool,
                     batch: 1,
+                    agents: 1,
                 },
             )
             .unwrap();

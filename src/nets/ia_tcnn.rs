@@ -308,7 +308,17 @@ impl IaTcnn {
             let bias = take.get(&format!("{name}.bias"), &[filters]);
             if let (Some(w), Some(bias)) = (w, bias) {
                 let (in_valid, out_start) = window_of(&config, i, names.len());
+                // The scene frame runs one sequence a window, the agent
+                // frame one an agent.
+                let sequences = match selection {
+                    Selection::Measure { batch, agents, .. } if config.frame == Frame::Agent => {
+                        batch * agents
+                    }
+                    Selection::Measure { batch, .. } => batch,
+                    Selection::Rule => 1,
+                };
                 let call = Conv1dCall {
+                    sequences,
                     shape,
                     len: config.seq_len(),
                     in_valid,
