@@ -12,8 +12,10 @@ use std::path::{Path, PathBuf};
 use common::{assert_close, golden, streetcross, text};
 use streetcross::Isa;
 use streetcross::eval::crossing::{Benchmark, Label, Truth, evaluate};
-use streetcross::eval::datasets::{Split, scenario_windows};
-use streetcross::eval::scenarios::{Kind, LightProbs, ScenarioSet, SimLabel, SimLight};
+use streetcross::eval::datasets::Split;
+use streetcross::eval::scenarios::{
+    Kind, LightProbs, ScenarioSet, SimLabel, SimLight, scenario_windows,
+};
 use streetcross::io::tensor_file::read_tensors;
 use streetcross::io::tracks::AgentClass;
 use streetcross::nets::attenet::Attenet;

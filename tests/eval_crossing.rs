@@ -6,13 +6,13 @@
 
 use std::path::{Path, PathBuf};
 
-use streetcross::eval::Model;
 use streetcross::eval::crossing::{
     AgentPath, Benchmark, Conflict, Corridor, CrossingRule, DUT_CROSSWALK_Y, DUT_KERBS_X, Label,
     PathPoint, PredictThenRule, Truth, dut_benchmark, evaluate, survey_dut_crosswalk,
     track_benchmark,
 };
 use streetcross::eval::datasets::{DUT_DIR, Split, dut_clip_windows, dut_clips, dut_observed};
+use streetcross::eval::trajectory::Model;
 use streetcross::io::tracks::{AgentClass, DUT_FPS, TrackRow, TrackTable, read_dut};
 use streetcross::nets::baselines::ConstantVelocity;
 

@@ -13,11 +13,11 @@ mod common;
 
 use common::streetcross;
 use streetcross::Isa;
-use streetcross::eval::Model;
 use streetcross::eval::datasets::{
-    DUT_DIR, Dataset, DatasetWindow, LCAS_FILE, Split, angle_error, dataset_windows,
-    dut_clip_windows, dut_split, evaluate_dataset_windows, export_windows, lcas_windows,
+    DUT_DIR, Dataset, LCAS_FILE, Split, dataset_windows, dut_clip_windows, dut_split,
+    evaluate_dataset_windows, export_windows, lcas_windows,
 };
+use streetcross::eval::trajectory::{Model, TrajectoryWindow, angle_error};
 use streetcross::io::tensor_file::read_tensors;
 use streetcross::io::tracks::{parse_dut, parse_trajnet};
 use streetcross::nets::baselines::ConstantVelocity;
@@ -62,7 +62,7 @@ const DUT_COUNTS: [(Split, usize, usize); 3] = [
     (Split::Test, 28, 536),
 ];
 
-fn all_splits(dataset: Dataset, dir: &Path) -> Vec<(Split, Vec<DatasetWindow>)> {
+fn all_splits(dataset: Dataset, dir: &Path) -> Vec<(Split, Vec<TrajectoryWindow>)> {
     Split::ALL
         .into_iter()
         .map(|s| (s, dataset_windows(dataset, dir, s).unwrap()))
@@ -82,7 +82,11 @@ fn check_counts(dataset: Dataset, want: &[(Split, usize, usize); 3]) {
                 assert!(win.agents.iter().all(|a| a.future.len() == p.t_pred));
                 assert!(win.frame_times.windows(2).all(|t| t[1] > t[0]));
             }
-            (s, w.len(), w.iter().map(DatasetWindow::scored_count).sum())
+            (
+                s,
+                w.len(),
+                w.iter().map(TrajectoryWindow::scored_count).sum(),
+            )
         })
         .collect();
     assert_eq!(got, want.to_vec(), "{dataset} (split, windows, scored)");
@@ -111,7 +115,7 @@ fn lcas_splits_are_disjoint_in_scenes_and_frames() {
         }
     }
     // Time order: every train frame before every val frame before every test frame.
-    let range = |w: &[DatasetWindow]| {
+    let range = |w: &[TrajectoryWindow]| {
         let lo = w
             .iter()
             .map(|w| w.frame_times[0])
@@ -250,7 +254,7 @@ fn pose_features_use_past_only_differences() {
 
     // Changing the track after a window's last observed frame changes
     // nothing that window observes.
-    let obs_end = |w: &DatasetWindow| (w.observed_times().last().unwrap() * fps).round() as u64;
+    let obs_end = |w: &TrajectoryWindow| (w.observed_times().last().unwrap() * fps).round() as u64;
     let turn = obs_end(&w[2]) + 1;
     let (ped2, veh2) = synthetic_clip(turn);
     let table2 = parse_dut(&ped2, "p.csv", &veh2, "v.csv").unwrap();
@@ -422,7 +426,7 @@ fn cli_export_windows_shapes_and_metadata() {
         assert_eq!(t["future"].shape, [w, n, p.t_pred, f]);
         assert_eq!(t["future_mask"].shape, [w, n, p.t_pred]);
         assert_eq!(t["scored"].shape, [w, n]);
-        let scored: usize = windows.iter().map(DatasetWindow::scored_count).sum();
+        let scored: usize = windows.iter().map(TrajectoryWindow::scored_count).sum();
         let in_file = t["scored"].data.iter().filter(|&&s| s == 1.0).count();
         assert_eq!(in_file, scored);
         // A scored slot is observed and has its whole future.
@@ -472,7 +476,7 @@ fn ia_tcnn_models_are_evaluated_and_checked_against_the_protocol() {
         assert_eq!(r.model, "ia_tcnn");
         assert_eq!(
             (r.agents, r.unscored_dropped),
-            (w.iter().map(DatasetWindow::scored_count).sum(), 0)
+            (w.iter().map(TrajectoryWindow::scored_count).sum(), 0)
         );
         assert!(r.ade.is_finite() && r.fde.is_finite());
         assert_eq!(r.heading_deg.is_some(), dataset == Dataset::Dut);

@@ -15,15 +15,17 @@ mod common;
 use common::{streetcross, text};
 use streetcross::Isa;
 use streetcross::eval::datasets::{
-    self, Dataset, DatasetWindow, LCAS_FILE, Split, TrajnetOptions, evaluate_dataset_windows,
-    evaluate_spec_windows, lcas_windows, read_trajnet_windows, trajnet_windows,
+    self, Dataset, LCAS_FILE, Split, TrajnetOptions, evaluate_dataset_windows, lcas_windows,
+    read_trajnet_windows, trajnet_windows,
+};
+use streetcross::eval::eth_ucy::{
+    self, FRAME_DT, T_PRED, evaluate_windows, fit_cv, load_scene, read_scene_file, windows,
 };
 use streetcross::eval::prob::{
     Forecast, Gaussian2, ProbSums, SAMPLES, SplitMix64, agent_stream, best_of,
 };
-use streetcross::eval::{
-    self, FRAME_DT, Model, SceneResult, T_PRED, agent_errors, evaluate_windows, fit_cv, load_scene,
-    read_scene_file, windows,
+use streetcross::eval::trajectory::{
+    self, Evaluated, Model, TrajectoryResult, TrajectoryWindow, agent_errors,
 };
 use streetcross::io::tracks::{
     SOCIAL_GAN_FPS, most_common_step, parse_social_gan, parse_trajnet, read_social_gan,
@@ -319,8 +321,8 @@ fn cv_k_averages_the_last_k_displacements() {
 #[test]
 fn cv_k_with_k_1_equals_cv_on_every_scene() {
     let k1 = Model::CvK(cv().with_velocity_steps(1).unwrap());
-    for scene in eval::SCENES {
-        let w = eval::scene_windows(&data_dir(), scene).unwrap();
+    for scene in eth_ucy::SCENES {
+        let w = eth_ucy::scene_windows(&data_dir(), scene).unwrap();
         let a = evaluate_windows(scene, &w, Model::Cv(cv()), 1, |_, _| {}).unwrap();
         let b = evaluate_windows(scene, &w, k1, 1, |_, _| {}).unwrap();
         assert_eq!(
@@ -371,7 +373,7 @@ fn cv_gauss_a_is_the_closed_form_maximum_likelihood() {
     assert_eq!((fit.windows, fit.agents), (1, 2));
     // Every k predicts the same here (steady observed walks): ties go to 1.
     assert_eq!(fit.k, 1);
-    assert_eq!(fit.ade_by_k.len(), eval::CV_K_MAX);
+    assert_eq!(fit.ade_by_k.len(), trajectory::CV_K_MAX);
     // The same through the closed form itself.
     let errors = (1..=12).flat_map(|k| [(0.0, k), (0.16 * (k * k) as f64, k)]);
     assert!(near(CvGauss::fit_a(errors).unwrap(), 0.2, 1e-12));
@@ -430,7 +432,7 @@ fn cv_s_turns_the_cv_path_about_the_last_position() {
 
 #[test]
 fn baselines_on_eth_give_finite_figures_and_best_of_20_beats_the_mean() {
-    let w = eval::scene_windows(&data_dir(), "eth").unwrap();
+    let w = eth_ucy::scene_windows(&data_dir(), "eth").unwrap();
     let gauss = Model::CvGauss(CvGauss::new(cv(), 0.07).unwrap());
     let turned = Model::CvS(CvS::new(cv()));
     let base = evaluate_windows("eth", &w, Model::Cv(cv()), 1, |_, _| {}).unwrap();
@@ -452,7 +454,7 @@ fn baselines_on_eth_give_finite_figures_and_best_of_20_beats_the_mean() {
 #[test]
 fn ia_tcnn_figures_do_not_depend_on_the_thread_count() {
     let net = example_net();
-    let w = eval::scene_windows(&data_dir(), "eth").unwrap();
+    let w = eth_ucy::scene_windows(&data_dir(), "eth").unwrap();
     let one = evaluate_windows("eth", &w, Model::IaTcnn(&net), 1, |_, _| {}).unwrap();
     let two = evaluate_windows("eth", &w, Model::IaTcnn(&net), 2, |_, _| {}).unwrap();
     assert_eq!(one, two);
@@ -511,8 +513,8 @@ fn frame_ids_stepping_by_5_give_what_ids_doubled_give() {
         Model::CvS(CvS::new(cv())),
         Model::IaTcnn(&net),
     ];
-    let run = |dir: &Path, m| -> SceneResult {
-        let mut r = eval::evaluate("eth", dir, m, 1, |_, _| {}).unwrap();
+    let run = |dir: &Path, m| -> TrajectoryResult {
+        let mut r = eth_ucy::evaluate("eth", dir, m, 1, |_, _| {}).unwrap();
         r.frame_step = None;
         r
     };
@@ -637,7 +639,7 @@ fn a_small_trajnet_file_is_windowed_and_scored() {
     // Scored: 1 (the primary) and 2 (from frame 10 on, so in all 20).
     // Pedestrian 3 (frames 100..=140) is observed only in scene 1's window
     // (observed frames 110..=180), and never scored.
-    let scored = |w: &DatasetWindow| -> Vec<u64> {
+    let scored = |w: &TrajectoryWindow| -> Vec<u64> {
         w.agents
             .iter()
             .filter(|a| a.scored)
@@ -656,10 +658,10 @@ fn a_small_trajnet_file_is_windowed_and_scored() {
     // CV is exact for walkers at constant speed and standing ones.
     let spec = d.spec();
     let cvm = Model::Cv(ConstantVelocity::new(12, d.dt() as f32).unwrap());
-    let r = evaluate_spec_windows(&spec, &d.windows, cvm, 1, |_, _| {}).unwrap();
+    let r = trajectory::evaluate(&spec, &d.windows, cvm, 1, |_, _| {}).unwrap();
     assert_eq!(
-        (r.dataset.as_str(), r.split.as_str(), r.agents),
-        ("trajnetpp", "all", 4)
+        (&r.evaluated, r.evaluated.part(), r.agents),
+        (&Evaluated::Trajnet, "all", 4)
     );
     assert!(r.ade < 1e-5 && r.fde < 1e-5, "{r:?}");
 
@@ -668,8 +670,8 @@ fn a_small_trajnet_file_is_windowed_and_scored() {
     let d1 = trajnet(&text1, &TrajnetOptions::default()).unwrap();
     assert_eq!(d1.frame_steps, [1]);
     let sg = Model::CvGauss(CvGauss::new(ConstantVelocity::new(12, 0.4).unwrap(), 0.1).unwrap());
-    let a = evaluate_spec_windows(&spec, &d.windows, sg, 1, |_, _| {}).unwrap();
-    let b = evaluate_spec_windows(&d1.spec(), &d1.windows, sg, 1, |_, _| {}).unwrap();
+    let a = trajectory::evaluate(&spec, &d.windows, sg, 1, |_, _| {}).unwrap();
+    let b = trajectory::evaluate(&d1.spec(), &d1.windows, sg, 1, |_, _| {}).unwrap();
     assert_eq!(a, b);
     for (x, y) in d.windows.iter().zip(&d1.windows) {
         assert_eq!((&x.observed, &x.agents), (&y.observed, &y.agents));
@@ -808,7 +810,7 @@ fn trajnet_on_lcas_matches_the_lcas_protocol() {
         ConstantVelocity::new(p.t_pred, p.dt as f32).unwrap(),
     ));
     let a = evaluate_dataset_windows(Dataset::Lcas, Split::Test, &test, m, 1, |_, _| {}).unwrap();
-    let b = evaluate_spec_windows(&d.spec(), &same, m, 1, |_, _| {}).unwrap();
+    let b = trajectory::evaluate(&d.spec(), &same, m, 1, |_, _| {}).unwrap();
     assert_eq!(
         (a.ade, a.fde, a.prob, a.agents),
         (b.ade, b.fde, b.prob, b.agents)
@@ -952,7 +954,7 @@ fn cli_baselines_on_eth_ucy() {
     ]);
     assert!(o.status.success(), "{}", text(&o));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    let r = eval::evaluate("eth", &data_dir(), Model::Cv(cv()), 1, |_, _| {}).unwrap();
+    let r = eth_ucy::evaluate("eth", &data_dir(), Model::Cv(cv()), 1, |_, _| {}).unwrap();
     assert_eq!(v["ade"].as_f64(), Some(r.ade));
     assert_eq!(
         (v["model"].as_str(), v["cv_k"].as_u64()),

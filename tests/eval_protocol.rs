@@ -9,10 +9,11 @@ mod common;
 
 use common::streetcross;
 use streetcross::Isa;
-use streetcross::eval::{
-    self, EvalWindow, FRAME_DT, Model, SCENES, T_OBS, T_PRED, WINDOW_FRAMES, agent_errors,
-    evaluate, evaluate_windows, scene_windows, windows,
+use streetcross::eval::eth_ucy::{
+    self, FRAME_DT, SCENES, T_OBS, T_PRED, WINDOW_FRAMES, evaluate, evaluate_windows,
+    scene_windows, windows,
 };
+use streetcross::eval::trajectory::{self, Evaluated, Model, TrajectoryWindow, agent_errors};
 use streetcross::io::tracks::{SOCIAL_GAN_FPS, parse_social_gan};
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::baselines::ConstantVelocity;
@@ -41,16 +42,16 @@ const REFERENCE: [(&str, usize, usize); 5] = [
 fn shipped_test_sets_have_the_reference_window_and_trajectory_counts() {
     for (scene, want_windows, want_trajectories) in REFERENCE {
         let w = scene_windows(&data_dir(), scene).unwrap();
-        let trajectories: usize = w.iter().map(|w| w.scored.len()).sum();
+        let trajectories: usize = w.iter().map(TrajectoryWindow::scored_count).sum();
         assert_eq!(w.len(), want_windows, "{scene} windows");
         assert_eq!(trajectories, want_trajectories, "{scene} trajectories");
         for win in &w {
             assert_eq!(win.frame_times.len(), WINDOW_FRAMES);
-            assert!(win.scored.len() >= 2);
-            assert!(win.scored.iter().all(|a| a.future.len() == T_PRED));
+            assert!(win.scored_count() >= 2);
+            assert!(win.scored().all(|a| a.future_xy().unwrap().len() == T_PRED));
         }
     }
-    let files = eval::test_files(&data_dir(), "univ").unwrap();
+    let files = eth_ucy::test_files(&data_dir(), "univ").unwrap();
     let names: Vec<_> = files
         .iter()
         .map(|f| f.file_name().unwrap().to_str().unwrap())
@@ -91,9 +92,16 @@ fn hand_made_table_windows_and_scoring() {
     let table = parse_social_gan(&tiny_table_text(&rows), "tiny.txt", SOCIAL_GAN_FPS).unwrap();
     let w = windows(&table);
     // 24 frames give 5 candidates; starts 3 and 4 score only pedestrian 1.
-    let starts: Vec<usize> = w.iter().map(|w| w.start).collect();
-    assert_eq!(starts, [0, 1, 2]);
-    let scored = |w: &EvalWindow| w.scored.iter().map(|a| a.track_id).collect::<Vec<_>>();
+    let keys: Vec<&str> = w.iter().map(|w| w.key.as_str()).collect();
+    assert_eq!(
+        keys,
+        [
+            "tiny.txt frame index 0",
+            "tiny.txt frame index 1",
+            "tiny.txt frame index 2"
+        ]
+    );
+    let scored = |w: &TrajectoryWindow| w.scored().map(|a| a.track_id).collect::<Vec<_>>();
     assert_eq!(scored(&w[0]), [1, 2, 4]);
     assert_eq!(scored(&w[1]), [1, 2]);
     assert_eq!(scored(&w[2]), [1, 2]);
@@ -119,11 +127,10 @@ fn hand_made_table_windows_and_scoring() {
     );
 
     // The truth is the 12 frames after the observed ones.
-    let ped1 = &w[2].scored[0];
+    let scored_agents: Vec<_> = w[2].scored().collect();
     let want: Vec<[f32; 2]> = (10..22).map(|f| [f as f32, 0.0]).collect();
-    assert_eq!(ped1.future, want);
-    let ped2 = &w[2].scored[1];
-    assert_eq!(ped2.future[11], [0.0, 21.0]);
+    assert_eq!(scored_agents[0].future_xy().unwrap(), want);
+    assert_eq!(scored_agents[1].future_xy().unwrap()[11], [0.0, 21.0]);
 
     // Fewer than 20 distinct frames: no window.
     let short: Vec<_> = rows.iter().copied().filter(|r| r.0 < 19).collect();
@@ -170,7 +177,8 @@ fn cv_on_a_synthetic_scene_has_known_errors() {
     assert!(close(r.ade, 1.3), "{}", r.ade);
     assert!(close(r.fde, 2.4), "{}", r.fde);
     assert!(close(r.ade_sq, 0.16 * 650.0 / 12.0 / 2.0), "{}", r.ade_sq);
-    assert_eq!((r.scene.as_str(), r.model.as_str()), ("walk", "cv"));
+    assert_eq!(r.evaluated, Evaluated::Scene("walk".into()));
+    assert_eq!(r.model, "cv");
 }
 
 #[test]
@@ -181,16 +189,16 @@ fn cv_average_over_the_five_scenes_is_in_the_expected_range() {
         let r = evaluate(scene, &data_dir(), cv(), 1, |_, _| {}).unwrap();
         println!(
             "{:<8} {:>7} {:>8} {:>6.3} {:>6.3} {:>7.3}",
-            r.scene, r.windows, r.agents, r.ade, r.fde, r.ade_sq
+            r.evaluated, r.windows, r.agents, r.ade, r.fde, r.ade_sq
         );
         assert!(r.ade.is_finite() && r.fde.is_finite() && r.ade_sq.is_finite());
         assert_eq!(r.unscored_dropped, 0, "CV gets a slot for every agent");
         results.push(r);
     }
-    let avg = eval::average(&results).unwrap();
+    let avg = trajectory::average(&results).unwrap();
     println!(
         "{:<8} {:>7} {:>8} {:>6.3} {:>6.3} {:>7.3}",
-        avg.scene, avg.windows, avg.agents, avg.ade, avg.fde, avg.ade_sq
+        avg.evaluated, avg.windows, avg.agents, avg.ade, avg.fde, avg.ade_sq
     );
     assert_eq!((avg.windows, avg.agents), (2_841, 33_654));
     assert!((0.45..=0.65).contains(&avg.ade), "CV ADE {}", avg.ade);
@@ -222,7 +230,7 @@ fn batched_ia_tcnn_matches_one_window_at_a_time() {
         let p = net
             .forward(&pool, &built.data, &built.mask, &mut ws)
             .unwrap();
-        for a in &win.scored {
+        for a in win.scored() {
             let Some(slot) = built.slots.iter().position(|&s| s == Some(a.track_id)) else {
                 dropped += 1;
                 continue;
@@ -233,7 +241,7 @@ fn batched_ia_tcnn_matches_one_window_at_a_time() {
                     [p.mean[o], p.mean[o + 1]]
                 })
                 .collect();
-            sum += agent_errors(&pred, &a.future).0;
+            sum += agent_errors(&pred, &a.future_xy().unwrap()).0;
             n += 1;
         }
     }

@@ -8,7 +8,8 @@
 use std::path::{Path, PathBuf};
 
 use streetcross::eval::datasets::{self, DUT_DIR, Dataset, LCAS_FILE, Split};
-use streetcross::eval::{self, Model, SCENES};
+use streetcross::eval::eth_ucy::{self, SCENES};
+use streetcross::eval::trajectory::Model;
 use streetcross::kernels::isa::Isa;
 use streetcross::nets::config::{Frame, ResidualBase};
 use streetcross::nets::ia_tcnn::IaTcnn;
@@ -62,7 +63,7 @@ fn shipped_models_reproduce_the_readme_probabilistic_table() {
             let file = repo(&format!("weights/eth_ucy/{scene}/ia_tcnn.safetensors"));
             let net = IaTcnn::load(&file, isa).unwrap_or_else(|e| panic!("{e}"));
             assert_eq!(net.config().sigma_floor, SHIPPED_SIGMA_FLOOR, "{scene}");
-            let r = eval::evaluate(scene, &data, Model::IaTcnn(&net), 2, |_, _| {}).unwrap();
+            let r = eth_ucy::evaluate(scene, &data, Model::IaTcnn(&net), 2, |_, _| {}).unwrap();
             let (got_ade, got_fde, got_nll) = (
                 r.prob.min_ade_20.unwrap(),
                 r.prob.min_fde_20.unwrap(),
@@ -107,7 +108,7 @@ fn check_table(dir: &str, frame: Frame, table: &[(&str, f64, f64)]) {
                 "{scene}: {}",
                 c.trained_on
             );
-            let r = eval::evaluate(scene, &data, Model::IaTcnn(&net), 2, |_, _| {}).unwrap();
+            let r = eth_ucy::evaluate(scene, &data, Model::IaTcnn(&net), 2, |_, _| {}).unwrap();
             assert_eq!(r.unscored_dropped, 0, "{scene}: N_max holds every agent");
             assert!(
                 (r.ade - ade).abs() <= TOL && (r.fde - fde).abs() <= TOL,

@@ -12,10 +12,11 @@ use super::error::{CliError, Result};
 use super::with_progress;
 use serde_json::{Value, json};
 use streetcross::eval::datasets::{
-    self, Dataset, DatasetResult, Split, TRAJNET_T_OBS, TRAJNET_T_PRED, TrajnetOptions,
+    self, Dataset, Split, TRAJNET_T_OBS, TRAJNET_T_PRED, TrajnetOptions,
 };
+use streetcross::eval::eth_ucy::{self, FRAME_DT, SCENES, T_PRED};
 use streetcross::eval::prob::ProbMetrics;
-use streetcross::eval::{self, CV_K_MAX, CvFit, FRAME_DT, Model, SCENES, SceneResult, T_PRED};
+use streetcross::eval::trajectory::{self, CV_K_MAX, CvFit, Model, TrajectoryResult};
 use streetcross::nets::Network;
 use streetcross::nets::baselines::{ConstantVelocity, CvGauss, CvS};
 use streetcross::nets::ia_tcnn::IaTcnn;
@@ -528,10 +529,10 @@ fn eval_eth_ucy(mut args: Args) -> Result<()> {
                 let cv = ConstantVelocity::new(T_PRED, FRAME_DT)?;
                 if params.needs_fit(*b) {
                     let dir = eth_ucy_train_dir(train_data.as_deref(), data, scene)?;
-                    let train = eval::load_scene(&dir, scene, "train", frame_step)?;
+                    let train = eth_ucy::load_scene(&dir, scene, "train", frame_step)?;
                     let label = format!("{}", dir.join(scene).join("train").display());
                     let src = FitSource {
-                        fit: eval::fit_cv(&train.windows, &label)?,
+                        fit: eth_ucy::fit_cv(&train.windows, &label)?,
                         label,
                     };
                     fit_note(scene, *b, &src);
@@ -548,7 +549,7 @@ fn eval_eth_ucy(mut args: Args) -> Result<()> {
                 Model::IaTcnn(&net)
             }
         };
-        let test = eval::load_scene(data, scene, "test", frame_step)?;
+        let test = eth_ucy::load_scene(data, scene, "test", frame_step)?;
         note_frame_steps(scene, &test.files, frame_step);
         if test.windows.is_empty() {
             return Err(Error::invalid(
@@ -558,7 +559,7 @@ fn eval_eth_ucy(mut args: Args) -> Result<()> {
             .into());
         }
         let mut r = with_progress(scene, "windows", |progress| {
-            eval::evaluate_windows(scene, &test.windows, model, threads, progress)
+            eth_ucy::evaluate_windows(scene, &test.windows, model, threads, progress)
         })?;
         r.frame_step = test.frame_step();
         warn_unscored(scene, r.unscored_dropped);
@@ -566,7 +567,7 @@ fn eval_eth_ucy(mut args: Args) -> Result<()> {
         results.push(r);
     }
     if results.len() > 1
-        && let Some(avg) = eval::average(&results)
+        && let Some(avg) = trajectory::average(&results)
     {
         print_row(&avg, None, as_json);
     }
@@ -580,7 +581,7 @@ fn note_frame_steps(label: &str, files: &[(PathBuf, u64)], given: Option<u64>) {
         return;
     }
     for (path, step) in files {
-        if *step != eval::DEFAULT_FRAME_STEP {
+        if *step != eth_ucy::DEFAULT_FRAME_STEP {
             eprintln!(
                 "{label}: {}: frame ids step by {step} (most common difference): one step = {FRAME_DT} s",
                 path.display()
@@ -655,10 +656,10 @@ fn scene_header() -> String {
     )
 }
 
-fn print_row(r: &SceneResult, fit_source: Option<&str>, as_json: bool) {
+fn print_row(r: &TrajectoryResult, fit_source: Option<&str>, as_json: bool) {
     if as_json {
         let mut doc = json!({
-            "scene": r.scene,
+            "scene": r.evaluated.part(),
             "model": r.model,
             "windows": r.windows,
             "agents": r.agents,
@@ -674,7 +675,7 @@ fn print_row(r: &SceneResult, fit_source: Option<&str>, as_json: bool) {
     } else {
         println!(
             "{:<8} {:<12} {:>8} {:>8} {:>8.3} {:>8.3} {:>8.3} {} {}",
-            r.scene,
+            r.evaluated.part(),
             r.model,
             r.windows,
             r.agents,
@@ -765,7 +766,7 @@ fn eval_dataset(mut args: Args, dataset: Dataset) -> Result<()> {
                 let train = datasets::dataset_windows(dataset, &data, Split::Train)?;
                 let label = format!("{dataset} train");
                 let src = FitSource {
-                    fit: datasets::fit_cv(&train, p.t_pred, p.dt, &label)?,
+                    fit: trajectory::fit_cv(&train, p.t_pred, p.dt, &label)?,
                     label,
                 };
                 fit_note(&format!("{dataset} {split}"), *b, &src);
@@ -867,7 +868,7 @@ fn eval_trajnet(mut args: Args) -> Result<()> {
             if b.fitted() && params.fit_on_eval {
                 let label = format!("{name} itself (--fit-on-eval)");
                 let src = FitSource {
-                    fit: datasets::fit_cv(&td.windows, t_pred, td.dt(), &label)?,
+                    fit: trajectory::fit_cv(&td.windows, t_pred, td.dt(), &label)?,
                     label,
                 };
                 fit_note(&name, *b, &src);
@@ -887,7 +888,7 @@ fn eval_trajnet(mut args: Args) -> Result<()> {
     };
     let spec = td.spec();
     let r = with_progress(&name, "windows", |progress| {
-        datasets::evaluate_spec_windows(&spec, &td.windows, model, threads, progress)
+        trajectory::evaluate(&spec, &td.windows, model, threads, progress)
     })?;
     warn_unscored(&name, r.unscored_dropped);
     let extra = json!({
@@ -918,15 +919,15 @@ fn warn_unscored(label: &str, dropped: usize) {
 /// One data set row, as a header and a line of text or one JSON object
 /// (with the fields of `extra` added).
 fn print_dataset_row(
-    r: &DatasetResult,
+    r: &TrajectoryResult,
     fit_source: Option<&str>,
     extra: Option<Value>,
     as_json: bool,
 ) {
     if as_json {
         let mut doc = json!({
-            "dataset": r.dataset,
-            "split": r.split,
+            "dataset": r.evaluated.dataset(),
+            "split": r.evaluated.part(),
             "model": r.model,
             "windows": r.windows,
             "agents": r.agents,
@@ -970,8 +971,8 @@ fn print_dataset_row(
     );
     println!(
         "{:<9} {:<6} {:<12} {:>8} {:>8} {:>8.3} {:>8.3} {}{pose} {}",
-        r.dataset,
-        r.split,
+        r.evaluated.dataset(),
+        r.evaluated.part(),
         r.model,
         r.windows,
         r.agents,

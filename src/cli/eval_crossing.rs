@@ -19,17 +19,17 @@ use super::with_progress;
 use streetcross::Isa;
 use streetcross::crossing::LightState;
 use streetcross::crossing::{CrossingPredictor, Safety};
-use streetcross::eval::Model;
 use streetcross::eval::crossing::{
     Benchmark, Confusion, CrossingMethod, CrossingResult, CrossingRule, DEFAULT_CORRIDOR_WIDTH,
     DEFAULT_MARGIN, DEFAULT_SPEED, PredictThenRule, Truth, choose_sigma_k, confusion_by_kind,
     dut_benchmark, evaluate, evaluate_calls, track_benchmark,
 };
-use streetcross::eval::datasets::{self, Dataset, Split};
+use streetcross::eval::datasets::{Dataset, Split};
 use streetcross::eval::scenarios::{
     ArcpDecision, ForestDecision, LightProbs, LightReader, Mismatch, NcpDecision, PerceivedLight,
     ScenarioSet,
 };
+use streetcross::eval::trajectory::Model;
 use streetcross::nets::Network;
 use streetcross::nets::attenet::Attenet;
 use streetcross::nets::baselines::ConstantVelocity;
@@ -999,7 +999,9 @@ fn eval_scenarios(o: ScenarioOptions) -> Result<()> {
     );
     let t_pred = net
         .as_ref()
-        .map_or(datasets::SCENARIOS_T_PRED, |n| n.config().t_pred);
+        .map_or(streetcross::eval::scenarios::SCENARIOS_T_PRED, |n| {
+            n.config().t_pred
+        });
     let cv = ConstantVelocity::new(t_pred, bench.dt as f32)?;
     let model = match &net {
         Some(n) => Model::IaTcnn(n),

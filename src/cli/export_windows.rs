@@ -1,7 +1,7 @@
 //! `streetcross export-windows`: the L-CAS, DUT or simulated windows of one
 //! split as f32 tensors for a trainer
 //! ([`streetcross::eval::datasets::write_export`],
-//! [`streetcross::eval::datasets::write_scenario_export`]).
+//! [`streetcross::eval::scenarios::write_scenario_export`]).
 
 use std::path::Path;
 
@@ -9,7 +9,7 @@ use super::args::Args;
 use super::error::{CliError, Result};
 use super::eval::{dataset_option, shared_data_dir, split_option};
 use streetcross::eval::datasets::{self, Split};
-use streetcross::eval::scenarios::ScenarioSet;
+use streetcross::eval::scenarios::{self, ScenarioSet};
 
 /// Runs `export-windows`.
 pub fn export_windows(mut args: Args) -> Result<()> {
@@ -61,7 +61,7 @@ pub fn export_windows(mut args: Args) -> Result<()> {
 fn export_scenarios(mut args: Args) -> Result<()> {
     let split = split_option(&args.req("split")?, &Split::ALL)?;
     let out = args.req("out")?;
-    let n_max: usize = args.parsed("n-max", datasets::SCENARIOS_N_MAX)?;
+    let n_max: usize = args.parsed("n-max", scenarios::SCENARIOS_N_MAX)?;
     let Some(data) = args.opt("data") else {
         return Err(CliError::Usage(
             "--dataset scenarios needs --data D (the simulated data set's folder)".into(),
@@ -75,8 +75,8 @@ fn export_scenarios(mut args: Args) -> Result<()> {
         return Err(CliError::Usage("--n-max must be at least 1".into()));
     }
     let set = ScenarioSet::open(&data, split)?;
-    let windows = datasets::scenario_windows(&set)?;
-    let e = datasets::write_scenario_export(Path::new(&out), &set, &windows, n_max)?;
+    let windows = scenarios::scenario_windows(&set)?;
+    let e = scenarios::write_scenario_export(Path::new(&out), &set, &windows, n_max)?;
     let agents: usize = e.mask.chunks(e.t_obs).filter(|m| m.contains(&1.0)).count();
     let scored = e.scored.iter().filter(|&&s| s == 1.0).count();
     println!(

@@ -20,13 +20,13 @@ use super::args::Args;
 use super::decide::read_tracks;
 use super::error::{CliError, Result};
 use streetcross::Error;
-use streetcross::eval::{self, EvalWindow, FRAME_DT, SCENES, T_OBS, T_PRED};
-use streetcross::kernels::ThreadPool;
+use streetcross::eval::eth_ucy::{self, FRAME_DT, SCENES, T_OBS, T_PRED};
+use streetcross::eval::trajectory::{Model, TrajectoryWindow};
 use streetcross::nets::Network;
 use streetcross::nets::baselines::ConstantVelocity;
 use streetcross::nets::config::Profile;
 use streetcross::nets::ia_tcnn::{IaTcnn, Prediction};
-use streetcross::nets::window::{Detection, Window, WindowBuilder};
+use streetcross::nets::window::{Detection, Window};
 
 /// Width of the PNG in pixels.
 pub const WIDTH: u32 = 1200;
@@ -236,10 +236,12 @@ fn scene_figure(
             )));
         }
     }
-    let scene_data = eval::load_scene(data, scene, "test", None)?;
+    let scene_data = eth_ucy::load_scene(data, scene, "test", None)?;
     // Frame ids back from the protocol's times (frame / step * 0.4 s).
-    let per_second =
-        scene_data.frame_step().unwrap_or(eval::DEFAULT_FRAME_STEP) as f64 * eval::ANNOTATED_FPS;
+    let per_second = scene_data
+        .frame_step()
+        .unwrap_or(eth_ucy::DEFAULT_FRAME_STEP) as f64
+        * eth_ucy::ANNOTATED_FPS;
     let windows = scene_data.windows;
     if windows.is_empty() {
         return Err(Error::invalid(
@@ -262,7 +264,7 @@ fn scene_figure(
             eprintln!(
                 "{scene}: window {i} of {} (the one with the most scored agents, {}; pick another with --window)",
                 windows.len(),
-                windows[i].scored.len()
+                windows[i].scored_count()
             );
             i
         }
@@ -271,13 +273,18 @@ fn scene_figure(
     let (built, pred) = predict(model, &w.observed, w.observed_times(), FRAME_DT, threads)?;
     let observed = paths(&w.observed);
     let last_seen = |id: u64| observed.get(&id).and_then(|p| p.last().copied());
+    // A scored agent has a row at every predicted frame.
     let truth = w
-        .scored
-        .iter()
+        .scored()
         .map(|a| {
             last_seen(a.track_id)
                 .into_iter()
-                .chain(a.future.iter().map(|p| (f64::from(p[0]), f64::from(p[1]))))
+                .chain(
+                    a.future
+                        .iter()
+                        .flatten()
+                        .map(|s| (f64::from(s.x), f64::from(s.y))),
+                )
                 .collect()
         })
         .collect();
@@ -291,7 +298,7 @@ fn scene_figure(
     );
     let mut notes = vec![
         format!("agents observed: {}", observed.len()),
-        format!("agents scored: {}", w.scored.len()),
+        format!("agents scored: {}", w.scored_count()),
     ];
     notes.extend(prediction_notes(&built, &pred));
     let baseline = if with_cv {
@@ -326,10 +333,10 @@ fn cv_lines(
 }
 
 /// The window with the most scored agents; the earliest of ties.
-fn default_window(windows: &[EvalWindow]) -> usize {
+fn default_window(windows: &[TrajectoryWindow]) -> usize {
     let mut best = 0;
     for (i, w) in windows.iter().enumerate() {
-        if w.scored.len() > windows[best].scored.len() {
+        if w.scored_count() > windows[best].scored_count() {
             best = i;
         }
     }
@@ -387,8 +394,10 @@ fn tracks_figure(
     })
 }
 
-/// Runs `model` on the detections of `frames` (ascending, distinct):
-/// the window it saw and its prediction (batch 1).
+/// Runs `model` on the detections of `frames` (ascending, distinct)
+/// through the evaluator's predictor: the window it saw and its prediction
+/// (batch 1). A network that observes more frames than there are gets the
+/// latest ones, extrapolated as the robot's window would be.
 fn predict(
     model: &PlotModel,
     detections: &[Detection],
@@ -396,32 +405,19 @@ fn predict(
     dt: f32,
     threads: usize,
 ) -> Result<(Window, Prediction)> {
-    match model {
-        PlotModel::Cv => {
-            let mut ids: Vec<u64> = detections.iter().map(|d| d.track_id).collect();
-            ids.sort_unstable();
-            ids.dedup();
-            let n = ids.len().max(1);
-            let built = WindowBuilder::new(n, frames.len(), false)?.build(detections, frames)?;
-            let cv = ConstantVelocity::new(T_PRED, dt)?;
-            let mut pred = cv.output(n, false);
-            cv.predict(&built, &mut pred)?;
-            Ok((built, pred))
-        }
-        PlotModel::Net { net, .. } => {
-            let c = net.config();
-            let builder = WindowBuilder::new(c.n_max, c.t_obs, false)?;
-            let built = if frames.len() == c.t_obs {
-                builder.build(detections, frames)?
-            } else {
-                builder.build_latest(detections)?
-            };
-            let pool = ThreadPool::new(threads)?;
-            let mut ws = net.workspace(1);
-            let pred = net.forward(&pool, &built.data, &built.mask, &mut ws)?;
-            Ok((built, pred.clone()))
-        }
-    }
+    let model = match model {
+        PlotModel::Cv => Model::Cv(ConstantVelocity::new(T_PRED, dt)?),
+        PlotModel::Net { net, .. } => Model::IaTcnn(net),
+    };
+    let mut predictor = model.predictor(false, threads, 1)?;
+    let builder = predictor.builder(detections, frames.len())?;
+    let built = if frames.len() == builder.t_obs {
+        builder.build(detections, frames)?
+    } else {
+        builder.build_latest(detections)?
+    };
+    let pred = predictor.predict(std::slice::from_ref(&built))?.clone();
+    Ok((built, pred))
 }
 
 /// Every agent's observed positions in time order, by track id.

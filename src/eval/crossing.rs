@@ -86,7 +86,7 @@ use crate::error::{Error, Result};
 use crate::eval::datasets::{
     DUT_STRIDE_FRAMES, Dataset, Split, dut_clips, dut_observed, dut_split, locate,
 };
-use crate::eval::{Model, predict_windows};
+use crate::eval::trajectory::{Model, predict_windows};
 use crate::io::tracks::{AgentClass, DUT_FPS, TrackTable, read_dut};
 use crate::nets::ia_tcnn::Prediction;
 use crate::nets::window::{Detection, Window};
@@ -1165,10 +1165,11 @@ impl CrossingMethod for PredictThenRule<'_> {
             ticks.len()
         ];
         let sigma_k = self.sigma_k;
+        let mut predictor = self
+            .model
+            .predictor(bench.pose, self.threads, ticks.len())?;
         predict_windows(
-            &self.model,
-            bench.pose,
-            self.threads,
+            predictor.as_mut(),
             ticks,
             |t| (t.observed.as_slice(), t.frame_times.as_slice()),
             |i, tick, built, pred, b| {

@@ -100,22 +100,19 @@
 //! protocol's window of the same scene (889 windows, 6,646 scored agents).
 
 use std::collections::HashMap;
-use std::fmt;
 use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
-use crate::eval::prob::{ForecastKind, ProbMetrics, ProbSums, agent_stream};
-use crate::eval::{
-    CvFit, FitItem, Model, agent_errors, fit_cv_family, predict_windows, slot_forecast,
+pub use crate::eval::data::{Dataset, Split};
+use crate::eval::trajectory::{
+    self, AgentTruth, EvalSpec, Evaluated, Model, State, TrajectoryResult, TrajectoryWindow,
 };
 use crate::io::tensor_file::write_tensors;
 use crate::io::tracks::{
     AgentClass, DUT_FPS, TRAJNET_FPS, TrackRow, TrackTable, TrajnetScene, most_common_step,
     read_dut, read_trajnet,
 };
-use crate::nets::baselines::ConstantVelocity;
 use crate::nets::config::Profile;
-use crate::nets::ia_tcnn::Prediction;
 use crate::nets::window::{Detection, Window, WindowBuilder};
 
 /// The L-CAS file, relative to the data folder.
@@ -141,32 +138,7 @@ const WHERE_TO_GET: &str = "these data sets are not shipped with streetcross: L-
     github.com/dongfang-steven-yang/vci-dataset-dut -> <DIR>/dut/trajectories_filtered/; \
     then pass --data DIR (the project keeps them in ../shared/data)";
 
-/// A data set with an evaluation protocol of this module.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum Dataset {
-    /// L-CAS pedestrians (TrajNet++ conversion), `xy` profile.
-    Lcas,
-    /// DUT crosswalk clips, pedestrians and cars, `pose` profile.
-    Dut,
-}
-
 impl Dataset {
-    /// Both data sets.
-    pub const ALL: [Dataset; 2] = [Dataset::Lcas, Dataset::Dut];
-
-    /// `lcas` or `dut`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Dataset::Lcas => "lcas",
-            Dataset::Dut => "dut",
-        }
-    }
-
-    /// The data set called `name` ([`Dataset::name`]).
-    pub fn from_name(name: &str) -> Option<Dataset> {
-        Self::ALL.into_iter().find(|d| d.name() == name)
-    }
-
     /// The data set's protocol constants.
     pub fn protocol(self) -> Protocol {
         match self {
@@ -204,48 +176,6 @@ impl Dataset {
                                earlier heading, first row v=0 yaw=0; past only",
             },
         }
-    }
-}
-
-impl fmt::Display for Dataset {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-/// A part of a data set.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub enum Split {
-    /// Training windows.
-    Train,
-    /// Validation windows.
-    Val,
-    /// Test windows.
-    Test,
-}
-
-impl Split {
-    /// Train, val, test.
-    pub const ALL: [Split; 3] = [Split::Train, Split::Val, Split::Test];
-
-    /// `train`, `val` or `test`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Split::Train => "train",
-            Split::Val => "val",
-            Split::Test => "test",
-        }
-    }
-
-    /// The split called `name` ([`Split::name`]).
-    pub fn from_name(name: &str) -> Option<Split> {
-        Self::ALL.into_iter().find(|s| s.name() == name)
-    }
-}
-
-impl fmt::Display for Split {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
     }
 }
 
@@ -300,8 +230,7 @@ impl Protocol {
     /// The protocol as an [`EvalSpec`] for `split`.
     pub fn spec(&self, split: Split) -> EvalSpec {
         EvalSpec {
-            dataset: self.dataset.name().into(),
-            split: split.name().into(),
+            evaluated: Evaluated::Split(self.dataset, split),
             profile: self.profile,
             t_obs: self.t_obs,
             t_pred: self.t_pred,
@@ -311,127 +240,10 @@ impl Protocol {
 }
 
 /// What cutting a window needs to know of a protocol.
-struct WindowShape {
-    t_obs: usize,
-    pose: bool,
-    min_scored: usize,
-}
-
-/// What [`evaluate_spec_windows`] checks models against and names results by.
-#[derive(Clone, Debug, PartialEq)]
-pub struct EvalSpec {
-    /// Data set name (`lcas`, `dut`, `trajnetpp`).
-    pub dataset: String,
-    /// Split name (`train`, `val`, `test`, or `all` for a whole file).
-    pub split: String,
-    /// Feature profile.
-    pub profile: Profile,
-    /// Observed samples per window.
-    pub t_obs: usize,
-    /// Predicted samples per window.
-    pub t_pred: usize,
-    /// Seconds between samples.
-    pub dt: f64,
-}
-
-/// An agent's true state at one sample.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct State {
-    /// Position x, metres.
-    pub x: f32,
-    /// Position y, metres.
-    pub y: f32,
-    /// Speed, m/s ([module docs](self), "Pose features").
-    pub v: f32,
-    /// Heading, radians.
-    pub yaw: f32,
-}
-
-impl State {
-    /// The state as features: `(x, y)` or `(x, y, v, qw, qz)`.
-    pub fn features(&self, pose: bool) -> Vec<f32> {
-        if pose {
-            let half = f64::from(self.yaw) / 2.0;
-            vec![self.x, self.y, self.v, half.cos() as f32, half.sin() as f32]
-        } else {
-            vec![self.x, self.y]
-        }
-    }
-}
-
-/// One agent seen in a window's observed samples, with its future.
-#[derive(Clone, Debug, PartialEq)]
-pub struct AgentTruth {
-    /// Track id (DUT cars: offset id).
-    pub track_id: u64,
-    /// Pedestrian or car.
-    pub class: AgentClass,
-    /// Whether the agent has a row in every sample of the window.
-    pub scored: bool,
-    /// Its state at each predicted sample, `None` where it has no row.
-    pub future: Vec<Option<State>>,
-}
-
-/// One evaluation or training window.
-#[derive(Clone, Debug, PartialEq)]
-pub struct DatasetWindow {
-    /// The split it belongs to.
-    pub split: Split,
-    /// Where it comes from: `lcas scene <id>` or `intersection_NN frame <f>`.
-    pub key: String,
-    /// Observed samples (the first `t_obs` of `frame_times`).
-    pub t_obs: usize,
-    /// The sample times (seconds), observed then predicted, ascending.
-    pub frame_times: Vec<f64>,
-    /// Every row of the observed samples, in file order; for `pose` with
-    /// `v` and `yaw` set by the feature rule.
-    pub observed: Vec<Detection>,
-    /// Every agent of `observed`, by ascending track id.
-    pub agents: Vec<AgentTruth>,
-}
-
-impl DatasetWindow {
-    /// The observed sample times (the window builder's frames).
-    pub fn observed_times(&self) -> &[f64] {
-        &self.frame_times[..self.t_obs]
-    }
-
-    /// Number of scored agents.
-    pub fn scored_count(&self) -> usize {
-        self.agents.iter().filter(|a| a.scored).count()
-    }
-}
-
-/// The figures of one model on one split.
-#[derive(Clone, Debug, PartialEq)]
-pub struct DatasetResult {
-    /// `lcas` or `dut`.
-    pub dataset: String,
-    /// `train`, `val` or `test`.
-    pub split: String,
-    /// Model name ([`Model::name`]).
-    pub model: String,
-    /// Windows evaluated.
-    pub windows: usize,
-    /// Scored agents that entered the means.
-    pub agents: usize,
-    /// Average displacement error, metres.
-    pub ade: f64,
-    /// Final displacement error, metres.
-    pub fde: f64,
-    /// Mean absolute heading error, degrees (`pose` only).
-    pub heading_deg: Option<f64>,
-    /// Mean absolute speed error, m/s (`pose` only).
-    pub speed_mps: Option<f64>,
-    /// `minADE_20`, `minFDE_20`, NLL and calibration of the (x, y)
-    /// positions ([`crate::eval::prob`]).
-    pub prob: ProbMetrics,
-    /// `cv-k`'s `k`.
-    pub cv_k: Option<usize>,
-    /// `cv-gauss`'s `a`, metres per step.
-    pub cv_sigma_a: Option<f64>,
-    /// Scored agents that did not fit into `N_max` slots, left out.
-    pub unscored_dropped: usize,
+pub(crate) struct WindowShape {
+    pub(crate) t_obs: usize,
+    pub(crate) pose: bool,
+    pub(crate) min_scored: usize,
 }
 
 /// The folder of `dataset` under `data_dir`, or an error saying where to
@@ -548,7 +360,7 @@ pub fn dataset_windows(
     dataset: Dataset,
     data_dir: &Path,
     split: Split,
-) -> Result<Vec<DatasetWindow>> {
+) -> Result<Vec<TrajectoryWindow>> {
     let path = locate(dataset, data_dir)?;
     match dataset {
         Dataset::Lcas => {
@@ -578,7 +390,7 @@ pub fn lcas_windows(
     table: &TrackTable,
     scenes: &[TrajnetScene],
     split: Split,
-) -> Result<Vec<DatasetWindow>> {
+) -> Result<Vec<TrajectoryWindow>> {
     let p = Dataset::Lcas.protocol();
     let index = TrackIndex::new(table, TRAJNET_FPS)?;
     let frames = p.window_frames() as u64;
@@ -603,7 +415,7 @@ pub fn dut_clip_windows(
     table: &TrackTable,
     clip: &str,
     split: Split,
-) -> Result<Vec<DatasetWindow>> {
+) -> Result<Vec<TrajectoryWindow>> {
     let p = Dataset::Dut.protocol();
     let index = TrackIndex::new(table, DUT_FPS)?;
     let (Some(&f0), Some(&f1)) = (index.frames.first(), index.frames.last()) else {
@@ -648,7 +460,7 @@ pub fn dut_observed(table: &TrackTable, ticks: &[Vec<u64>]) -> Result<Vec<Vec<De
 }
 
 /// A table's rows by track and by integer frame (`round(t * fps)`).
-struct TrackIndex<'a> {
+pub(crate) struct TrackIndex<'a> {
     rows: &'a [TrackRow],
     fps: f64,
     /// Per track: (frame, row index), ascending frame.
@@ -656,12 +468,12 @@ struct TrackIndex<'a> {
     /// Per frame: row indices in file order.
     by_frame: HashMap<u64, Vec<usize>>,
     /// Distinct frames, ascending.
-    frames: Vec<u64>,
+    pub(crate) frames: Vec<u64>,
 }
 
 impl<'a> TrackIndex<'a> {
     /// Indexes `table`; two rows of one track in one frame are an error.
-    fn new(table: &'a TrackTable, fps: f64) -> Result<Self> {
+    pub(crate) fn new(table: &'a TrackTable, fps: f64) -> Result<Self> {
         let mut tracks: HashMap<u64, Vec<(u64, usize)>> = HashMap::new();
         let mut by_frame: HashMap<u64, Vec<usize>> = HashMap::new();
         for (i, r) in table.rows.iter().enumerate() {
@@ -826,7 +638,7 @@ impl<'a> TrackIndex<'a> {
     /// at `time_of(f)` seconds, for the frame times and the detections;
     /// `fps` frames make a second for the speed features.
     #[allow(clippy::too_many_arguments)]
-    fn window(
+    pub(crate) fn window(
         &self,
         p: &WindowShape,
         seq: &[u64],
@@ -835,7 +647,7 @@ impl<'a> TrackIndex<'a> {
         key: String,
         time_of: &dyn Fn(u64) -> f64,
         fps: f64,
-    ) -> Option<DatasetWindow> {
+    ) -> Option<TrajectoryWindow> {
         let pose = p.pose;
         let (obs, fut) = seq.split_at(p.t_obs);
         let rows = self.rows_in(obs);
@@ -857,7 +669,7 @@ impl<'a> TrackIndex<'a> {
             return None;
         }
         let observed = self.detections(&rows, pose, lag, time_of, fps);
-        Some(DatasetWindow {
+        Some(TrajectoryWindow {
             split,
             key,
             t_obs: p.t_obs,
@@ -866,23 +678,6 @@ impl<'a> TrackIndex<'a> {
             agents,
         })
     }
-}
-
-/// Running sums of the per-agent errors.
-#[derive(Default)]
-struct Sums {
-    prob: ProbSums,
-    agents: usize,
-    ade: f64,
-    fde: f64,
-    heading: f64,
-    speed: f64,
-}
-
-/// Absolute difference of two angles wrapped to `[0, pi]`.
-pub fn angle_error(a: f64, b: f64) -> f64 {
-    let d = (a - b).rem_euclid(std::f64::consts::TAU);
-    d.min(std::f64::consts::TAU - d)
 }
 
 /// Evaluates `model` on `split` of `dataset` under `data_dir`; see
@@ -894,213 +689,24 @@ pub fn evaluate_dataset(
     model: Model<'_>,
     threads: usize,
     progress: impl FnMut(usize, usize),
-) -> Result<DatasetResult> {
+) -> Result<TrajectoryResult> {
     let windows = dataset_windows(dataset, data_dir, split)?;
     evaluate_dataset_windows(dataset, split, &windows, model, threads, progress)
 }
 
-/// Evaluates `model` on given windows (at least one) of `dataset`; see
-/// [`evaluate_spec_windows`] with the protocol's [`Protocol::spec`].
+/// Evaluates `model` on given windows (at least one) of `dataset`: the
+/// trajectory evaluator ([`trajectory::evaluate`]) with the protocol's
+/// [`Protocol::spec`].
 pub fn evaluate_dataset_windows(
     dataset: Dataset,
     split: Split,
-    windows: &[DatasetWindow],
+    windows: &[TrajectoryWindow],
     model: Model<'_>,
     threads: usize,
     progress: impl FnMut(usize, usize),
-) -> Result<DatasetResult> {
+) -> Result<TrajectoryResult> {
     let spec = dataset.protocol().spec(split);
-    evaluate_spec_windows(&spec, windows, model, threads, progress)
-}
-
-/// Evaluates `model` on given windows (at least one) cut with `spec`. A
-/// baseline must have the spec's `t_pred` and `dt`; an IA-TCNN model its
-/// profile, `t_obs` and `t_pred`. `progress(done, total)` follows every
-/// batch of [`BATCH`](crate::eval::BATCH) windows.
-pub fn evaluate_spec_windows(
-    spec: &EvalSpec,
-    windows: &[DatasetWindow],
-    model: Model<'_>,
-    threads: usize,
-    progress: impl FnMut(usize, usize),
-) -> Result<DatasetResult> {
-    let what = format!("{} {}", spec.dataset, spec.split);
-    if windows.is_empty() {
-        return Err(Error::invalid(what, "no evaluation windows"));
-    }
-    let pose = spec.profile == Profile::Pose;
-    if let Some(cv) = model.baseline()
-        && (cv.t_pred != spec.t_pred || (f64::from(cv.dt) - spec.dt).abs() > 1e-4)
-    {
-        return Err(Error::invalid(
-            model.name(),
-            format!(
-                "{} needs t_pred {} and dt {:.4} s, got {} and {}",
-                spec.dataset, spec.t_pred, spec.dt, cv.t_pred, cv.dt
-            ),
-        ));
-    }
-    if let Model::IaTcnn(net) = model {
-        let c = net.config();
-        if c.profile != spec.profile || c.t_obs != spec.t_obs || c.t_pred != spec.t_pred {
-            return Err(Error::invalid(
-                c.variant.name(),
-                format!(
-                    "{} evaluation needs the {} profile with t_obs {} and t_pred {}, \
-                     got {} with t_obs {} and t_pred {}",
-                    spec.dataset,
-                    spec.profile.name(),
-                    spec.t_obs,
-                    spec.t_pred,
-                    c.profile.name(),
-                    c.t_obs,
-                    c.t_pred
-                ),
-            ));
-        }
-    }
-    let mut sums = Sums::default();
-    let mut dropped = 0;
-    let kind = model.forecast_kind();
-    predict_windows(
-        &model,
-        pose,
-        threads,
-        windows,
-        |w| (&w.observed, w.observed_times()),
-        |i, w, built, pred, b| {
-            dropped += score(i, w, built, pred, b, pose, kind, &mut sums)?;
-            Ok(())
-        },
-        progress,
-    )?;
-    if sums.agents == 0 {
-        return Err(Error::invalid(
-            what,
-            format!("no agent could be scored: all {dropped} scored agents were dropped"),
-        ));
-    }
-    let n = sums.agents as f64;
-    Ok(DatasetResult {
-        dataset: spec.dataset.clone(),
-        split: spec.split.clone(),
-        model: model.name(),
-        windows: windows.len(),
-        agents: sums.agents,
-        ade: sums.ade / n,
-        fde: sums.fde / n,
-        heading_deg: pose.then(|| sums.heading / n),
-        speed_mps: pose.then(|| sums.speed / n),
-        prob: sums.prob.metrics(),
-        cv_k: model.cv_k(),
-        cv_sigma_a: model.cv_sigma_a(),
-        unscored_dropped: dropped,
-    })
-}
-
-/// Fits `cv-k` and `cv-gauss` ([`CvFit`]) on `windows` (a training split,
-/// or with `--fit-on-eval` the evaluated file itself) with a CV of `t_pred`
-/// steps `dt` seconds apart; `what` names the windows in errors.
-pub fn fit_cv(windows: &[DatasetWindow], t_pred: usize, dt: f64, what: &str) -> Result<CvFit> {
-    let cv = ConstantVelocity::new(t_pred, dt as f32)?;
-    let items = windows.iter().map(|w| {
-        let scored = w
-            .agents
-            .iter()
-            .filter(|a| a.scored)
-            .map(|a| {
-                let xy: Option<Vec<[f32; 2]>> =
-                    a.future.iter().map(|s| s.map(|s| [s.x, s.y])).collect();
-                xy.map(|xy| (a.track_id, xy)).ok_or_else(|| {
-                    Error::invalid(
-                        what,
-                        format!("scored agent {} of {} lacks a step", a.track_id, w.key),
-                    )
-                })
-            })
-            .collect::<Result<Vec<_>>>()?;
-        Ok(FitItem {
-            observed: &w.observed,
-            times: w.observed_times(),
-            scored,
-        })
-    });
-    fit_cv_family(cv, items, what)
-}
-
-/// Adds the errors of the scored agents of `w` (window `index`, built as
-/// `built`, scene `b` of `pred`); returns how many did not fit into the
-/// slots.
-#[allow(clippy::too_many_arguments)]
-fn score(
-    index: usize,
-    w: &DatasetWindow,
-    built: &Window,
-    pred: &Prediction,
-    b: usize,
-    pose: bool,
-    kind: ForecastKind,
-    sums: &mut Sums,
-) -> Result<usize> {
-    let dims = pred.mean_dims;
-    let mut dropped = 0;
-    let (mut sigma, mut rho) = (Vec::new(), Vec::new());
-    let mut xy = vec![[0.0f32; 2]; pred.t_pred];
-    let mut truth = vec![[0.0f32; 2]; pred.t_pred];
-    for agent in w.agents.iter().filter(|a| a.scored) {
-        let Some(slot) = built.slots.iter().position(|&s| s == Some(agent.track_id)) else {
-            if built.dropped.contains(&agent.track_id) {
-                dropped += 1;
-                continue;
-            }
-            return Err(Error::invalid(
-                "evaluation",
-                format!("scored agent {} of {} has no slot", agent.track_id, w.key),
-            ));
-        };
-        if agent.future.len() != pred.t_pred {
-            return Err(Error::invalid(
-                "evaluation",
-                format!(
-                    "{}: {} future steps, the model predicts {}",
-                    w.key,
-                    agent.future.len(),
-                    pred.t_pred
-                ),
-            ));
-        }
-        let (mut heading, mut speed) = (0.0, 0.0);
-        for (k, s) in agent.future.iter().enumerate() {
-            let Some(s) = s else {
-                return Err(Error::invalid(
-                    "evaluation",
-                    format!(
-                        "scored agent {} of {} lacks step {k}",
-                        agent.track_id, w.key
-                    ),
-                ));
-            };
-            let o = (b * pred.n_max + slot) * pred.t_pred + k;
-            xy[k] = [pred.mean[o * dims], pred.mean[o * dims + 1]];
-            truth[k] = [s.x, s.y];
-            if pose {
-                let yaw = 2.0 * f64::from(pred.quat[o * 2 + 1]).atan2(f64::from(pred.quat[o * 2]));
-                heading += angle_error(yaw, f64::from(s.yaw)).to_degrees();
-                speed += (f64::from(pred.mean[o * dims + 2]) - f64::from(s.v)).abs();
-            }
-        }
-        let (ade, fde, _) = agent_errors(&xy, &truth);
-        let forecast = slot_forecast(kind, pred, b, slot, built, &mut sigma, &mut rho);
-        let mut rng = agent_stream(index as u64, agent.track_id);
-        sums.prob.add(&xy, &truth, forecast, &mut rng);
-        let steps = pred.t_pred as f64;
-        sums.agents += 1;
-        sums.ade += ade;
-        sums.fde += fde;
-        sums.heading += heading / steps;
-        sums.speed += speed / steps;
-    }
-    Ok(dropped)
+    trajectory::evaluate(&spec, windows, model, threads, progress)
 }
 
 /// The default observed frames of [`trajnet_windows`].
@@ -1135,7 +741,7 @@ impl Default for TrajnetOptions {
 #[derive(Clone, Debug, PartialEq)]
 pub struct TrajnetData {
     /// One window per scene, in file order, all marked [`Split::Test`].
-    pub windows: Vec<DatasetWindow>,
+    pub windows: Vec<TrajectoryWindow>,
     /// The file's annotated frames per second (the scenes' common `fps`).
     pub fps: f64,
     /// The distinct frame steps of the scenes, ascending.
@@ -1156,8 +762,7 @@ impl TrajnetData {
     /// `all`, `xy` profile.
     pub fn spec(&self) -> EvalSpec {
         EvalSpec {
-            dataset: "trajnetpp".into(),
-            split: "all".into(),
+            evaluated: Evaluated::Trajnet,
             profile: Profile::Xy,
             t_obs: self.t_obs,
             t_pred: self.t_pred,
@@ -1351,7 +956,7 @@ pub struct ExportedWindows {
 /// The tensors of `windows` with `n_max` slots (the slot order of `docs/contract.md#window`).
 pub fn export_windows(
     p: &Protocol,
-    windows: &[DatasetWindow],
+    windows: &[TrajectoryWindow],
     n_max: usize,
 ) -> Result<ExportedWindows> {
     window_tensors(p.pose(), p.t_obs, p.t_pred, windows, n_max)
@@ -1359,11 +964,11 @@ pub fn export_windows(
 
 /// [`export_windows`] for any shape: `pose` features or `(x, y)`, `t_obs`
 /// observed and `t_pred` predicted samples.
-fn window_tensors(
+pub(crate) fn window_tensors(
     pose: bool,
     t_obs: usize,
     t_pred: usize,
-    windows: &[DatasetWindow],
+    windows: &[TrajectoryWindow],
     n_max: usize,
 ) -> Result<ExportedWindows> {
     let nf = if pose { 5 } else { 2 };
@@ -1423,7 +1028,7 @@ pub fn write_export(
     path: &Path,
     dataset: Dataset,
     split: Split,
-    windows: &[DatasetWindow],
+    windows: &[TrajectoryWindow],
     n_max: usize,
 ) -> Result<ExportedWindows> {
     if windows.is_empty() {
@@ -1466,7 +1071,7 @@ pub fn write_export(
 }
 
 /// The five tensors of `e` and `meta` as a safetensors file.
-fn write_window_file(
+pub(crate) fn write_window_file(
     path: &Path,
     e: &ExportedWindows,
     meta: &HashMap<String, String>,
@@ -1483,106 +1088,4 @@ fn write_window_file(
         ],
         Some(meta),
     )
-}
-
-/// Observed samples of a simulated-intersection window (the shipped
-/// ETH/UCY models' `T_obs`).
-pub const SCENARIOS_T_OBS: usize = 8;
-
-/// Predicted samples of a simulated-intersection window.
-pub const SCENARIOS_T_PRED: usize = 12;
-
-/// Agent slots of exported simulated-intersection windows by default.
-pub const SCENARIOS_N_MAX: usize = 80;
-
-/// The split rule of simulated windows, in words.
-pub const SCENARIOS_SPLIT_RULE: &str = "the simulator's: episodes of a split come from \
-    intersections that occur in no other split; per episode every run of 20 tracker frames \
-    (k * dt_tracks, k = 0, 1, ...), stride 1 frame";
-
-/// The feature rule of simulated windows, in words.
-pub const SCENARIOS_FEATURE_RULE: &str = "x, y in metres of the robot frame as the tracker \
-    saw them (tracks.csv: noisy, misses, ghosts, id switches); the future is the tracker's too";
-
-/// The trajectory windows of a simulated split (`crate::eval::scenarios`):
-/// per episode, the tracker frames `k * dt_tracks` from 0 to the last one;
-/// every run of [`SCENARIOS_T_OBS`] + [`SCENARIOS_T_PRED`] frames, stride
-/// 1, is a window of `(x, y)` features from `tracks.csv` (what the robot
-/// sees, observed and future alike), kept with at least [`MIN_SCORED`]
-/// agent tracked in all 20 frames. Keys: `<episode> frame <k>`.
-pub fn scenario_windows(set: &crate::eval::scenarios::ScenarioSet) -> Result<Vec<DatasetWindow>> {
-    let dt = set.info.dt_tracks;
-    let fps = 1.0 / dt;
-    let shape = WindowShape {
-        t_obs: SCENARIOS_T_OBS,
-        pose: false,
-        min_scored: MIN_SCORED,
-    };
-    let n = SCENARIOS_T_OBS + SCENARIOS_T_PRED;
-    let mut out = Vec::new();
-    for ep in &set.episodes {
-        let index = TrackIndex::new(&ep.tracks, fps)?;
-        let Some(&last) = index.frames.last() else {
-            continue;
-        };
-        let grid: Vec<u64> = (0..=last).collect();
-        let at = |f: u64| f as f64 * dt;
-        for seq in grid.windows(n) {
-            let key = format!("{} frame {}", ep.id, seq[0]);
-            if let Some(w) = index.window(&shape, seq, 1, set.split, key, &at, fps) {
-                out.push(w);
-            }
-        }
-    }
-    Ok(out)
-}
-
-/// Writes [`scenario_windows`] of `set` to a safetensors file in the
-/// layout of [`write_export`] (the same tensors; `dataset` `scenarios`,
-/// profile `xy`, `fps` 1 / `dt_tracks`, plus `data` (the folder) and
-/// `dataset_command`, the simulator's command). Zero windows is an error.
-pub fn write_scenario_export(
-    path: &Path,
-    set: &crate::eval::scenarios::ScenarioSet,
-    windows: &[DatasetWindow],
-    n_max: usize,
-) -> Result<ExportedWindows> {
-    if windows.is_empty() {
-        return Err(Error::invalid(
-            format!("scenarios {}", set.split),
-            "no windows to export",
-        ));
-    }
-    let e = window_tensors(false, SCENARIOS_T_OBS, SCENARIOS_T_PRED, windows, n_max)?;
-    let dt = set.info.dt_tracks;
-    let keys: Vec<&str> = windows.iter().map(|w| w.key.as_str()).collect();
-    let meta: HashMap<String, String> = [
-        ("format", "streetcross-windows-1".to_owned()),
-        ("dataset", "scenarios".to_owned()),
-        ("data", set.root.display().to_string()),
-        ("dataset_command", set.info.command.clone()),
-        ("split", set.split.name().to_owned()),
-        ("profile", Profile::Xy.name().to_owned()),
-        ("fps", format!("{}", 1.0 / dt)),
-        ("dt", format!("{dt}")),
-        ("t_obs", SCENARIOS_T_OBS.to_string()),
-        ("t_pred", SCENARIOS_T_PRED.to_string()),
-        ("n_max", e.n_max.to_string()),
-        ("features", e.features.to_string()),
-        ("min_scored", MIN_SCORED.to_string()),
-        ("split_rule", SCENARIOS_SPLIT_RULE.to_owned()),
-        ("feature_rule", SCENARIOS_FEATURE_RULE.to_owned()),
-        ("windows", e.windows.to_string()),
-        ("dropped_agents", e.dropped_agents.to_string()),
-        ("dropped_scored", e.dropped_scored.to_string()),
-        (
-            "window_keys",
-            serde_json::to_string(&keys).unwrap_or_default(),
-        ),
-    ]
-    .into_iter()
-    .map(|(k, v)| (k.to_owned(), v))
-    .collect();
-    write_window_file(path, &e, &meta)?;
-    Ok(e)
 }

@@ -44,7 +44,11 @@ use crate::error::{Error, Result};
 use crate::eval::crossing::{
     Benchmark, Call, Corridor, CrossingMethod, CrossingRule, Label, Scene, Tick,
 };
-use crate::eval::datasets::Split;
+use crate::eval::data::Split;
+use crate::eval::datasets::{
+    ExportedWindows, MIN_SCORED, TrackIndex, WindowShape, window_tensors, write_window_file,
+};
+use crate::eval::trajectory::TrajectoryWindow;
 use crate::io::image::{Preprocess, decode_file};
 use crate::io::tracks::{AgentClass, TrackTable, read_csv};
 use crate::kernels::ThreadPool;
@@ -1683,4 +1687,106 @@ fn sorted_header(mut bytes: Vec<u8>) -> Result<Vec<u8>> {
     text.resize(n, b' ');
     bytes[8..8 + n].copy_from_slice(&text);
     Ok(bytes)
+}
+
+/// Observed samples of a simulated-intersection window (the shipped
+/// ETH/UCY models' `T_obs`).
+pub const SCENARIOS_T_OBS: usize = 8;
+
+/// Predicted samples of a simulated-intersection window.
+pub const SCENARIOS_T_PRED: usize = 12;
+
+/// Agent slots of exported simulated-intersection windows by default.
+pub const SCENARIOS_N_MAX: usize = 80;
+
+/// The split rule of simulated windows, in words.
+pub const SCENARIOS_SPLIT_RULE: &str = "the simulator's: episodes of a split come from \
+    intersections that occur in no other split; per episode every run of 20 tracker frames \
+    (k * dt_tracks, k = 0, 1, ...), stride 1 frame";
+
+/// The feature rule of simulated windows, in words.
+pub const SCENARIOS_FEATURE_RULE: &str = "x, y in metres of the robot frame as the tracker \
+    saw them (tracks.csv: noisy, misses, ghosts, id switches); the future is the tracker's too";
+
+/// The trajectory windows of a simulated split :
+/// per episode, the tracker frames `k * dt_tracks` from 0 to the last one;
+/// every run of [`SCENARIOS_T_OBS`] + [`SCENARIOS_T_PRED`] frames, stride
+/// 1, is a window of `(x, y)` features from `tracks.csv` (what the robot
+/// sees, observed and future alike), kept with at least [`MIN_SCORED`]
+/// agent tracked in all 20 frames. Keys: `<episode> frame <k>`.
+pub fn scenario_windows(set: &ScenarioSet) -> Result<Vec<TrajectoryWindow>> {
+    let dt = set.info.dt_tracks;
+    let fps = 1.0 / dt;
+    let shape = WindowShape {
+        t_obs: SCENARIOS_T_OBS,
+        pose: false,
+        min_scored: MIN_SCORED,
+    };
+    let n = SCENARIOS_T_OBS + SCENARIOS_T_PRED;
+    let mut out = Vec::new();
+    for ep in &set.episodes {
+        let index = TrackIndex::new(&ep.tracks, fps)?;
+        let Some(&last) = index.frames.last() else {
+            continue;
+        };
+        let grid: Vec<u64> = (0..=last).collect();
+        let at = |f: u64| f as f64 * dt;
+        for seq in grid.windows(n) {
+            let key = format!("{} frame {}", ep.id, seq[0]);
+            if let Some(w) = index.window(&shape, seq, 1, set.split, key, &at, fps) {
+                out.push(w);
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Writes [`scenario_windows`] of `set` to a safetensors file in the
+/// layout of [`write_export`](crate::eval::datasets::write_export) (the same tensors; `dataset` `scenarios`,
+/// profile `xy`, `fps` 1 / `dt_tracks`, plus `data` (the folder) and
+/// `dataset_command`, the simulator's command). Zero windows is an error.
+pub fn write_scenario_export(
+    path: &Path,
+    set: &ScenarioSet,
+    windows: &[TrajectoryWindow],
+    n_max: usize,
+) -> Result<ExportedWindows> {
+    if windows.is_empty() {
+        return Err(Error::invalid(
+            format!("scenarios {}", set.split),
+            "no windows to export",
+        ));
+    }
+    let e = window_tensors(false, SCENARIOS_T_OBS, SCENARIOS_T_PRED, windows, n_max)?;
+    let dt = set.info.dt_tracks;
+    let keys: Vec<&str> = windows.iter().map(|w| w.key.as_str()).collect();
+    let meta: HashMap<String, String> = [
+        ("format", "streetcross-windows-1".to_owned()),
+        ("dataset", "scenarios".to_owned()),
+        ("data", set.root.display().to_string()),
+        ("dataset_command", set.info.command.clone()),
+        ("split", set.split.name().to_owned()),
+        ("profile", Profile::Xy.name().to_owned()),
+        ("fps", format!("{}", 1.0 / dt)),
+        ("dt", format!("{dt}")),
+        ("t_obs", SCENARIOS_T_OBS.to_string()),
+        ("t_pred", SCENARIOS_T_PRED.to_string()),
+        ("n_max", e.n_max.to_string()),
+        ("features", e.features.to_string()),
+        ("min_scored", MIN_SCORED.to_string()),
+        ("split_rule", SCENARIOS_SPLIT_RULE.to_owned()),
+        ("feature_rule", SCENARIOS_FEATURE_RULE.to_owned()),
+        ("windows", e.windows.to_string()),
+        ("dropped_agents", e.dropped_agents.to_string()),
+        ("dropped_scored", e.dropped_scored.to_string()),
+        (
+            "window_keys",
+            serde_json::to_string(&keys).unwrap_or_default(),
+        ),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_owned(), v))
+    .collect();
+    write_window_file(path, &e, &meta)?;
+    Ok(e)
 }
