@@ -174,6 +174,17 @@ impl BaselineParams {
         })
     }
 
+    /// Refuses `--fit-on-eval` where the data has a training split
+    /// (`training` says so).
+    fn refuse_fit_on_eval(&self, training: &str) -> Result<()> {
+        if self.fit_on_eval {
+            return Err(CliError::Usage(format!(
+                "--fit-on-eval: {training}; --fit-on-eval is for --dataset trajnetpp"
+            )));
+        }
+        Ok(())
+    }
+
     /// Whether `model` still needs a fit.
     fn needs_fit(&self, model: Baseline) -> bool {
         match model {
@@ -445,6 +456,43 @@ fn eth_ucy_train_dir(given: Option<&str>, data: &Path, scene: &str) -> Result<Pa
     })
 }
 
+/// The options every `eval-trajectories` data set reads after its own:
+/// the output form, the engine's threads and ISA, and the baseline's
+/// parameters or the network's uncertainty floor; then no other option or
+/// argument may remain.
+struct RunOptions {
+    as_json: bool,
+    threads: usize,
+    isa: Isa,
+    baseline: Option<Baseline>,
+    params: BaselineParams,
+    sigma_floor: Option<f32>,
+}
+
+impl RunOptions {
+    /// Reads them for `--model model_name`, and checks nothing is left.
+    fn parse(args: &mut Args, model_name: Option<&str>) -> Result<RunOptions> {
+        let as_json = args.switch("json");
+        let threads = super::threads_option(args)?;
+        let isa = super::isa_option(args)?;
+        let baseline = model_name.and_then(Baseline::from_name);
+        let params = BaselineParams::parse(args, baseline)?;
+        let sigma_floor = sigma_floor_option(args, baseline.is_some())?;
+        args.finish()?;
+        if let Some(extra) = args.positionals().first() {
+            return Err(CliError::Usage(format!("unexpected argument {extra:?}")));
+        }
+        Ok(RunOptions {
+            as_json,
+            threads,
+            isa,
+            baseline,
+            params,
+            sigma_floor,
+        })
+    }
+}
+
 /// Runs `eval-trajectories`.
 pub fn eval_trajectories(mut args: Args) -> Result<()> {
     let dataset = args.opt("dataset").unwrap_or_else(|| "eth_ucy".into());
@@ -484,23 +532,18 @@ fn eval_eth_ucy(mut args: Args) -> Result<()> {
     let data = args.opt("data").unwrap_or_else(|| DEFAULT_DATA.into());
     let train_data = args.opt("train-data");
     let frame_step = frame_step_option(&mut args)?;
-    let as_json = args.switch("json");
-    let threads = super::threads_option(&mut args)?;
-    let isa = super::isa_option(&mut args)?;
-    let baseline = model_name.as_deref().and_then(Baseline::from_name);
-    let params = BaselineParams::parse(&mut args, baseline)?;
-    let sigma_floor = sigma_floor_option(&mut args, baseline.is_some())?;
-    args.finish()?;
-    if let Some(extra) = args.positionals().first() {
-        return Err(CliError::Usage(format!("unexpected argument {extra:?}")));
-    }
-    if params.fit_on_eval {
-        return Err(CliError::Usage(
-            "--fit-on-eval: ETH/UCY scenes have training splits (<scene>/train/), and cv-k \
-             and cv-gauss are fitted on them; --fit-on-eval is for --dataset trajnetpp"
-                .into(),
-        ));
-    }
+    let RunOptions {
+        as_json,
+        threads,
+        isa,
+        baseline: _,
+        params,
+        sigma_floor,
+    } = RunOptions::parse(&mut args, model_name.as_deref())?;
+    params.refuse_fit_on_eval(
+        "ETH/UCY scenes have training splits (<scene>/train/), and cv-k and cv-gauss are \
+         fitted on them",
+    )?;
 
     let scenes: Vec<&str> = match scene.as_str() {
         "all" => SCENES.to_vec(),
@@ -629,15 +672,26 @@ fn prob_cells(m: &ProbMetrics) -> String {
     )
 }
 
-/// The probabilistic fields of a JSON row (`null` where undefined).
-fn prob_json(doc: &mut Value, m: &ProbMetrics, cv_k: Option<usize>, cv_sigma_a: Option<f64>) {
-    doc["min_ade_20"] = json!(m.min_ade_20);
-    doc["min_fde_20"] = json!(m.min_fde_20);
-    doc["nll"] = json!(m.nll);
-    doc["calib_1sigma"] = json!(m.calib_1sigma);
-    doc["calib_2sigma"] = json!(m.calib_2sigma);
-    doc["cv_k"] = json!(cv_k);
-    doc["cv_sigma_a"] = json!(cv_sigma_a);
+/// The JSON fields every result has (`null` where a figure is undefined),
+/// with `fit_source`, where a baseline's parameter was fitted.
+fn result_json(r: &TrajectoryResult, fit_source: Option<&str>) -> Value {
+    let m = &r.prob;
+    json!({
+        "model": r.model,
+        "windows": r.windows,
+        "agents": r.agents,
+        "ade": r.ade,
+        "fde": r.fde,
+        "unscored_dropped": r.unscored_dropped,
+        "min_ade_20": m.min_ade_20,
+        "min_fde_20": m.min_fde_20,
+        "nll": m.nll,
+        "calib_1sigma": m.calib_1sigma,
+        "calib_2sigma": m.calib_2sigma,
+        "cv_k": r.cv_k,
+        "cv_sigma_a": r.cv_sigma_a,
+        "fit_source": fit_source,
+    })
 }
 
 /// The ETH/UCY table's header line.
@@ -658,18 +712,9 @@ fn scene_header() -> String {
 
 fn print_row(r: &TrajectoryResult, fit_source: Option<&str>, as_json: bool) {
     if as_json {
-        let mut doc = json!({
-            "scene": r.evaluated.part(),
-            "model": r.model,
-            "windows": r.windows,
-            "agents": r.agents,
-            "ade": r.ade,
-            "fde": r.fde,
-            "ade_sq": r.ade_sq,
-            "unscored_dropped": r.unscored_dropped,
-        });
-        prob_json(&mut doc, &r.prob, r.cv_k, r.cv_sigma_a);
-        doc["fit_source"] = json!(fit_source);
+        let mut doc = result_json(r, fit_source);
+        doc["scene"] = json!(r.evaluated.part());
+        doc["ade_sq"] = json!(r.ade_sq);
         doc["frame_step"] = json!(r.frame_step);
         println!("{doc}");
     } else {
@@ -738,22 +783,17 @@ fn eval_dataset(mut args: Args, dataset: Dataset) -> Result<()> {
     let weights = args.opt("weights");
     let model_name = args.opt("model");
     let data = args.opt("data");
-    let as_json = args.switch("json");
-    let threads = super::threads_option(&mut args)?;
-    let isa = super::isa_option(&mut args)?;
-    let baseline = model_name.as_deref().and_then(Baseline::from_name);
-    let params = BaselineParams::parse(&mut args, baseline)?;
-    let sigma_floor = sigma_floor_option(&mut args, baseline.is_some())?;
-    args.finish()?;
-    if let Some(extra) = args.positionals().first() {
-        return Err(CliError::Usage(format!("unexpected argument {extra:?}")));
-    }
-    if params.fit_on_eval {
-        return Err(CliError::Usage(format!(
-            "--fit-on-eval: {dataset} has a training split, and cv-k and cv-gauss are fitted on \
-             it; --fit-on-eval is for --dataset trajnetpp"
-        )));
-    }
+    let RunOptions {
+        as_json,
+        threads,
+        isa,
+        baseline: _,
+        params,
+        sigma_floor,
+    } = RunOptions::parse(&mut args, model_name.as_deref())?;
+    params.refuse_fit_on_eval(&format!(
+        "{dataset} has a training split, and cv-k and cv-gauss are fitted on it"
+    ))?;
     let split = split_option(&split_name, &[Split::Test, Split::Val])?;
     let p = dataset.protocol();
     let choice = dataset_model(weights, model_name, isa, sigma_floor)?;
@@ -813,16 +853,14 @@ fn eval_trajnet(mut args: Args) -> Result<()> {
     let frame_step = frame_step_option(&mut args)?;
     let weights = args.opt("weights");
     let model_name = args.opt("model");
-    let as_json = args.switch("json");
-    let threads = super::threads_option(&mut args)?;
-    let isa = super::isa_option(&mut args)?;
-    let baseline = model_name.as_deref().and_then(Baseline::from_name);
-    let params = BaselineParams::parse(&mut args, baseline)?;
-    let sigma_floor = sigma_floor_option(&mut args, baseline.is_some())?;
-    args.finish()?;
-    if let Some(extra) = args.positionals().first() {
-        return Err(CliError::Usage(format!("unexpected argument {extra:?}")));
-    }
+    let RunOptions {
+        as_json,
+        threads,
+        isa,
+        baseline,
+        params,
+        sigma_floor,
+    } = RunOptions::parse(&mut args, model_name.as_deref())?;
     if baseline == Some(Baseline::CvGauss)
         && params.needs_fit(Baseline::CvGauss)
         && !params.fit_on_eval
@@ -925,18 +963,9 @@ fn print_dataset_row(
     as_json: bool,
 ) {
     if as_json {
-        let mut doc = json!({
-            "dataset": r.evaluated.dataset(),
-            "split": r.evaluated.part(),
-            "model": r.model,
-            "windows": r.windows,
-            "agents": r.agents,
-            "ade": r.ade,
-            "fde": r.fde,
-            "unscored_dropped": r.unscored_dropped,
-        });
-        prob_json(&mut doc, &r.prob, r.cv_k, r.cv_sigma_a);
-        doc["fit_source"] = json!(fit_source);
+        let mut doc = result_json(r, fit_source);
+        doc["dataset"] = json!(r.evaluated.dataset());
+        doc["split"] = json!(r.evaluated.part());
         if let (Some(h), Some(v)) = (r.heading_deg, r.speed_mps) {
             doc["heading_deg"] = json!(h);
             doc["speed_mps"] = json!(v);

@@ -1039,22 +1039,58 @@ pub fn write_export(
     }
     let p = dataset.protocol();
     let e = export_windows(&p, windows, n_max)?;
-    let (w, n, f) = (e.windows, e.n_max, e.features);
+    let about = WindowFileProtocol {
+        dataset: dataset.name(),
+        split,
+        profile: p.profile,
+        fps: p.fps,
+        dt: p.dt,
+        min_scored: p.min_scored,
+        split_rule: p.split_rule,
+        feature_rule: p.feature_rule,
+    };
+    write_window_file(path, &about, windows, &e, &[])?;
+    Ok(e)
+}
+
+/// What a window file says of the protocol that cut its windows.
+pub(crate) struct WindowFileProtocol<'a> {
+    pub(crate) dataset: &'a str,
+    pub(crate) split: Split,
+    pub(crate) profile: Profile,
+    pub(crate) fps: f64,
+    pub(crate) dt: f64,
+    pub(crate) min_scored: usize,
+    pub(crate) split_rule: &'a str,
+    pub(crate) feature_rule: &'a str,
+}
+
+/// The five tensors of `e` (exported from `windows`) as a safetensors file,
+/// with the protocol, the export's counts, the window keys and `extra`
+/// in `__metadata__`.
+pub(crate) fn write_window_file(
+    path: &Path,
+    about: &WindowFileProtocol<'_>,
+    windows: &[TrajectoryWindow],
+    e: &ExportedWindows,
+    extra: &[(&str, String)],
+) -> Result<()> {
+    let (w, n, to, tp, f) = (e.windows, e.n_max, e.t_obs, e.t_pred, e.features);
     let keys: Vec<&str> = windows.iter().map(|w| w.key.as_str()).collect();
     let meta: HashMap<String, String> = [
         ("format", "streetcross-windows-1".to_owned()),
-        ("dataset", dataset.name().to_owned()),
-        ("split", split.name().to_owned()),
-        ("profile", p.profile.name().to_owned()),
-        ("fps", format!("{}", p.fps)),
-        ("dt", format!("{}", p.dt)),
-        ("t_obs", p.t_obs.to_string()),
-        ("t_pred", p.t_pred.to_string()),
+        ("dataset", about.dataset.to_owned()),
+        ("split", about.split.name().to_owned()),
+        ("profile", about.profile.name().to_owned()),
+        ("fps", format!("{}", about.fps)),
+        ("dt", format!("{}", about.dt)),
+        ("t_obs", to.to_string()),
+        ("t_pred", tp.to_string()),
         ("n_max", n.to_string()),
         ("features", f.to_string()),
-        ("min_scored", p.min_scored.to_string()),
-        ("split_rule", p.split_rule.to_owned()),
-        ("feature_rule", p.feature_rule.to_owned()),
+        ("min_scored", about.min_scored.to_string()),
+        ("split_rule", about.split_rule.to_owned()),
+        ("feature_rule", about.feature_rule.to_owned()),
         ("windows", w.to_string()),
         ("dropped_agents", e.dropped_agents.to_string()),
         ("dropped_scored", e.dropped_scored.to_string()),
@@ -1064,19 +1100,9 @@ pub fn write_export(
         ),
     ]
     .into_iter()
+    .chain(extra.iter().cloned())
     .map(|(k, v)| (k.to_owned(), v))
     .collect();
-    write_window_file(path, &e, &meta)?;
-    Ok(e)
-}
-
-/// The five tensors of `e` and `meta` as a safetensors file.
-pub(crate) fn write_window_file(
-    path: &Path,
-    e: &ExportedWindows,
-    meta: &HashMap<String, String>,
-) -> Result<()> {
-    let (w, n, to, tp, f) = (e.windows, e.n_max, e.t_obs, e.t_pred, e.features);
     write_tensors(
         path,
         &[
@@ -1086,6 +1112,6 @@ pub(crate) fn write_window_file(
             ("future_mask", &[w, n, tp], &e.future_mask),
             ("scored", &[w, n], &e.scored),
         ],
-        Some(meta),
+        Some(&meta),
     )
 }

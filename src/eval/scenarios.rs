@@ -46,7 +46,8 @@ use crate::eval::crossing::{
 };
 use crate::eval::data::Split;
 use crate::eval::datasets::{
-    ExportedWindows, MIN_SCORED, TrackIndex, WindowShape, window_tensors, write_window_file,
+    ExportedWindows, MIN_SCORED, TrackIndex, WindowFileProtocol, WindowShape, window_tensors,
+    write_window_file,
 };
 use crate::eval::trajectory::TrajectoryWindow;
 use crate::io::image::{Preprocess, decode_file};
@@ -1759,34 +1760,20 @@ pub fn write_scenario_export(
     }
     let e = window_tensors(false, SCENARIOS_T_OBS, SCENARIOS_T_PRED, windows, n_max)?;
     let dt = set.info.dt_tracks;
-    let keys: Vec<&str> = windows.iter().map(|w| w.key.as_str()).collect();
-    let meta: HashMap<String, String> = [
-        ("format", "streetcross-windows-1".to_owned()),
-        ("dataset", "scenarios".to_owned()),
+    let about = WindowFileProtocol {
+        dataset: "scenarios",
+        split: set.split,
+        profile: Profile::Xy,
+        fps: 1.0 / dt,
+        dt,
+        min_scored: MIN_SCORED,
+        split_rule: SCENARIOS_SPLIT_RULE,
+        feature_rule: SCENARIOS_FEATURE_RULE,
+    };
+    let extra = [
         ("data", set.root.display().to_string()),
         ("dataset_command", set.info.command.clone()),
-        ("split", set.split.name().to_owned()),
-        ("profile", Profile::Xy.name().to_owned()),
-        ("fps", format!("{}", 1.0 / dt)),
-        ("dt", format!("{dt}")),
-        ("t_obs", SCENARIOS_T_OBS.to_string()),
-        ("t_pred", SCENARIOS_T_PRED.to_string()),
-        ("n_max", e.n_max.to_string()),
-        ("features", e.features.to_string()),
-        ("min_scored", MIN_SCORED.to_string()),
-        ("split_rule", SCENARIOS_SPLIT_RULE.to_owned()),
-        ("feature_rule", SCENARIOS_FEATURE_RULE.to_owned()),
-        ("windows", e.windows.to_string()),
-        ("dropped_agents", e.dropped_agents.to_string()),
-        ("dropped_scored", e.dropped_scored.to_string()),
-        (
-            "window_keys",
-            serde_json::to_string(&keys).unwrap_or_default(),
-        ),
-    ]
-    .into_iter()
-    .map(|(k, v)| (k.to_owned(), v))
-    .collect();
-    write_window_file(path, &e, &meta)?;
+    ];
+    write_window_file(path, &about, windows, &e, &extra)?;
     Ok(e)
 }
