@@ -13,12 +13,15 @@ use streetcross::eval::eth_ucy::{
     self, FRAME_DT, SCENES, T_OBS, T_PRED, WINDOW_FRAMES, evaluate, evaluate_windows,
     scene_windows, windows,
 };
-use streetcross::eval::trajectory::{self, Evaluated, Model, TrajectoryWindow, agent_errors};
+use streetcross::eval::prob::ForecastKind;
+use streetcross::eval::trajectory::{
+    self, EvalSpec, Evaluated, Model, Predictor, TrajectoryWindow, agent_errors, evaluate_with,
+};
 use streetcross::io::tracks::{SOCIAL_GAN_FPS, parse_social_gan};
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::baselines::ConstantVelocity;
-use streetcross::nets::ia_tcnn::IaTcnn;
-use streetcross::nets::window::WindowBuilder;
+use streetcross::nets::ia_tcnn::{IaTcnn, Prediction};
+use streetcross::nets::window::{Detection, Window, WindowBuilder};
 
 fn data_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("data/eth_ucy")
@@ -179,6 +182,84 @@ fn cv_on_a_synthetic_scene_has_known_errors() {
     assert!(close(r.ade_sq, 0.16 * 650.0 / 12.0 / 2.0), "{}", r.ade_sq);
     assert_eq!(r.evaluated, Evaluated::Scene("walk".into()));
     assert_eq!(r.model, "cv");
+}
+
+/// A model the crate does not know: every agent stays where it was last
+/// seen. Anything that implements `Predictor` is scored like the shipped
+/// models and baselines.
+struct StandStill {
+    out: Prediction,
+}
+
+impl Predictor for StandStill {
+    fn name(&self) -> String {
+        "stand-still".into()
+    }
+
+    fn forecast_kind(&self) -> ForecastKind {
+        ForecastKind::Point
+    }
+
+    fn fitted(&self) -> (Option<usize>, Option<f64>) {
+        (None, None)
+    }
+
+    fn check(&self, spec: &EvalSpec) -> streetcross::Result<()> {
+        assert_eq!((spec.t_obs, spec.t_pred), (T_OBS, T_PRED));
+        Ok(())
+    }
+
+    fn batch(&self) -> usize {
+        1
+    }
+
+    fn builder(&self, _observed: &[Detection], t_obs: usize) -> streetcross::Result<WindowBuilder> {
+        WindowBuilder::new(8, t_obs, false)
+    }
+
+    fn predict(&mut self, windows: &[Window]) -> streetcross::Result<&Prediction> {
+        let w = &windows[0];
+        let mut out = ConstantVelocity::new(T_PRED, FRAME_DT)?.output(w.n_max, false);
+        for slot in 0..w.n_max {
+            if let Some(last) = (0..w.t_obs).rev().find(|&t| w.valid(slot, t)) {
+                let f = w.feature(slot, last);
+                for k in 0..T_PRED {
+                    let o = (slot * T_PRED + k) * 2;
+                    out.mean[o..o + 2].copy_from_slice(&f[..2]);
+                }
+            }
+        }
+        self.out = out;
+        Ok(&self.out)
+    }
+}
+
+#[test]
+fn any_predictor_is_scored_by_the_one_evaluator() {
+    // The scene of the CV test, the other way round: standing still is
+    // exact for pedestrian 2 and 0.4 k m off for pedestrian 1.
+    let mut rows = Vec::new();
+    for f in 0..20 {
+        rows.push((f, 1, 0.4 * f as f32, 0.0));
+        rows.push((f, 2, 10.0, 0.4 * f.min(T_OBS - 1) as f32));
+    }
+    let text: String = rows
+        .iter()
+        .map(|&(f, id, x, y)| format!("{}\t{id}\t{x}\t{y}\n", f * 10))
+        .collect();
+    let table = parse_social_gan(&text, "walk.txt", SOCIAL_GAN_FPS).unwrap();
+    let w = windows(&table);
+    let mut model = StandStill {
+        out: Prediction::default(),
+    };
+    let r = evaluate_with(&eth_ucy::spec("walk"), &w, &mut model, |_, _| {}).unwrap();
+    assert_eq!(
+        (r.model.as_str(), r.agents, r.unscored_dropped),
+        ("stand-still", 2, 0)
+    );
+    let close = |got: f64, want: f64| (got - want).abs() < 1e-5;
+    assert!(close(r.ade, 1.3) && close(r.fde, 2.4), "{r:?}");
+    assert_eq!(r.prob.min_ade_20, None);
 }
 
 #[test]

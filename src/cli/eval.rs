@@ -652,6 +652,22 @@ fn param_text(cv_k: Option<usize>, cv_sigma_a: Option<f64>) -> String {
     }
 }
 
+/// The columns every table has: model, windows, agents, ADE, FDE.
+fn figures_header() -> String {
+    format!(
+        "{:<12} {:>8} {:>8} {:>8} {:>8}",
+        "model", "windows", "agents", "ADE", "FDE"
+    )
+}
+
+/// A result's cells of [`figures_header`].
+fn figures_cells(r: &TrajectoryResult) -> String {
+    format!(
+        "{:<12} {:>8} {:>8} {:>8.3} {:>8.3}",
+        r.model, r.windows, r.agents, r.ade, r.fde
+    )
+}
+
 /// The probabilistic columns' header.
 fn prob_header() -> String {
     format!(
@@ -697,16 +713,11 @@ fn result_json(r: &TrajectoryResult, fit_source: Option<&str>) -> Value {
 /// The ETH/UCY table's header line.
 fn scene_header() -> String {
     format!(
-        "{:<8} {:<12} {:>8} {:>8} {:>8} {:>8} {:>8} {} {}",
+        "{:<8} {} {:>8} {} fit",
         "scene",
-        "model",
-        "windows",
-        "agents",
-        "ADE",
-        "FDE",
+        figures_header(),
         "ADE_sq",
-        prob_header(),
-        "fit"
+        prob_header()
     )
 }
 
@@ -719,13 +730,9 @@ fn print_row(r: &TrajectoryResult, fit_source: Option<&str>, as_json: bool) {
         println!("{doc}");
     } else {
         println!(
-            "{:<8} {:<12} {:>8} {:>8} {:>8.3} {:>8.3} {:>8.3} {} {}",
+            "{:<8} {} {:>8.3} {} {}",
             r.evaluated.part(),
-            r.model,
-            r.windows,
-            r.agents,
-            r.ade,
-            r.fde,
+            figures_cells(r),
             r.ade_sq,
             prob_cells(&r.prob),
             param_text(r.cv_k, r.cv_sigma_a)
@@ -988,25 +995,17 @@ fn print_dataset_row(
         format!(" {:>10} {:>10}", "head_deg", "speed_m/s")
     };
     println!(
-        "{:<9} {:<6} {:<12} {:>8} {:>8} {:>8} {:>8} {}{pose_head} fit",
+        "{:<9} {:<6} {} {}{pose_head} fit",
         "dataset",
         "split",
-        "model",
-        "windows",
-        "agents",
-        "ADE",
-        "FDE",
+        figures_header(),
         prob_header(),
     );
     println!(
-        "{:<9} {:<6} {:<12} {:>8} {:>8} {:>8.3} {:>8.3} {}{pose} {}",
+        "{:<9} {:<6} {} {}{pose} {}",
         r.evaluated.dataset(),
         r.evaluated.part(),
-        r.model,
-        r.windows,
-        r.agents,
-        r.ade,
-        r.fde,
+        figures_cells(r),
         prob_cells(&r.prob),
         param_text(r.cv_k, r.cv_sigma_a)
     );

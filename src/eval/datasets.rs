@@ -1,9 +1,10 @@
 //! The L-CAS and DUT evaluation protocols, next to ETH/UCY's
-//! ([`crate::eval`]): deterministic train / val / test splits, windows,
-//! pose features, ADE / FDE, the probabilistic figures of
+//! ([`crate::eval::eth_ucy`]): deterministic train / val / test splits,
+//! windows and pose features, scored by the trajectory evaluator
+//! ([`crate::eval::trajectory`]: ADE / FDE, the probabilistic figures of
 //! [`crate::eval::prob`] and, for the `pose` profile, heading and speed
-//! errors, and the window tensors a trainer learns from; and the windows of
-//! any TrajNet++ file ([`trajnet_windows`]).
+//! errors), and the window tensors a trainer learns from; and the windows
+//! of any TrajNet++ file ([`trajnet_windows`]).
 //!
 //! Neither data set is shipped with the crate; both are read from a data
 //! folder (`../shared/data` of the project) holding [`LCAS_FILE`] and
@@ -14,8 +15,8 @@
 //! 21 frames, each around a primary pedestrian. Only a training split is
 //! published, so the split is ours:
 //! - **Windows.** One per scene: its *last* 20 frames (`e - 19 ..= e`),
-//!   [`T_OBS`](crate::eval::T_OBS) 8 observed (3.2 s) and
-//!   [`T_PRED`](crate::eval::T_PRED) 12 predicted (4.8 s), as for ETH/UCY
+//!   [`T_OBS`](crate::eval::eth_ucy::T_OBS) 8 observed (3.2 s) and
+//!   [`T_PRED`](crate::eval::eth_ucy::T_PRED) 12 predicted (4.8 s), as for ETH/UCY
 //!   (not TrajNet++'s 9 / 12), so one model shape serves both.
 //! - **Split** ([`lcas_splits`]). Scenes sorted by (first frame, id), i.e.
 //!   in time order; the first `floor(0.7 n)` are train, the next up to
@@ -72,12 +73,12 @@
 //!
 //! # Metrics
 //! Per scored agent and predicted step: the Euclidean error of the mean
-//! (ADE = mean over steps, FDE = last step, metres; [`agent_errors`]), and
+//! (ADE = mean over steps, FDE = last step, metres; [`agent_errors`](crate::eval::trajectory::agent_errors)), and
 //! for `pose` the absolute wrapped difference between the predicted heading
 //! `2 atan2(qz, qw)` and the true one (degrees, in `[0, 180]`) and the
 //! absolute speed error (m/s), each averaged over the steps. The figures are
 //! means over all scored agents of the split. Scored agents that do not fit
-//! into `N_max` slots are counted in [`DatasetResult::unscored_dropped`]
+//! into `N_max` slots are counted in [`TrajectoryResult::unscored_dropped`]
 //! and left out.
 //!
 //! The constant-velocity baseline ([`Model::Cv`]) moves every agent with the
@@ -85,7 +86,7 @@
 //! last observed speed and heading features (cars: the data's; pedestrians:
 //! the same past difference). So do the other baselines of record
 //! (`cv-k`, `cv-gauss`, `cv-s`), whose parameters are fitted on the
-//! *train* split ([`fit_cv`]); the probabilistic figures are of the (x, y)
+//! *train* split ([`fit_cv`](crate::eval::trajectory::fit_cv)); the probabilistic figures are of the (x, y)
 //! positions only.
 //!
 //! # Any TrajNet++ file ([`trajnet_windows`], `--dataset trajnetpp`)

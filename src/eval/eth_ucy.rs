@@ -46,10 +46,10 @@
 //! for IA-TCNN (which only sees the frame order).
 //!
 //! # Baselines
-//! [`Model`](crate::eval::trajectory::Model) holds the baselines of record ([`crate::nets::baselines`]):
-//! `cv`, `cv-k` (k chosen on the training split by ADE, [`fit_cv`](crate::eval::trajectory::fit_cv)),
+//! [`Model`] holds the baselines of record ([`crate::nets::baselines`]):
+//! `cv`, `cv-k` (k chosen on the training split by ADE, [`fit_cv`]),
 //! `cv-gauss` (sigma `a * step`, `a` fitted on the training split by
-//! maximum likelihood, [`fit_cv`](crate::eval::trajectory::fit_cv)) and `cv-s` (Schoeller et al. 2020). A
+//! maximum likelihood, [`fit_cv`]) and `cv-s` (Schoeller et al. 2020). A
 //! baseline gets as many slots as the window has agents, so it never drops
 //! one. For a scene S the training split is `<dir>/S/train/` of the
 //! Social-GAN layout (never the test files).

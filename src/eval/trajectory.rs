@@ -365,18 +365,26 @@ impl Predictor for BaselinePredictor<'_> {
                 ),
             ));
         };
-        let cv = self.model.baseline().ok_or_else(|| {
-            Error::invalid(
-                "evaluation",
-                "a network is not a baseline: run it in batches",
-            )
-        })?;
-        self.out = cv.output(window.n_max, self.pose);
+        let (n, pose, out) = (window.n_max, self.pose, &mut self.out);
         match &self.model {
-            Model::Cv(cv) | Model::CvK(cv) => cv.predict(window, &mut self.out)?,
-            Model::CvGauss(g) => g.predict(window, &mut self.out)?,
-            Model::CvS(s) => s.predict(window, &mut self.out)?,
-            Model::IaTcnn(_) => unreachable!("checked above: a baseline"),
+            Model::Cv(cv) | Model::CvK(cv) => {
+                *out = cv.output(n, pose);
+                cv.predict(window, out)?;
+            }
+            Model::CvGauss(g) => {
+                *out = g.cv.output(n, pose);
+                g.predict(window, out)?;
+            }
+            Model::CvS(s) => {
+                *out = s.cv.output(n, pose);
+                s.predict(window, out)?;
+            }
+            Model::IaTcnn(_) => {
+                return Err(Error::invalid(
+                    "evaluation",
+                    "a network is not a baseline: run it in batches",
+                ));
+            }
         }
         if self.pose {
             hold_observed_speed_heading(window, &mut self.out);
