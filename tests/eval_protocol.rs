@@ -9,15 +9,19 @@ mod common;
 
 use common::streetcross;
 use streetcross::Isa;
-use streetcross::eval::{
-    self, EvalWindow, FRAME_DT, Model, SCENES, T_OBS, T_PRED, WINDOW_FRAMES, agent_errors,
-    evaluate, evaluate_windows, scene_windows, windows,
+use streetcross::eval::eth_ucy::{
+    self, FRAME_DT, SCENES, T_OBS, T_PRED, WINDOW_FRAMES, evaluate, evaluate_windows,
+    scene_windows, windows,
+};
+use streetcross::eval::prob::ForecastKind;
+use streetcross::eval::trajectory::{
+    self, EvalSpec, Evaluated, Model, Predictor, TrajectoryWindow, agent_errors, evaluate_with,
 };
 use streetcross::io::tracks::{SOCIAL_GAN_FPS, parse_social_gan};
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::baselines::ConstantVelocity;
-use streetcross::nets::ia_tcnn::IaTcnn;
-use streetcross::nets::window::WindowBuilder;
+use streetcross::nets::ia_tcnn::{IaTcnn, Prediction};
+use streetcross::nets::window::{Detection, Window, WindowBuilder};
 
 fn data_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("data/eth_ucy")
@@ -41,16 +45,16 @@ const REFERENCE: [(&str, usize, usize); 5] = [
 fn shipped_test_sets_have_the_reference_window_and_trajectory_counts() {
     for (scene, want_windows, want_trajectories) in REFERENCE {
         let w = scene_windows(&data_dir(), scene).unwrap();
-        let trajectories: usize = w.iter().map(|w| w.scored.len()).sum();
+        let trajectories: usize = w.iter().map(TrajectoryWindow::scored_count).sum();
         assert_eq!(w.len(), want_windows, "{scene} windows");
         assert_eq!(trajectories, want_trajectories, "{scene} trajectories");
         for win in &w {
             assert_eq!(win.frame_times.len(), WINDOW_FRAMES);
-            assert!(win.scored.len() >= 2);
-            assert!(win.scored.iter().all(|a| a.future.len() == T_PRED));
+            assert!(win.scored_count() >= 2);
+            assert!(win.scored().all(|a| a.future_xy().unwrap().len() == T_PRED));
         }
     }
-    let files = eval::test_files(&data_dir(), "univ").unwrap();
+    let files = eth_ucy::test_files(&data_dir(), "univ").unwrap();
     let names: Vec<_> = files
         .iter()
         .map(|f| f.file_name().unwrap().to_str().unwrap())
@@ -91,9 +95,16 @@ fn hand_made_table_windows_and_scoring() {
     let table = parse_social_gan(&tiny_table_text(&rows), "tiny.txt", SOCIAL_GAN_FPS).unwrap();
     let w = windows(&table);
     // 24 frames give 5 candidates; starts 3 and 4 score only pedestrian 1.
-    let starts: Vec<usize> = w.iter().map(|w| w.start).collect();
-    assert_eq!(starts, [0, 1, 2]);
-    let scored = |w: &EvalWindow| w.scored.iter().map(|a| a.track_id).collect::<Vec<_>>();
+    let keys: Vec<&str> = w.iter().map(|w| w.key.as_str()).collect();
+    assert_eq!(
+        keys,
+        [
+            "tiny.txt frame index 0",
+            "tiny.txt frame index 1",
+            "tiny.txt frame index 2"
+        ]
+    );
+    let scored = |w: &TrajectoryWindow| w.scored().map(|a| a.track_id).collect::<Vec<_>>();
     assert_eq!(scored(&w[0]), [1, 2, 4]);
     assert_eq!(scored(&w[1]), [1, 2]);
     assert_eq!(scored(&w[2]), [1, 2]);
@@ -119,11 +130,10 @@ fn hand_made_table_windows_and_scoring() {
     );
 
     // The truth is the 12 frames after the observed ones.
-    let ped1 = &w[2].scored[0];
+    let scored_agents: Vec<_> = w[2].scored().collect();
     let want: Vec<[f32; 2]> = (10..22).map(|f| [f as f32, 0.0]).collect();
-    assert_eq!(ped1.future, want);
-    let ped2 = &w[2].scored[1];
-    assert_eq!(ped2.future[11], [0.0, 21.0]);
+    assert_eq!(scored_agents[0].future_xy().unwrap(), want);
+    assert_eq!(scored_agents[1].future_xy().unwrap()[11], [0.0, 21.0]);
 
     // Fewer than 20 distinct frames: no window.
     let short: Vec<_> = rows.iter().copied().filter(|r| r.0 < 19).collect();
@@ -170,7 +180,86 @@ fn cv_on_a_synthetic_scene_has_known_errors() {
     assert!(close(r.ade, 1.3), "{}", r.ade);
     assert!(close(r.fde, 2.4), "{}", r.fde);
     assert!(close(r.ade_sq, 0.16 * 650.0 / 12.0 / 2.0), "{}", r.ade_sq);
-    assert_eq!((r.scene.as_str(), r.model.as_str()), ("walk", "cv"));
+    assert_eq!(r.evaluated, Evaluated::Scene("walk".into()));
+    assert_eq!(r.model, "cv");
+}
+
+/// A model the crate does not know: every agent stays where it was last
+/// seen. Anything that implements `Predictor` is scored like the shipped
+/// models and baselines.
+struct StandStill {
+    out: Prediction,
+}
+
+impl Predictor for StandStill {
+    fn name(&self) -> String {
+        "stand-still".into()
+    }
+
+    fn forecast_kind(&self) -> ForecastKind {
+        ForecastKind::Point
+    }
+
+    fn fitted(&self) -> (Option<usize>, Option<f64>) {
+        (None, None)
+    }
+
+    fn check(&self, spec: &EvalSpec) -> streetcross::Result<()> {
+        assert_eq!((spec.t_obs, spec.t_pred), (T_OBS, T_PRED));
+        Ok(())
+    }
+
+    fn batch(&self) -> usize {
+        1
+    }
+
+    fn builder(&self, _observed: &[Detection], t_obs: usize) -> streetcross::Result<WindowBuilder> {
+        WindowBuilder::new(8, t_obs, false)
+    }
+
+    fn predict(&mut self, windows: &[Window]) -> streetcross::Result<&Prediction> {
+        let w = &windows[0];
+        let mut out = ConstantVelocity::new(T_PRED, FRAME_DT)?.output(w.n_max, false);
+        for slot in 0..w.n_max {
+            if let Some(last) = (0..w.t_obs).rev().find(|&t| w.valid(slot, t)) {
+                let f = w.feature(slot, last);
+                for k in 0..T_PRED {
+                    let o = (slot * T_PRED + k) * 2;
+                    out.mean[o..o + 2].copy_from_slice(&f[..2]);
+                }
+            }
+        }
+        self.out = out;
+        Ok(&self.out)
+    }
+}
+
+#[test]
+fn any_predictor_is_scored_by_the_one_evaluator() {
+    // The scene of the CV test, the other way round: standing still is
+    // exact for pedestrian 2 and 0.4 k m off for pedestrian 1.
+    let mut rows = Vec::new();
+    for f in 0..20 {
+        rows.push((f, 1, 0.4 * f as f32, 0.0));
+        rows.push((f, 2, 10.0, 0.4 * f.min(T_OBS - 1) as f32));
+    }
+    let text: String = rows
+        .iter()
+        .map(|&(f, id, x, y)| format!("{}\t{id}\t{x}\t{y}\n", f * 10))
+        .collect();
+    let table = parse_social_gan(&text, "walk.txt", SOCIAL_GAN_FPS).unwrap();
+    let w = windows(&table);
+    let mut model = StandStill {
+        out: Prediction::default(),
+    };
+    let r = evaluate_with(&eth_ucy::spec("walk"), &w, &mut model, |_, _| {}).unwrap();
+    assert_eq!(
+        (r.model.as_str(), r.agents, r.unscored_dropped),
+        ("stand-still", 2, 0)
+    );
+    let close = |got: f64, want: f64| (got - want).abs() < 1e-5;
+    assert!(close(r.ade, 1.3) && close(r.fde, 2.4), "{r:?}");
+    assert_eq!(r.prob.min_ade_20, None);
 }
 
 #[test]
@@ -181,16 +270,16 @@ fn cv_average_over_the_five_scenes_is_in_the_expected_range() {
         let r = evaluate(scene, &data_dir(), cv(), 1, |_, _| {}).unwrap();
         println!(
             "{:<8} {:>7} {:>8} {:>6.3} {:>6.3} {:>7.3}",
-            r.scene, r.windows, r.agents, r.ade, r.fde, r.ade_sq
+            r.evaluated, r.windows, r.agents, r.ade, r.fde, r.ade_sq
         );
         assert!(r.ade.is_finite() && r.fde.is_finite() && r.ade_sq.is_finite());
         assert_eq!(r.unscored_dropped, 0, "CV gets a slot for every agent");
         results.push(r);
     }
-    let avg = eval::average(&results).unwrap();
+    let avg = trajectory::average(&results).unwrap();
     println!(
         "{:<8} {:>7} {:>8} {:>6.3} {:>6.3} {:>7.3}",
-        avg.scene, avg.windows, avg.agents, avg.ade, avg.fde, avg.ade_sq
+        avg.evaluated, avg.windows, avg.agents, avg.ade, avg.fde, avg.ade_sq
     );
     assert_eq!((avg.windows, avg.agents), (2_841, 33_654));
     assert!((0.45..=0.65).contains(&avg.ade), "CV ADE {}", avg.ade);
@@ -222,7 +311,7 @@ fn batched_ia_tcnn_matches_one_window_at_a_time() {
         let p = net
             .forward(&pool, &built.data, &built.mask, &mut ws)
             .unwrap();
-        for a in &win.scored {
+        for a in win.scored() {
             let Some(slot) = built.slots.iter().position(|&s| s == Some(a.track_id)) else {
                 dropped += 1;
                 continue;
@@ -233,7 +322,7 @@ fn batched_ia_tcnn_matches_one_window_at_a_time() {
                     [p.mean[o], p.mean[o + 1]]
                 })
                 .collect();
-            sum += agent_errors(&pred, &a.future).0;
+            sum += agent_errors(&pred, &a.future_xy().unwrap()).0;
             n += 1;
         }
     }

@@ -12,10 +12,11 @@ use super::error::{CliError, Result};
 use super::with_progress;
 use serde_json::{Value, json};
 use streetcross::eval::datasets::{
-    self, Dataset, DatasetResult, Split, TRAJNET_T_OBS, TRAJNET_T_PRED, TrajnetOptions,
+    self, Dataset, Split, TRAJNET_T_OBS, TRAJNET_T_PRED, TrajnetOptions,
 };
+use streetcross::eval::eth_ucy::{self, FRAME_DT, SCENES, T_PRED};
 use streetcross::eval::prob::ProbMetrics;
-use streetcross::eval::{self, CV_K_MAX, CvFit, FRAME_DT, Model, SCENES, SceneResult, T_PRED};
+use streetcross::eval::trajectory::{self, CV_K_MAX, CvFit, Model, TrajectoryResult};
 use streetcross::nets::Network;
 use streetcross::nets::baselines::{ConstantVelocity, CvGauss, CvS};
 use streetcross::nets::ia_tcnn::IaTcnn;
@@ -171,6 +172,17 @@ impl BaselineParams {
             sigma_a,
             fit_on_eval,
         })
+    }
+
+    /// Refuses `--fit-on-eval` where the data has a training split
+    /// (`training` says so).
+    fn refuse_fit_on_eval(&self, training: &str) -> Result<()> {
+        if self.fit_on_eval {
+            return Err(CliError::Usage(format!(
+                "--fit-on-eval: {training}; --fit-on-eval is for --dataset trajnetpp"
+            )));
+        }
+        Ok(())
     }
 
     /// Whether `model` still needs a fit.
@@ -444,6 +456,43 @@ fn eth_ucy_train_dir(given: Option<&str>, data: &Path, scene: &str) -> Result<Pa
     })
 }
 
+/// The options every `eval-trajectories` data set reads after its own:
+/// the output form, the engine's threads and ISA, and the baseline's
+/// parameters or the network's uncertainty floor; then no other option or
+/// argument may remain.
+struct RunOptions {
+    as_json: bool,
+    threads: usize,
+    isa: Isa,
+    baseline: Option<Baseline>,
+    params: BaselineParams,
+    sigma_floor: Option<f32>,
+}
+
+impl RunOptions {
+    /// Reads them for `--model model_name`, and checks nothing is left.
+    fn parse(args: &mut Args, model_name: Option<&str>) -> Result<RunOptions> {
+        let as_json = args.switch("json");
+        let threads = super::threads_option(args)?;
+        let isa = super::isa_option(args)?;
+        let baseline = model_name.and_then(Baseline::from_name);
+        let params = BaselineParams::parse(args, baseline)?;
+        let sigma_floor = sigma_floor_option(args, baseline.is_some())?;
+        args.finish()?;
+        if let Some(extra) = args.positionals().first() {
+            return Err(CliError::Usage(format!("unexpected argument {extra:?}")));
+        }
+        Ok(RunOptions {
+            as_json,
+            threads,
+            isa,
+            baseline,
+            params,
+            sigma_floor,
+        })
+    }
+}
+
 /// Runs `eval-trajectories`.
 pub fn eval_trajectories(mut args: Args) -> Result<()> {
     let dataset = args.opt("dataset").unwrap_or_else(|| "eth_ucy".into());
@@ -483,23 +532,18 @@ fn eval_eth_ucy(mut args: Args) -> Result<()> {
     let data = args.opt("data").unwrap_or_else(|| DEFAULT_DATA.into());
     let train_data = args.opt("train-data");
     let frame_step = frame_step_option(&mut args)?;
-    let as_json = args.switch("json");
-    let threads = super::threads_option(&mut args)?;
-    let isa = super::isa_option(&mut args)?;
-    let baseline = model_name.as_deref().and_then(Baseline::from_name);
-    let params = BaselineParams::parse(&mut args, baseline)?;
-    let sigma_floor = sigma_floor_option(&mut args, baseline.is_some())?;
-    args.finish()?;
-    if let Some(extra) = args.positionals().first() {
-        return Err(CliError::Usage(format!("unexpected argument {extra:?}")));
-    }
-    if params.fit_on_eval {
-        return Err(CliError::Usage(
-            "--fit-on-eval: ETH/UCY scenes have training splits (<scene>/train/), and cv-k \
-             and cv-gauss are fitted on them; --fit-on-eval is for --dataset trajnetpp"
-                .into(),
-        ));
-    }
+    let RunOptions {
+        as_json,
+        threads,
+        isa,
+        baseline: _,
+        params,
+        sigma_floor,
+    } = RunOptions::parse(&mut args, model_name.as_deref())?;
+    params.refuse_fit_on_eval(
+        "ETH/UCY scenes have training splits (<scene>/train/), and cv-k and cv-gauss are \
+         fitted on them",
+    )?;
 
     let scenes: Vec<&str> = match scene.as_str() {
         "all" => SCENES.to_vec(),
@@ -528,10 +572,10 @@ fn eval_eth_ucy(mut args: Args) -> Result<()> {
                 let cv = ConstantVelocity::new(T_PRED, FRAME_DT)?;
                 if params.needs_fit(*b) {
                     let dir = eth_ucy_train_dir(train_data.as_deref(), data, scene)?;
-                    let train = eval::load_scene(&dir, scene, "train", frame_step)?;
+                    let train = eth_ucy::load_scene(&dir, scene, "train", frame_step)?;
                     let label = format!("{}", dir.join(scene).join("train").display());
                     let src = FitSource {
-                        fit: eval::fit_cv(&train.windows, &label)?,
+                        fit: eth_ucy::fit_cv(&train.windows, &label)?,
                         label,
                     };
                     fit_note(scene, *b, &src);
@@ -548,7 +592,7 @@ fn eval_eth_ucy(mut args: Args) -> Result<()> {
                 Model::IaTcnn(&net)
             }
         };
-        let test = eval::load_scene(data, scene, "test", frame_step)?;
+        let test = eth_ucy::load_scene(data, scene, "test", frame_step)?;
         note_frame_steps(scene, &test.files, frame_step);
         if test.windows.is_empty() {
             return Err(Error::invalid(
@@ -558,7 +602,7 @@ fn eval_eth_ucy(mut args: Args) -> Result<()> {
             .into());
         }
         let mut r = with_progress(scene, "windows", |progress| {
-            eval::evaluate_windows(scene, &test.windows, model, threads, progress)
+            eth_ucy::evaluate_windows(scene, &test.windows, model, threads, progress)
         })?;
         r.frame_step = test.frame_step();
         warn_unscored(scene, r.unscored_dropped);
@@ -566,7 +610,7 @@ fn eval_eth_ucy(mut args: Args) -> Result<()> {
         results.push(r);
     }
     if results.len() > 1
-        && let Some(avg) = eval::average(&results)
+        && let Some(avg) = trajectory::average(&results)
     {
         print_row(&avg, None, as_json);
     }
@@ -580,7 +624,7 @@ fn note_frame_steps(label: &str, files: &[(PathBuf, u64)], given: Option<u64>) {
         return;
     }
     for (path, step) in files {
-        if *step != eval::DEFAULT_FRAME_STEP {
+        if *step != eth_ucy::DEFAULT_FRAME_STEP {
             eprintln!(
                 "{label}: {}: frame ids step by {step} (most common difference): one step = {FRAME_DT} s",
                 path.display()
@@ -608,6 +652,22 @@ fn param_text(cv_k: Option<usize>, cv_sigma_a: Option<f64>) -> String {
     }
 }
 
+/// The columns every table has: model, windows, agents, ADE, FDE.
+fn figures_header() -> String {
+    format!(
+        "{:<12} {:>8} {:>8} {:>8} {:>8}",
+        "model", "windows", "agents", "ADE", "FDE"
+    )
+}
+
+/// A result's cells of [`figures_header`].
+fn figures_cells(r: &TrajectoryResult) -> String {
+    format!(
+        "{:<12} {:>8} {:>8} {:>8.3} {:>8.3}",
+        r.model, r.windows, r.agents, r.ade, r.fde
+    )
+}
+
 /// The probabilistic columns' header.
 fn prob_header() -> String {
     format!(
@@ -628,58 +688,51 @@ fn prob_cells(m: &ProbMetrics) -> String {
     )
 }
 
-/// The probabilistic fields of a JSON row (`null` where undefined).
-fn prob_json(doc: &mut Value, m: &ProbMetrics, cv_k: Option<usize>, cv_sigma_a: Option<f64>) {
-    doc["min_ade_20"] = json!(m.min_ade_20);
-    doc["min_fde_20"] = json!(m.min_fde_20);
-    doc["nll"] = json!(m.nll);
-    doc["calib_1sigma"] = json!(m.calib_1sigma);
-    doc["calib_2sigma"] = json!(m.calib_2sigma);
-    doc["cv_k"] = json!(cv_k);
-    doc["cv_sigma_a"] = json!(cv_sigma_a);
+/// The JSON fields every result has (`null` where a figure is undefined),
+/// with `fit_source`, where a baseline's parameter was fitted.
+fn result_json(r: &TrajectoryResult, fit_source: Option<&str>) -> Value {
+    let m = &r.prob;
+    json!({
+        "model": r.model,
+        "windows": r.windows,
+        "agents": r.agents,
+        "ade": r.ade,
+        "fde": r.fde,
+        "unscored_dropped": r.unscored_dropped,
+        "min_ade_20": m.min_ade_20,
+        "min_fde_20": m.min_fde_20,
+        "nll": m.nll,
+        "calib_1sigma": m.calib_1sigma,
+        "calib_2sigma": m.calib_2sigma,
+        "cv_k": r.cv_k,
+        "cv_sigma_a": r.cv_sigma_a,
+        "fit_source": fit_source,
+    })
 }
 
 /// The ETH/UCY table's header line.
 fn scene_header() -> String {
     format!(
-        "{:<8} {:<12} {:>8} {:>8} {:>8} {:>8} {:>8} {} {}",
+        "{:<8} {} {:>8} {} fit",
         "scene",
-        "model",
-        "windows",
-        "agents",
-        "ADE",
-        "FDE",
+        figures_header(),
         "ADE_sq",
-        prob_header(),
-        "fit"
+        prob_header()
     )
 }
 
-fn print_row(r: &SceneResult, fit_source: Option<&str>, as_json: bool) {
+fn print_row(r: &TrajectoryResult, fit_source: Option<&str>, as_json: bool) {
     if as_json {
-        let mut doc = json!({
-            "scene": r.scene,
-            "model": r.model,
-            "windows": r.windows,
-            "agents": r.agents,
-            "ade": r.ade,
-            "fde": r.fde,
-            "ade_sq": r.ade_sq,
-            "unscored_dropped": r.unscored_dropped,
-        });
-        prob_json(&mut doc, &r.prob, r.cv_k, r.cv_sigma_a);
-        doc["fit_source"] = json!(fit_source);
+        let mut doc = result_json(r, fit_source);
+        doc["scene"] = json!(r.evaluated.part());
+        doc["ade_sq"] = json!(r.ade_sq);
         doc["frame_step"] = json!(r.frame_step);
         println!("{doc}");
     } else {
         println!(
-            "{:<8} {:<12} {:>8} {:>8} {:>8.3} {:>8.3} {:>8.3} {} {}",
-            r.scene,
-            r.model,
-            r.windows,
-            r.agents,
-            r.ade,
-            r.fde,
+            "{:<8} {} {:>8.3} {} {}",
+            r.evaluated.part(),
+            figures_cells(r),
             r.ade_sq,
             prob_cells(&r.prob),
             param_text(r.cv_k, r.cv_sigma_a)
@@ -737,22 +790,17 @@ fn eval_dataset(mut args: Args, dataset: Dataset) -> Result<()> {
     let weights = args.opt("weights");
     let model_name = args.opt("model");
     let data = args.opt("data");
-    let as_json = args.switch("json");
-    let threads = super::threads_option(&mut args)?;
-    let isa = super::isa_option(&mut args)?;
-    let baseline = model_name.as_deref().and_then(Baseline::from_name);
-    let params = BaselineParams::parse(&mut args, baseline)?;
-    let sigma_floor = sigma_floor_option(&mut args, baseline.is_some())?;
-    args.finish()?;
-    if let Some(extra) = args.positionals().first() {
-        return Err(CliError::Usage(format!("unexpected argument {extra:?}")));
-    }
-    if params.fit_on_eval {
-        return Err(CliError::Usage(format!(
-            "--fit-on-eval: {dataset} has a training split, and cv-k and cv-gauss are fitted on \
-             it; --fit-on-eval is for --dataset trajnetpp"
-        )));
-    }
+    let RunOptions {
+        as_json,
+        threads,
+        isa,
+        baseline: _,
+        params,
+        sigma_floor,
+    } = RunOptions::parse(&mut args, model_name.as_deref())?;
+    params.refuse_fit_on_eval(&format!(
+        "{dataset} has a training split, and cv-k and cv-gauss are fitted on it"
+    ))?;
     let split = split_option(&split_name, &[Split::Test, Split::Val])?;
     let p = dataset.protocol();
     let choice = dataset_model(weights, model_name, isa, sigma_floor)?;
@@ -765,7 +813,7 @@ fn eval_dataset(mut args: Args, dataset: Dataset) -> Result<()> {
                 let train = datasets::dataset_windows(dataset, &data, Split::Train)?;
                 let label = format!("{dataset} train");
                 let src = FitSource {
-                    fit: datasets::fit_cv(&train, p.t_pred, p.dt, &label)?,
+                    fit: trajectory::fit_cv(&train, p.t_pred, p.dt, &label)?,
                     label,
                 };
                 fit_note(&format!("{dataset} {split}"), *b, &src);
@@ -812,16 +860,14 @@ fn eval_trajnet(mut args: Args) -> Result<()> {
     let frame_step = frame_step_option(&mut args)?;
     let weights = args.opt("weights");
     let model_name = args.opt("model");
-    let as_json = args.switch("json");
-    let threads = super::threads_option(&mut args)?;
-    let isa = super::isa_option(&mut args)?;
-    let baseline = model_name.as_deref().and_then(Baseline::from_name);
-    let params = BaselineParams::parse(&mut args, baseline)?;
-    let sigma_floor = sigma_floor_option(&mut args, baseline.is_some())?;
-    args.finish()?;
-    if let Some(extra) = args.positionals().first() {
-        return Err(CliError::Usage(format!("unexpected argument {extra:?}")));
-    }
+    let RunOptions {
+        as_json,
+        threads,
+        isa,
+        baseline,
+        params,
+        sigma_floor,
+    } = RunOptions::parse(&mut args, model_name.as_deref())?;
     if baseline == Some(Baseline::CvGauss)
         && params.needs_fit(Baseline::CvGauss)
         && !params.fit_on_eval
@@ -867,7 +913,7 @@ fn eval_trajnet(mut args: Args) -> Result<()> {
             if b.fitted() && params.fit_on_eval {
                 let label = format!("{name} itself (--fit-on-eval)");
                 let src = FitSource {
-                    fit: datasets::fit_cv(&td.windows, t_pred, td.dt(), &label)?,
+                    fit: trajectory::fit_cv(&td.windows, t_pred, td.dt(), &label)?,
                     label,
                 };
                 fit_note(&name, *b, &src);
@@ -887,7 +933,7 @@ fn eval_trajnet(mut args: Args) -> Result<()> {
     };
     let spec = td.spec();
     let r = with_progress(&name, "windows", |progress| {
-        datasets::evaluate_spec_windows(&spec, &td.windows, model, threads, progress)
+        trajectory::evaluate(&spec, &td.windows, model, threads, progress)
     })?;
     warn_unscored(&name, r.unscored_dropped);
     let extra = json!({
@@ -918,24 +964,15 @@ fn warn_unscored(label: &str, dropped: usize) {
 /// One data set row, as a header and a line of text or one JSON object
 /// (with the fields of `extra` added).
 fn print_dataset_row(
-    r: &DatasetResult,
+    r: &TrajectoryResult,
     fit_source: Option<&str>,
     extra: Option<Value>,
     as_json: bool,
 ) {
     if as_json {
-        let mut doc = json!({
-            "dataset": r.dataset,
-            "split": r.split,
-            "model": r.model,
-            "windows": r.windows,
-            "agents": r.agents,
-            "ade": r.ade,
-            "fde": r.fde,
-            "unscored_dropped": r.unscored_dropped,
-        });
-        prob_json(&mut doc, &r.prob, r.cv_k, r.cv_sigma_a);
-        doc["fit_source"] = json!(fit_source);
+        let mut doc = result_json(r, fit_source);
+        doc["dataset"] = json!(r.evaluated.dataset());
+        doc["split"] = json!(r.evaluated.part());
         if let (Some(h), Some(v)) = (r.heading_deg, r.speed_mps) {
             doc["heading_deg"] = json!(h);
             doc["speed_mps"] = json!(v);
@@ -958,25 +995,17 @@ fn print_dataset_row(
         format!(" {:>10} {:>10}", "head_deg", "speed_m/s")
     };
     println!(
-        "{:<9} {:<6} {:<12} {:>8} {:>8} {:>8} {:>8} {}{pose_head} fit",
+        "{:<9} {:<6} {} {}{pose_head} fit",
         "dataset",
         "split",
-        "model",
-        "windows",
-        "agents",
-        "ADE",
-        "FDE",
+        figures_header(),
         prob_header(),
     );
     println!(
-        "{:<9} {:<6} {:<12} {:>8} {:>8} {:>8.3} {:>8.3} {}{pose} {}",
-        r.dataset,
-        r.split,
-        r.model,
-        r.windows,
-        r.agents,
-        r.ade,
-        r.fde,
+        "{:<9} {:<6} {} {}{pose} {}",
+        r.evaluated.dataset(),
+        r.evaluated.part(),
+        figures_cells(r),
         prob_cells(&r.prob),
         param_text(r.cv_k, r.cv_sigma_a)
     );
