@@ -14,14 +14,15 @@
 //!
 //! ```
 //! use streetcross::crossing::{CrossingPredictor, Reason, Verdict};
-//! use streetcross::nets::tracker::FrameDetection;
+//! use streetcross::scene::{AgentClass, Detection};
 //!
 //! # fn main() -> streetcross::Result<()> {
 //! let mut robot = CrossingPredictor::load("tests/golden/arcp_avg.safetensors", 1)?;
 //! let mut tracks = robot.tracker(64)?;
 //! for tick in 0..8 {
 //!     let t = tick as f64 * 0.4;
-//!     let seen = [FrameDetection { track_id: 7, class: 0, x: 4.0 - 0.5 * t as f32, y: 2.0, v: None, yaw: None }];
+//!     let (x, y) = (4.0 - 0.5 * t as f32, 2.0);
+//!     let seen = [Detection { track_id: 7, class: AgentClass::Pedestrian, x, y, v: None, yaw: None }];
 //!     let report = tracks.push_frame(t, &seen)?;
 //!     assert_eq!(report.over_capacity, 0);
 //! }
@@ -46,8 +47,8 @@ use crate::io::weights::WeightFile;
 use crate::kernels::{Isa, ThreadPool};
 use crate::nets::arcp::{Arcp, ArcpInputs, ArcpWorkspace};
 use crate::nets::ia_tcnn::Prediction;
-use crate::nets::tracker::TrackerWindow;
-use crate::nets::window::Window;
+use crate::scene::tracker::TrackerWindow;
+use crate::scene::window::Window;
 
 /// Cross or Don't cross, with what backs it.
 #[derive(Clone, Debug, PartialEq)]
@@ -743,7 +744,7 @@ impl CrossingPredictor {
             .tcnn()
             .ok_or_else(|| Error::invalid("crossing", "the model has no motion stream"))?
             .config();
-        TrackerWindow::new(c.n_max, c.t_obs, c.profile.features() == 5, max_detections)
+        TrackerWindow::new(c.n_max, c.t_obs, c.profile, max_detections)
     }
 
     /// The main model.

@@ -71,9 +71,10 @@ use crate::error::{Error, Result};
 use crate::io::tracks::{TrackTable, most_common_step, read_social_gan};
 use crate::kernels::ThreadPool;
 use crate::nets::baselines::{ConstantVelocity, CvGauss, CvS, hold_observed_speed_heading};
-use crate::nets::config::Profile;
+use crate::scene::Profile;
 use crate::nets::ia_tcnn::{IaTcnn, Prediction};
-use crate::nets::window::{Detection, Window, WindowBuilder};
+use crate::scene::TimedDetection;
+use crate::scene::window::{Window, WindowBuilder};
 use prob::{Forecast, ForecastKind, ProbMetrics, ProbSums, agent_stream};
 
 /// The five leave-one-scene-out test scenes, in the usual table order.
@@ -126,7 +127,7 @@ pub struct EvalWindow {
     /// `frame / 25` for the usual step of 10; [module docs](self)), ascending.
     pub frame_times: Vec<f64>,
     /// Every row of the [`T_OBS`] observed frames, in file order: the input.
-    pub observed: Vec<Detection>,
+    pub observed: Vec<TimedDetection>,
     /// The scored agents, by ascending track id (at least [`MIN_SCORED`]).
     pub scored: Vec<ScoredAgent>,
 }
@@ -323,7 +324,7 @@ pub fn windows(table: &TrackTable) -> Vec<EvalWindow> {
         seen.clear();
         for (f, frame) in by_frame.iter().enumerate().skip(start).take(WINDOW_FRAMES) {
             for &i in frame {
-                let e = seen.entry(rows[i].track_id).or_insert((0, usize::MAX));
+                let e = seen.entry(rows[i].detection.track_id).or_insert((0, usize::MAX));
                 if e.1 != f {
                     *e = (e.0 + 1, f);
                 }
@@ -347,9 +348,9 @@ pub fn windows(table: &TrackTable) -> Vec<EvalWindow> {
                         let r = by_frame[f]
                             .iter()
                             .map(|&i| &rows[i])
-                            .find(|r| r.track_id == id)
+                            .find(|r| r.detection.track_id == id)
                             .expect("a scored agent has a row in every frame");
-                        [r.x, r.y]
+                        [r.detection.x, r.detection.y]
                     })
                     .collect(),
             })
@@ -359,7 +360,7 @@ pub fn windows(table: &TrackTable) -> Vec<EvalWindow> {
         out.push(EvalWindow {
             start,
             frame_times: times[start..start + WINDOW_FRAMES].to_vec(),
-            observed: obs.iter().map(|&i| rows[i].detection()).collect(),
+            observed: obs.iter().map(|&i| rows[i]).collect(),
             scored,
         });
     }
@@ -500,10 +501,10 @@ pub fn evaluate(
 /// every [`BATCH`] items.
 pub(crate) fn predict_windows<W>(
     model: &Model<'_>,
-    pose: bool,
+    profile: Profile,
     threads: usize,
     items: &[W],
-    observed: impl Fn(&W) -> (&[Detection], &[f64]),
+    observed: impl Fn(&W) -> (&[TimedDetection], &[f64]),
     mut score: impl FnMut(usize, &W, &Window, &Prediction, usize) -> Result<()>,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<()> {
@@ -518,10 +519,10 @@ pub(crate) fn predict_windows<W>(
     for (i, item) in items.iter().enumerate() {
         let (detections, times) = observed(item);
         let n = distinct_tracks(detections).max(1);
-        WindowBuilder::new(n, times.len(), pose)?.build_into(detections, times, &mut built)?;
-        let mut pred = cv.output(n, pose);
+        WindowBuilder::new(n, times.len(), profile)?.build_into(detections, times, &mut built)?;
+        let mut pred = cv.output(n, profile);
         model.predict_baseline(&built, &mut pred)?;
-        if pose {
+        if profile == Profile::Pose {
             hold_observed_speed_heading(&built, &mut pred);
         }
         score(i, item, &built, &pred, 0)?;
@@ -533,8 +534,8 @@ pub(crate) fn predict_windows<W>(
 }
 
 /// The number of distinct track ids among `detections`.
-fn distinct_tracks(detections: &[Detection]) -> usize {
-    let mut ids: Vec<u64> = detections.iter().map(|d| d.track_id).collect();
+fn distinct_tracks(detections: &[TimedDetection]) -> usize {
+    let mut ids: Vec<u64> = detections.iter().map(|d| d.detection.track_id).collect();
     ids.sort_unstable();
     ids.dedup();
     ids.len()
@@ -550,12 +551,12 @@ pub(crate) fn predict_in_batches<W>(
     net: &IaTcnn,
     threads: usize,
     items: &[W],
-    observed: impl Fn(&W) -> (&[Detection], &[f64]),
+    observed: impl Fn(&W) -> (&[TimedDetection], &[f64]),
     mut score: impl FnMut(usize, &W, &Window, &Prediction, usize) -> Result<()>,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<()> {
     let c = net.config();
-    let builder = WindowBuilder::new(c.n_max, c.t_obs, c.profile == Profile::Pose)?;
+    let builder = WindowBuilder::new(c.n_max, c.t_obs, c.profile)?;
     let pool = ThreadPool::new(threads)?;
     let total = items.len();
     let batch = BATCH.min(total).max(1);
@@ -604,7 +605,7 @@ pub fn evaluate_windows(
     let kind = model.forecast_kind();
     predict_windows(
         &model,
-        false,
+        Profile::Xy,
         threads,
         windows,
         |w| (&w.observed, w.observed_times()),
@@ -815,7 +816,7 @@ pub struct CvFit {
 /// One window as [`fit_cv_family`] sees it.
 pub(crate) struct FitItem<'a> {
     /// Every observed row.
-    pub observed: &'a [Detection],
+    pub observed: &'a [TimedDetection],
     /// The observed frame times.
     pub times: &'a [f64],
     /// The scored agents' ids and true future positions.
@@ -843,12 +844,12 @@ pub(crate) fn fit_cv_family<'a>(
         let item = item?;
         windows += 1;
         let n = distinct_tracks(item.observed).max(1);
-        WindowBuilder::new(n, item.times.len(), false)?.build_into(
+        WindowBuilder::new(n, item.times.len(), Profile::Xy)?.build_into(
             item.observed,
             item.times,
             &mut built,
         )?;
-        let mut pred = cv.output(n, false);
+        let mut pred = cv.output(n, Profile::Xy);
         for (ki, cv_k) in ks.iter().enumerate() {
             cv_k.predict(&built, &mut pred)?;
             for (id, truth) in &item.scored {

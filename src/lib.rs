@@ -12,7 +12,7 @@
 //! use std::time::Duration;
 //! use streetcross::crossing::{CrossingPredictor, Safety, Verdict};
 //! use streetcross::io::image::decode_file;
-//! use streetcross::nets::tracker::FrameDetection;
+//! use streetcross::scene::{AgentClass, Detection};
 //!
 //! fn main() -> streetcross::Result<()> {
 //!     // ARCP weights (here a small test model with random weights), 2 threads.
@@ -25,7 +25,7 @@
 //!     for tick in 0..8 {
 //!         let t = tick as f64 * 0.4; // seconds, on the tracker's clock
 //!         let (x, y) = (4.0 - 0.5 * t as f32, 2.0); // metres
-//!         let seen = [FrameDetection { track_id: 7, class: 0, x, y, v: None, yaw: None }];
+//!         let seen = [Detection { track_id: 7, class: AgentClass::Pedestrian, x, y, v: None, yaw: None }];
 //!         // Detections beyond capacity also reach the window: Don't cross.
 //!         let _report = tracks.push_frame(t, &seen)?;
 //!         // Never panics, never errors. The image is None when the camera is
@@ -59,7 +59,8 @@
 //! ```
 //! use streetcross::kernels::ThreadPool;
 //! use streetcross::nets::ia_tcnn::IaTcnn;
-//! use streetcross::nets::window::{Detection, WindowBuilder};
+//! use streetcross::scene::window::WindowBuilder;
+//! use streetcross::scene::{AgentClass, Detection, TimedDetection};
 //! use streetcross::Isa;
 //!
 //! # fn main() -> streetcross::Result<()> {
@@ -68,21 +69,24 @@
 //! let mut ws = net.workspace(1); // allocated once; forward allocates nothing
 //!
 //! // Two pedestrians walking for 8 frames at 2.5 fps, in metres.
-//! let detections: Vec<Detection> = (0..8)
+//! let detections: Vec<TimedDetection> = (0..8)
 //!     .flat_map(|f| {
 //!         let t = f as f64 * 0.4;
-//!         [(1, 0.5 * f as f32, 0.0), (2, 4.0, 0.4 * f as f32)].map(|(id, x, y)| Detection {
+//!         [(1, 0.5 * f as f32, 0.0), (2, 4.0, 0.4 * f as f32)].map(|(id, x, y)| TimedDetection {
 //!             t,
-//!             track_id: id,
-//!             x,
-//!             y,
-//!             v: None,
-//!             yaw: None,
+//!             detection: Detection {
+//!                 track_id: id,
+//!                 class: AgentClass::Pedestrian,
+//!                 x,
+//!                 y,
+//!                 v: None,
+//!                 yaw: None,
+//!             },
 //!         })
 //!     })
 //!     .collect();
 //! let cfg = net.config();
-//! let window = WindowBuilder::new(cfg.n_max, cfg.t_obs, false)?.build_latest(&detections)?;
+//! let window = WindowBuilder::new(cfg.n_max, cfg.t_obs, cfg.profile)?.build_latest(&detections)?;
 //! let pred = net.forward(&pool, &window.data, &window.mask, &mut ws)?;
 //! // pred.mean is [1, N_max, T_pred, 2]: slot 0's first predicted position.
 //! assert_eq!(pred.mean.len(), cfg.n_max * cfg.t_pred * 2);
@@ -91,9 +95,11 @@
 //! # }
 //! ```
 //!
-//! Data flows one way: [`io`] reads files into typed tensors, [`nets`] wires
-//! layers built from [`kernels`], and the CLI sits on top. Only `kernels`
-//! contains `unsafe` code.
+//! Data flows one way, each layer using only those before it: [`error`];
+//! [`kernels`]; [`scene`] (detections, the window, the tracker); [`io`]
+//! (files into tensors and scenes); [`nets`] (layers built from kernels);
+//! [`crossing`] (the robot API); [`eval`]; [`ros2`]; the CLI on top
+//! (`tests/layering.rs` keeps it so). Only `kernels` contains `unsafe` code.
 
 pub mod crossing;
 pub mod error;
@@ -102,6 +108,7 @@ pub mod io;
 pub mod kernels;
 pub mod nets;
 pub mod ros2;
+pub mod scene;
 
 pub use error::{Error, Result};
 pub use kernels::Isa;

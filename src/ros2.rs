@@ -21,9 +21,9 @@
 
 use crate::crossing::{Light, LightState};
 use crate::error::{Error, Result};
-use crate::io::tracks::AgentClass;
 use crate::nets::ia_tcnn::Prediction;
-use crate::nets::window::Window;
+use crate::scene::AgentClass;
+use crate::scene::window::Window;
 
 /// `autoware_perception_msgs/ObjectClassification` labels.
 pub mod label {
@@ -75,15 +75,6 @@ pub fn agent_label(class: AgentClass) -> u8 {
         AgentClass::Car => label::CAR,
         AgentClass::Other => label::UNKNOWN,
     }
-}
-
-/// The label of a tracker class code numbered as [`AgentClass::ALL`]
-/// (0 pedestrian, 1 cyclist, 2 car, 3 other: the numbering of the track
-/// files' `class as u32`); any other code is [`label::UNKNOWN`].
-pub fn label_of_class_code(code: u32) -> u8 {
-    AgentClass::ALL
-        .get(code as usize)
-        .map_or(label::UNKNOWN, |&c| agent_label(c))
 }
 
 /// `geometry_msgs/Pose`: position (metres) and orientation (unit

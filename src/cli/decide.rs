@@ -15,7 +15,7 @@ use streetcross::io::tracks::{SOCIAL_GAN_FPS, TrackTable, read_csv, read_social_
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::Network;
 use streetcross::nets::ia_tcnn::IaTcnn;
-use streetcross::nets::window::WindowBuilder;
+use streetcross::scene::window::WindowBuilder;
 
 /// Reads a track file: `.csv` (t,track_id,class,x,y,v,yaw) or the ETH/UCY
 /// Social-GAN text format (anything else).
@@ -133,7 +133,7 @@ pub fn decide(mut args: Args) -> Result<()> {
         let t = rows[order[i]].t;
         frame.clear();
         while i < order.len() && rows[order[i]].t == t {
-            frame.push(rows[order[i]].frame_detection());
+            frame.push(rows[order[i]].detection);
             i += 1;
         }
         // A frame the tracker refuses is reported; the decision then sees
@@ -293,13 +293,14 @@ fn predict_with(
 ) -> Result<()> {
     let c = net.config();
     let frames = &table.frames_up_to(at, c.t_obs)?;
-    let builder = WindowBuilder::new(c.n_max, c.t_obs, c.features() == 5)?;
+    let builder = WindowBuilder::new(c.n_max, c.t_obs, c.profile)?;
     let window = if frames.len() == c.t_obs {
-        builder.build(&table.detections(), frames)?
+        builder.build(&table.rows, frames)?
     } else {
         let d: Vec<_> = table
-            .detections()
-            .into_iter()
+            .rows
+            .iter()
+            .copied()
             .filter(|d| d.t <= frames[frames.len() - 1])
             .collect();
         builder.build_latest(&d)?

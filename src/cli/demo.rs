@@ -30,8 +30,7 @@ use streetcross::crossing::{CrossingPredictor, Decision, Mode, Safety};
 use streetcross::eval::datasets::Split;
 use streetcross::eval::scenarios::{Episode, ScenarioSet, SimLabel, SimLight, read_info};
 use streetcross::io::image::{Rgb, decode_file};
-use streetcross::io::tracks::AgentClass;
-use streetcross::nets::tracker::FrameDetection;
+use streetcross::scene::{AgentClass, Detection, TimedDetection};
 
 /// The shipped simulated test split.
 const DEFAULT_DATA: &str = "data/scenarios";
@@ -162,11 +161,6 @@ fn open_episode(data: &Path, id: &str) -> Result<ScenarioSet> {
     Ok(ScenarioSet::open(data, split)?)
 }
 
-/// The caller's class code of the tracker (carried, never interpreted).
-fn class_code(c: AgentClass) -> u32 {
-    AgentClass::ALL.iter().position(|&a| a == c).unwrap_or(0) as u32
-}
-
 /// Pushes every tracker frame and decides at every tick, as a robot loop.
 fn play(
     root: &Path,
@@ -175,15 +169,11 @@ fn play(
     quiet: bool,
 ) -> Result<Vec<Played>> {
     let rows = &episode.tracks.rows;
-    let mut frames: Vec<(f64, Vec<FrameDetection>)> = Vec::new();
+    let mut frames: Vec<(f64, Vec<Detection>)> = Vec::new();
     let mut order: Vec<usize> = (0..rows.len()).collect();
     order.sort_by(|&a, &b| rows[a].t.total_cmp(&rows[b].t));
     for i in order {
-        let r = &rows[i];
-        let d = FrameDetection {
-            class: class_code(r.class),
-            ..r.frame_detection()
-        };
+        let (r, d) = (&rows[i], rows[i].detection);
         match frames.last_mut() {
             Some((t, f)) if *t == r.t => f.push(d),
             _ => frames.push((r.t, vec![d])),
@@ -372,12 +362,12 @@ fn light_color(l: SimLight) -> RGBColor {
     }
 }
 
-fn class_color(code: Option<u32>) -> RGBColor {
-    match code.and_then(|c| AgentClass::ALL.get(c as usize)) {
-        Some(AgentClass::Pedestrian) => RGBColor(120, 60, 160),
-        Some(AgentClass::Cyclist) => RGBColor(0, 140, 140),
-        Some(AgentClass::Car) => RGBColor(40, 40, 40),
-        _ => RGBColor(140, 100, 40),
+fn class_color(class: AgentClass) -> RGBColor {
+    match class {
+        AgentClass::Pedestrian => RGBColor(120, 60, 160),
+        AgentClass::Cyclist => RGBColor(0, 140, 140),
+        AgentClass::Car => RGBColor(40, 40, 40),
+        AgentClass::Other => RGBColor(140, 100, 40),
     }
 }
 
@@ -538,7 +528,7 @@ fn draw_scene<DB: DrawingBackend>(
         .filter(|r| r.t >= window_start && r.t <= p.t + 1e-6)
         .collect();
     sorted.sort_by(|a, b| a.t.total_cmp(&b.t));
-    for r in sorted {
+    for TimedDetection { detection: r, .. } in sorted {
         paths
             .entry(r.track_id)
             .or_insert_with(|| (r.class, Vec::new()))
@@ -549,7 +539,7 @@ fn draw_scene<DB: DrawingBackend>(
     ids.sort();
     for id in ids {
         let (class, pts) = &paths[id];
-        let color = class_color(Some(class_code(*class)));
+        let color = class_color(*class);
         let pts: Vec<(f64, f64)> = pts
             .iter()
             .copied()

@@ -24,9 +24,10 @@ use streetcross::eval::{self, EvalWindow, FRAME_DT, SCENES, T_OBS, T_PRED};
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::Network;
 use streetcross::nets::baselines::ConstantVelocity;
-use streetcross::nets::config::Profile;
+use streetcross::scene::Profile;
 use streetcross::nets::ia_tcnn::{IaTcnn, Prediction};
-use streetcross::nets::window::{Detection, Window, WindowBuilder};
+use streetcross::scene::TimedDetection;
+use streetcross::scene::window::{Window, WindowBuilder};
 
 /// Width of the PNG in pixels.
 pub const WIDTH: u32 = 1200;
@@ -313,7 +314,7 @@ fn scene_figure(
 /// The constant-velocity means of every observed agent, each from its last
 /// observed position (`--with-cv`).
 fn cv_lines(
-    detections: &[Detection],
+    detections: &[TimedDetection],
     frames: &[f64],
     dt: f32,
     observed: &BTreeMap<u64, Vec<(f64, f64)>>,
@@ -353,9 +354,10 @@ fn tracks_figure(
     let frames = &table.frames_up_to(at, t_obs)?;
     let (first, now) = (frames[0], frames[frames.len() - 1]);
     let dt = (now - first) / (frames.len() - 1) as f64;
-    let detections: Vec<Detection> = table
-        .detections()
-        .into_iter()
+    let detections: Vec<TimedDetection> = table
+        .rows
+        .iter()
+        .copied()
         .filter(|d| d.t >= first && d.t <= now)
         .collect();
     let (built, pred) = predict(model, &detections, frames, dt as f32, threads)?;
@@ -391,26 +393,27 @@ fn tracks_figure(
 /// the window it saw and its prediction (batch 1).
 fn predict(
     model: &PlotModel,
-    detections: &[Detection],
+    detections: &[TimedDetection],
     frames: &[f64],
     dt: f32,
     threads: usize,
 ) -> Result<(Window, Prediction)> {
     match model {
         PlotModel::Cv => {
-            let mut ids: Vec<u64> = detections.iter().map(|d| d.track_id).collect();
+            let mut ids: Vec<u64> = detections.iter().map(|d| d.detection.track_id).collect();
             ids.sort_unstable();
             ids.dedup();
             let n = ids.len().max(1);
-            let built = WindowBuilder::new(n, frames.len(), false)?.build(detections, frames)?;
+            let built =
+                WindowBuilder::new(n, frames.len(), Profile::Xy)?.build(detections, frames)?;
             let cv = ConstantVelocity::new(T_PRED, dt)?;
-            let mut pred = cv.output(n, false);
+            let mut pred = cv.output(n, Profile::Xy);
             cv.predict(&built, &mut pred)?;
             Ok((built, pred))
         }
         PlotModel::Net { net, .. } => {
             let c = net.config();
-            let builder = WindowBuilder::new(c.n_max, c.t_obs, false)?;
+            let builder = WindowBuilder::new(c.n_max, c.t_obs, Profile::Xy)?;
             let built = if frames.len() == c.t_obs {
                 builder.build(detections, frames)?
             } else {
@@ -425,11 +428,13 @@ fn predict(
 }
 
 /// Every agent's observed positions in time order, by track id.
-fn paths(detections: &[Detection]) -> BTreeMap<u64, Vec<(f64, f64)>> {
-    let mut rows: Vec<&Detection> = detections.iter().collect();
-    rows.sort_by(|a, b| a.track_id.cmp(&b.track_id).then(a.t.total_cmp(&b.t)));
+fn paths(detections: &[TimedDetection]) -> BTreeMap<u64, Vec<(f64, f64)>> {
+    let mut rows: Vec<&TimedDetection> = detections.iter().collect();
+    rows.sort_by(|a, b| {
+        (a.detection.track_id.cmp(&b.detection.track_id)).then(a.t.total_cmp(&b.t))
+    });
     let mut out: BTreeMap<u64, Vec<(f64, f64)>> = BTreeMap::new();
-    for d in rows {
+    for TimedDetection { detection: d, .. } in rows {
         out.entry(d.track_id)
             .or_default()
             .push((f64::from(d.x), f64::from(d.y)));

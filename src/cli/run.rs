@@ -9,7 +9,7 @@ use super::compare;
 use super::error::Result;
 use streetcross::Error;
 use streetcross::io::tensor_file::{read_tensors, write_tensors};
-use streetcross::io::weights::Tensor;
+use streetcross::io::tensor::Tensor;
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::Network;
 use streetcross::nets::arcp::{Arcp, ArcpInputs};

@@ -87,9 +87,10 @@ use crate::eval::datasets::{
     DUT_STRIDE_FRAMES, Dataset, Split, dut_clips, dut_observed, dut_split, locate,
 };
 use crate::eval::{Model, predict_windows};
-use crate::io::tracks::{AgentClass, DUT_FPS, TrackTable, read_dut};
+use crate::io::tracks::{DUT_FPS, TrackTable, read_dut};
 use crate::nets::ia_tcnn::Prediction;
-use crate::nets::window::{Detection, Window};
+use crate::scene::window::Window;
+use crate::scene::{AgentClass, Detection, Profile, TimedDetection};
 
 /// The robot's crossing speed by default, m/s (module docs).
 pub const DEFAULT_SPEED: f64 = 1.25;
@@ -192,13 +193,17 @@ impl Corridor {
 
     /// `d` in the corridor's frame ([`Self::local`]): position moved and
     /// turned, heading turned ([`Self::local_heading`]), speed kept.
-    pub fn local_detection(&self, d: &Detection) -> Detection {
+    pub fn local_detection(&self, timed: &TimedDetection) -> TimedDetection {
+        let d = &timed.detection;
         let [x, y] = self.local(f64::from(d.x), f64::from(d.y));
-        Detection {
-            x: x as f32,
-            y: y as f32,
-            yaw: d.yaw.map(|yaw| self.local_heading(f64::from(yaw)) as f32),
-            ..*d
+        TimedDetection {
+            detection: Detection {
+                x: x as f32,
+                y: y as f32,
+                yaw: d.yaw.map(|yaw| self.local_heading(f64::from(yaw)) as f32),
+                ..*d
+            },
+            ..*timed
         }
     }
 }
@@ -482,7 +487,7 @@ fn segment_enters(p0: [f64; 2], p1: [f64; 2], lo: [f64; 2], hi: [f64; 2]) -> Opt
 /// The true paths of every track of `table`: its rows by time, grow 0.
 pub fn true_paths(table: &TrackTable) -> Vec<AgentPath> {
     let mut by_id: HashMap<u64, AgentPath> = HashMap::new();
-    for r in &table.rows {
+    for &TimedDetection { t, detection: r } in &table.rows {
         by_id
             .entry(r.track_id)
             .or_insert_with(|| AgentPath {
@@ -492,7 +497,7 @@ pub fn true_paths(table: &TrackTable) -> Vec<AgentPath> {
             })
             .points
             .push(PathPoint {
-                t: r.t,
+                t,
                 x: f64::from(r.x),
                 y: f64::from(r.y),
                 grow: 0.0,
@@ -556,7 +561,7 @@ pub struct Tick {
     /// The observed sample times, ascending; the last is `t`.
     pub frame_times: Vec<f64>,
     /// Every observed detection of those samples (the motion model's input).
-    pub observed: Vec<Detection>,
+    pub observed: Vec<TimedDetection>,
     /// The label by the rule; `None` when the future is not fully annotated.
     pub label: Option<Label>,
     /// The camera's photo of the light at this tick, if any (simulated
@@ -589,7 +594,7 @@ impl Tick {
     /// frames, seen or not.
     fn observes(&self, scene: &Scene, id: u64) -> bool {
         match &self.tracker_classes {
-            None => self.observed.iter().any(|d| d.track_id == id),
+            None => self.observed.iter().any(|d| d.detection.track_id == id),
             Some(_) => {
                 let from = self.frame_times.first().copied().unwrap_or(self.t);
                 scene
@@ -627,8 +632,8 @@ pub struct Benchmark {
     pub dt: f64,
     /// Observed samples per tick.
     pub t_obs: usize,
-    /// Whether the detections carry speed and heading (DUT: yes).
-    pub pose: bool,
+    /// Whether the detections carry speed and heading (DUT: pose).
+    pub profile: Profile,
     /// The scenes.
     pub scenes: Vec<Scene>,
     /// Every tick, scene by scene, in time order, robot by robot.
@@ -714,7 +719,7 @@ impl Benchmark {
             rule: self.rule,
             dt: self.dt,
             t_obs: self.t_obs,
-            pose: self.pose,
+            profile: self.profile,
             scenes,
             ticks,
         }
@@ -790,7 +795,7 @@ pub fn dut_benchmark(
         rule,
         dt: p.dt,
         t_obs: p.t_obs,
-        pose: true,
+        profile: Profile::Pose,
         scenes: Vec::new(),
         ticks: Vec::new(),
     };
@@ -872,10 +877,10 @@ pub fn track_benchmark(
     // Microseconds from the first sample: whole numbers for the step count.
     let micros = times.iter().map(|t| ((t - times[0]) * 1e6).round() as u64);
     let dt = crate::io::tracks::most_common_step(micros).unwrap_or(1) as f64 / 1e6;
-    let mut by_time: Vec<Vec<Detection>> = vec![Vec::new(); times.len()];
+    let mut by_time: Vec<Vec<TimedDetection>> = vec![Vec::new(); times.len()];
     for r in &table.rows {
         if let Ok(i) = times.binary_search_by(|t| t.total_cmp(&r.t)) {
-            by_time[i].push(r.detection());
+            by_time[i].push(*r);
         }
     }
     let name = table.source.clone();
@@ -884,7 +889,7 @@ pub fn track_benchmark(
         rule,
         dt,
         t_obs,
-        pose: false,
+        profile: Profile::Xy,
         scenes: vec![Scene::from_table(&name, table)],
         ticks: Vec::new(),
     };
@@ -961,7 +966,7 @@ pub fn survey_dut_crosswalk(tables: &[TrackTable]) -> Option<CrosswalkSurvey> {
                 crossers.push(pts.iter().map(|p| [p.x, p.y]).collect());
             }
         }
-        for r in &table.rows {
+        for TimedDetection { detection: r, .. } in &table.rows {
             if r.class == AgentClass::Car && r.v.is_some_and(|v| v > 0.5) {
                 cars.push([f64::from(r.x), f64::from(r.y)]);
             }
@@ -1167,7 +1172,7 @@ impl CrossingMethod for PredictThenRule<'_> {
         let sigma_k = self.sigma_k;
         predict_windows(
             &self.model,
-            bench.pose,
+            bench.profile,
             self.threads,
             ticks,
             |t| (t.observed.as_slice(), t.frame_times.as_slice()),

@@ -110,13 +110,12 @@ use crate::eval::{
 };
 use crate::io::tensor_file::write_tensors;
 use crate::io::tracks::{
-    AgentClass, DUT_FPS, TRAJNET_FPS, TrackRow, TrackTable, TrajnetScene, most_common_step,
-    read_dut, read_trajnet,
+    DUT_FPS, TRAJNET_FPS, TrackTable, TrajnetScene, most_common_step, read_dut, read_trajnet,
 };
 use crate::nets::baselines::ConstantVelocity;
-use crate::nets::config::Profile;
 use crate::nets::ia_tcnn::Prediction;
-use crate::nets::window::{Detection, Window, WindowBuilder};
+use crate::scene::window::{Window, WindowBuilder};
+use crate::scene::{AgentClass, Detection, Profile, TimedDetection};
 
 /// The L-CAS file, relative to the data folder.
 pub const LCAS_FILE: &str = "lcas/trajnetpp/lcas.ndjson";
@@ -285,14 +284,10 @@ impl Protocol {
         self.profile.features()
     }
 
-    fn pose(&self) -> bool {
-        self.profile == Profile::Pose
-    }
-
     fn shape(&self) -> WindowShape {
         WindowShape {
             t_obs: self.t_obs,
-            pose: self.pose(),
+            profile: self.profile,
             min_scored: self.min_scored,
         }
     }
@@ -313,7 +308,7 @@ impl Protocol {
 /// What cutting a window needs to know of a protocol.
 struct WindowShape {
     t_obs: usize,
-    pose: bool,
+    profile: Profile,
     min_scored: usize,
 }
 
@@ -349,8 +344,8 @@ pub struct State {
 
 impl State {
     /// The state as features: `(x, y)` or `(x, y, v, qw, qz)`.
-    pub fn features(&self, pose: bool) -> Vec<f32> {
-        if pose {
+    pub fn features(&self, profile: Profile) -> Vec<f32> {
+        if profile == Profile::Pose {
             let half = f64::from(self.yaw) / 2.0;
             vec![self.x, self.y, self.v, half.cos() as f32, half.sin() as f32]
         } else {
@@ -385,7 +380,7 @@ pub struct DatasetWindow {
     pub frame_times: Vec<f64>,
     /// Every row of the observed samples, in file order; for `pose` with
     /// `v` and `yaw` set by the feature rule.
-    pub observed: Vec<Detection>,
+    pub observed: Vec<TimedDetection>,
     /// Every agent of `observed`, by ascending track id.
     pub agents: Vec<AgentTruth>,
 }
@@ -638,18 +633,21 @@ pub fn dut_clip_windows(
 /// `t = frame / 23.976`, and `v`, `yaw` by the feature rule ([module
 /// docs](self), "Pose features"). For windows that end where no full
 /// 20-sample window exists (the crossing benchmark's ticks).
-pub fn dut_observed(table: &TrackTable, ticks: &[Vec<u64>]) -> Result<Vec<Vec<Detection>>> {
+pub fn dut_observed(
+    table: &TrackTable,
+    ticks: &[Vec<u64>],
+) -> Result<Vec<Vec<TimedDetection>>> {
     let index = TrackIndex::new(table, DUT_FPS)?;
     let at = |f: u64| f as f64 / DUT_FPS;
     Ok(ticks
         .iter()
-        .map(|frames| index.observed(frames, true, DUT_STRIDE_FRAMES, &at, DUT_FPS))
+        .map(|frames| index.observed(frames, Profile::Pose, DUT_STRIDE_FRAMES, &at, DUT_FPS))
         .collect())
 }
 
 /// A table's rows by track and by integer frame (`round(t * fps)`).
 struct TrackIndex<'a> {
-    rows: &'a [TrackRow],
+    rows: &'a [TimedDetection],
     fps: f64,
     /// Per track: (frame, row index), ascending frame.
     tracks: HashMap<u64, Vec<(u64, usize)>>,
@@ -666,7 +664,7 @@ impl<'a> TrackIndex<'a> {
         let mut by_frame: HashMap<u64, Vec<usize>> = HashMap::new();
         for (i, r) in table.rows.iter().enumerate() {
             let f = (r.t * fps).round() as u64;
-            tracks.entry(r.track_id).or_default().push((f, i));
+            tracks.entry(r.detection.track_id).or_default().push((f, i));
             by_frame.entry(f).or_default().push(i);
         }
         let mut problems = Vec::new();
@@ -700,15 +698,15 @@ impl<'a> TrackIndex<'a> {
         })
     }
 
-    fn row_at(&self, id: u64, frame: u64) -> Option<&TrackRow> {
+    fn row_at(&self, id: u64, frame: u64) -> Option<&Detection> {
         let list = self.tracks.get(&id)?;
         let i = list.binary_search_by_key(&frame, |&(f, _)| f).ok()?;
-        Some(&self.rows[list[i].1])
+        Some(&self.rows[list[i].1].detection)
     }
 
     /// The row the past difference at `frame` starts from: the latest at or
     /// before `frame - lag`, else the track's first row if before `frame`.
-    fn past_row(&self, id: u64, frame: u64, lag: u64) -> Option<(u64, &TrackRow)> {
+    fn past_row(&self, id: u64, frame: u64, lag: u64) -> Option<(u64, &Detection)> {
         let list = self.tracks.get(&id)?;
         let pick = match frame.checked_sub(lag) {
             Some(target) => {
@@ -718,7 +716,7 @@ impl<'a> TrackIndex<'a> {
             None => None,
         };
         let (f, i) = pick.or_else(|| list.first().copied().filter(|&(f, _)| f < frame))?;
-        Some((f, &self.rows[i]))
+        Some((f, &self.rows[i].detection))
     }
 
     /// The state of track `id` at `frame` by the feature rule.
@@ -775,12 +773,12 @@ impl<'a> TrackIndex<'a> {
     fn observed(
         &self,
         obs: &[u64],
-        pose: bool,
+        profile: Profile,
         lag: u64,
         time_of: &dyn Fn(u64) -> f64,
         fps: f64,
-    ) -> Vec<Detection> {
-        self.detections(&self.rows_in(obs), pose, lag, time_of, fps)
+    ) -> Vec<TimedDetection> {
+        self.detections(&self.rows_in(obs), profile, lag, time_of, fps)
     }
 
     /// Indices of the rows at the frames `frames`, in file order.
@@ -799,22 +797,26 @@ impl<'a> TrackIndex<'a> {
     fn detections(
         &self,
         rows: &[usize],
-        pose: bool,
+        profile: Profile,
         lag: u64,
         time_of: &dyn Fn(u64) -> f64,
         fps: f64,
-    ) -> Vec<Detection> {
+    ) -> Vec<TimedDetection> {
         rows.iter()
             .map(|&i| {
                 let r = &self.rows[i];
                 let f = (r.t * self.fps).round() as u64;
-                let mut d = r.detection();
-                d.t = time_of(f);
-                d.v = None;
-                d.yaw = None;
-                if pose && let Some(s) = self.state(r.track_id, f, lag, fps) {
-                    d.v = Some(s.v);
-                    d.yaw = Some(s.yaw);
+                let mut d = TimedDetection {
+                    t: time_of(f),
+                    ..*r
+                };
+                d.detection.v = None;
+                d.detection.yaw = None;
+                if profile == Profile::Pose
+                    && let Some(s) = self.state(r.detection.track_id, f, lag, fps)
+                {
+                    d.detection.v = Some(s.v);
+                    d.detection.yaw = Some(s.yaw);
                 }
                 d
             })
@@ -836,10 +838,9 @@ impl<'a> TrackIndex<'a> {
         time_of: &dyn Fn(u64) -> f64,
         fps: f64,
     ) -> Option<DatasetWindow> {
-        let pose = p.pose;
         let (obs, fut) = seq.split_at(p.t_obs);
         let rows = self.rows_in(obs);
-        let mut ids: Vec<u64> = rows.iter().map(|&i| self.rows[i].track_id).collect();
+        let mut ids: Vec<u64> = rows.iter().map(|&i| self.rows[i].detection.track_id).collect();
         ids.sort_unstable();
         ids.dedup();
         let agents: Vec<AgentTruth> = ids
@@ -848,7 +849,7 @@ impl<'a> TrackIndex<'a> {
                 track_id: id,
                 class: self.tracks[&id]
                     .first()
-                    .map_or(AgentClass::Other, |&(_, i)| self.rows[i].class),
+                    .map_or(AgentClass::Other, |&(_, i)| self.rows[i].detection.class),
                 scored: seq.iter().all(|&f| self.row_at(id, f).is_some()),
                 future: fut.iter().map(|&f| self.state(id, f, lag, fps)).collect(),
             })
@@ -856,7 +857,7 @@ impl<'a> TrackIndex<'a> {
         if agents.iter().filter(|a| a.scored).count() < p.min_scored {
             return None;
         }
-        let observed = self.detections(&rows, pose, lag, time_of, fps);
+        let observed = self.detections(&rows, p.profile, lag, time_of, fps);
         Some(DatasetWindow {
             split,
             key,
@@ -964,7 +965,7 @@ pub fn evaluate_spec_windows(
     let kind = model.forecast_kind();
     predict_windows(
         &model,
-        pose,
+        spec.profile,
         threads,
         windows,
         |w| (&w.observed, w.observed_times()),
@@ -1235,7 +1236,7 @@ pub fn trajnet_windows(
     let n = opts.t_obs + opts.t_pred;
     let shape = WindowShape {
         t_obs: opts.t_obs,
-        pose: false,
+        profile: Profile::Xy,
         min_scored: MIN_SCORED,
     };
     let mut problems: Vec<String> = Vec::new();
@@ -1354,20 +1355,20 @@ pub fn export_windows(
     windows: &[DatasetWindow],
     n_max: usize,
 ) -> Result<ExportedWindows> {
-    window_tensors(p.pose(), p.t_obs, p.t_pred, windows, n_max)
+    window_tensors(p.profile, p.t_obs, p.t_pred, windows, n_max)
 }
 
 /// [`export_windows`] for any shape: `pose` features or `(x, y)`, `t_obs`
 /// observed and `t_pred` predicted samples.
 fn window_tensors(
-    pose: bool,
+    profile: Profile,
     t_obs: usize,
     t_pred: usize,
     windows: &[DatasetWindow],
     n_max: usize,
 ) -> Result<ExportedWindows> {
-    let nf = if pose { 5 } else { 2 };
-    let builder = WindowBuilder::new(n_max, t_obs, pose)?;
+    let nf = profile.features();
+    let builder = WindowBuilder::new(n_max, t_obs, profile)?;
     let w_count = windows.len();
     let mut out = ExportedWindows {
         windows: w_count,
@@ -1405,7 +1406,7 @@ fn window_tensors(
                 let Some(s) = s else { continue };
                 let o = base * t_pred + k;
                 out.future_mask[o] = 1.0;
-                out.future[o * nf..(o + 1) * nf].copy_from_slice(&s.features(pose));
+                out.future[o * nf..(o + 1) * nf].copy_from_slice(&s.features(profile));
             }
         }
     }
@@ -1515,7 +1516,7 @@ pub fn scenario_windows(set: &crate::eval::scenarios::ScenarioSet) -> Result<Vec
     let fps = 1.0 / dt;
     let shape = WindowShape {
         t_obs: SCENARIOS_T_OBS,
-        pose: false,
+        profile: Profile::Xy,
         min_scored: MIN_SCORED,
     };
     let n = SCENARIOS_T_OBS + SCENARIOS_T_PRED;
@@ -1553,7 +1554,7 @@ pub fn write_scenario_export(
             "no windows to export",
         ));
     }
-    let e = window_tensors(false, SCENARIOS_T_OBS, SCENARIOS_T_PRED, windows, n_max)?;
+    let e = window_tensors(Profile::Xy, SCENARIOS_T_OBS, SCENARIOS_T_PRED, windows, n_max)?;
     let dt = set.info.dt_tracks;
     let keys: Vec<&str> = windows.iter().map(|w| w.key.as_str()).collect();
     let meta: HashMap<String, String> = [

@@ -19,7 +19,7 @@
 //! `ticks.csv` with the episode's corridor, the true light, the photo and
 //! the kind. A tick observes the tracker's last `t_obs` frames up to it
 //! (`tracks.csv`, times on the `dt_tracks` grid), the window the robot's
-//! [`crate::nets::tracker::TrackerWindow`] would hold. The label is the
+//! [`crate::scene::tracker::TrackerWindow`] would hold. The label is the
 //! engine's own: [`CrossingRule::label`] on `truth.csv` with the rule of
 //! `dataset.json`; [`ScenarioSet::label_mismatches`] lists every tick where
 //! it differs from the simulator's `ticks.csv`.
@@ -46,13 +46,15 @@ use crate::eval::crossing::{
 };
 use crate::eval::datasets::Split;
 use crate::io::image::{Preprocess, decode_file};
-use crate::io::tracks::{AgentClass, TrackTable, read_csv};
+use crate::io::tracks::{TrackTable, read_csv};
 use crate::kernels::ThreadPool;
 use crate::nets::attenet::Attenet;
-use crate::nets::config::{FeatureConfig, IaTcnnConfig, Profile};
+use crate::nets::config::{FeatureConfig, IaTcnnConfig};
+use crate::scene::Profile;
 use crate::nets::forest::{self, Forest};
 use crate::nets::ncp::Ncp;
-use crate::nets::window::{Detection, Window, WindowBuilder};
+use crate::scene::window::{Window, WindowBuilder};
+use crate::scene::{AgentClass, TimedDetection};
 
 /// `format` of `dataset.json`.
 pub const FORMAT: &str = "streetcross-scenarios";
@@ -448,7 +450,7 @@ impl ScenarioSet {
             rule: self.info.rule,
             dt,
             t_obs,
-            pose: false,
+            profile: Profile::Xy,
             scenes: Vec::with_capacity(self.episodes.len()),
             ticks: Vec::new(),
         };
@@ -459,7 +461,7 @@ impl ScenarioSet {
                 let first = st.frame as i64 - t_obs as i64 + 1;
                 let frames: Vec<i64> = (first..=st.frame as i64).collect();
                 let frame_times: Vec<f64> = frames.iter().map(|&k| k as f64 * dt).collect();
-                let observed: Vec<(Detection, AgentClass)> = frames
+                let observed: Vec<TimedDetection> = frames
                     .iter()
                     .filter(|&&k| k >= 0)
                     .filter_map(|&k| by_frame.get(&(k as u64)))
@@ -473,11 +475,11 @@ impl ScenarioSet {
                     t: st.frame as f64 * dt,
                     light: st.light.state(),
                     frame_times,
-                    observed: observed.iter().map(|(d, _)| *d).collect(),
+                    tracker_classes: Some(tracker_classes(&observed)),
+                    observed,
                     label: None,
                     image: st.image.as_ref().map(|p| self.root.join(p)),
                     kind: Some(ep.kind.name().to_owned()),
-                    tracker_classes: Some(tracker_classes(&observed)),
                 });
             }
         }
@@ -516,24 +518,23 @@ impl ScenarioSet {
     }
 }
 
-/// Detections of each tracker frame (`round(t / dt)`), with their class.
-fn frames_of(tracks: &TrackTable, dt: f64) -> HashMap<u64, Vec<(Detection, AgentClass)>> {
-    let mut out: HashMap<u64, Vec<(Detection, AgentClass)>> = HashMap::new();
+/// Detections of each tracker frame (`round(t / dt)`), at the frame's time.
+fn frames_of(tracks: &TrackTable, dt: f64) -> HashMap<u64, Vec<TimedDetection>> {
+    let mut out: HashMap<u64, Vec<TimedDetection>> = HashMap::new();
     for r in &tracks.rows {
         let k = (r.t / dt).round() as u64;
-        let mut d = r.detection();
-        d.t = k as f64 * dt;
-        out.entry(k).or_default().push((d, r.class));
+        let t = k as f64 * dt;
+        out.entry(k).or_default().push(TimedDetection { t, ..*r });
     }
     out
 }
 
 /// The tracker's class of each observed track, by ascending id: its
 /// newest detection's.
-fn tracker_classes(observed: &[(Detection, AgentClass)]) -> Vec<(u64, AgentClass)> {
+fn tracker_classes(observed: &[TimedDetection]) -> Vec<(u64, AgentClass)> {
     let mut newest: Vec<(u64, f64, AgentClass)> = observed
         .iter()
-        .map(|(d, c)| (d.track_id, d.t, *c))
+        .map(|r| (r.detection.track_id, r.t, r.detection.class))
         .collect();
     newest.sort_by(|a, b| a.0.cmp(&b.0).then(b.1.total_cmp(&a.1)));
     newest.dedup_by_key(|n| n.0);
@@ -739,7 +740,7 @@ fn check_grid(tracks: &TrackTable, dt: f64, path: &Path) -> Result<()> {
         .map(|r| {
             format!(
                 "t = {} s (track {}) is off the tracker grid k * {dt} s",
-                r.t, r.track_id
+                r.t, r.detection.track_id
             )
         })
         .collect();
@@ -1281,7 +1282,7 @@ impl CrossingMethod for ForestDecision<'_> {
 
 /// The window builder of an IA-TCNN config (slots, frames, profile).
 pub fn window_builder(c: &IaTcnnConfig) -> Result<WindowBuilder> {
-    WindowBuilder::new(c.n_max, c.t_obs, c.profile == Profile::Pose)
+    WindowBuilder::new(c.n_max, c.t_obs, c.profile)
 }
 
 /// Relative difference between a model's `frame_interval` and a
@@ -1313,7 +1314,7 @@ pub fn check_motion_model(what: &str, c: &IaTcnnConfig, bench: &Benchmark) -> Re
             bench.dt
         ));
     }
-    if bench.pose && c.profile != Profile::Pose {
+    if bench.profile == Profile::Pose && c.profile != Profile::Pose {
         problems.push(format!(
             "the model reads the {} profile, the benchmark's detections are pose (they carry \
              measured speed and heading)",

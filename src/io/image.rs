@@ -63,9 +63,8 @@ impl Fit {
     }
 }
 
-/// Preprocessing settings (from the AtteNet config: resize, size, mean,
-/// std, fit; [`AttenetConfig::preprocess`](crate::nets::config::AttenetConfig::preprocess)
-/// builds them).
+/// Preprocessing settings: the AtteNet config's resize, size, mean, std
+/// and fit (`docs/contract.md#config`), which the network's config builds.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Preprocess {
     /// Length the shorter side is resized to ([`Fit::Crop`] only).

@@ -3,6 +3,7 @@
 
 pub mod dtype;
 pub mod image;
+pub mod tensor;
 pub mod tensor_file;
 pub mod tracks;
 pub mod weights;

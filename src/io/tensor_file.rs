@@ -14,7 +14,7 @@ use std::path::Path;
 use serde_json::Value;
 
 use super::dtype::{bf16_to_f32, f16_to_f32};
-use super::weights::{IntTensor, Tensor, TensorInfo};
+use super::tensor::{IntTensor, Tensor, TensorInfo};
 use crate::error::{Error, Problems, Result};
 
 /// Largest header accepted, as in the reference safetensors reader.

@@ -32,8 +32,7 @@ use std::fmt;
 use std::path::Path;
 
 use crate::error::{Error, Result};
-use crate::nets::tracker::FrameDetection;
-use crate::nets::window::Detection;
+use crate::scene::{AgentClass, Detection, TimedDetection};
 
 /// Most problems listed one by one in an error; the rest are counted.
 pub const MAX_PROBLEMS: usize = 20;
@@ -64,126 +63,16 @@ const DUT_VEH_HEADER: [&str; 7] = [
 /// longer holds every integer.
 const MAX_EXACT_FLOAT_INT: f64 = 9_007_199_254_740_992.0;
 
-/// What kind of agent a track is.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum AgentClass {
-    /// A person on foot.
-    Pedestrian,
-    /// A person on a bicycle.
-    Cyclist,
-    /// A car or other motor vehicle.
-    Car,
-    /// Anything else.
-    Other,
-}
-
-impl AgentClass {
-    /// Every class, in declaration order.
-    pub const ALL: [AgentClass; 4] = [
-        AgentClass::Pedestrian,
-        AgentClass::Cyclist,
-        AgentClass::Car,
-        AgentClass::Other,
-    ];
-
-    /// Parses a class label, ignoring case and surrounding whitespace:
-    /// `pedestrian`/`ped`/`person`, `cyclist`/`bicycle`/`bike`,
-    /// `car`/`vehicle`/`veh`; any other non-empty label is
-    /// [`AgentClass::Other`]. `None` for an empty label.
-    pub fn parse(label: &str) -> Option<AgentClass> {
-        let label = label.trim().to_ascii_lowercase();
-        Some(match label.as_str() {
-            "" => return None,
-            "pedestrian" | "ped" | "person" => AgentClass::Pedestrian,
-            "cyclist" | "bicycle" | "bike" => AgentClass::Cyclist,
-            "car" | "vehicle" | "veh" => AgentClass::Car,
-            _ => AgentClass::Other,
-        })
-    }
-
-    /// Lower-case display name; [`AgentClass::parse`] maps it back.
-    pub fn name(self) -> &'static str {
-        match self {
-            AgentClass::Pedestrian => "pedestrian",
-            AgentClass::Cyclist => "cyclist",
-            AgentClass::Car => "car",
-            AgentClass::Other => "other",
-        }
-    }
-
-    /// The display names of [`AgentClass::ALL`], in the same order.
-    pub fn names() -> [&'static str; 4] {
-        Self::ALL.map(Self::name)
-    }
-}
-
-impl fmt::Display for AgentClass {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-/// One observation of one tracked agent.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct TrackRow {
-    /// Time, seconds.
-    pub t: f64,
-    /// Track id; one agent per id within a table.
-    pub track_id: u64,
-    /// Kind of agent.
-    pub class: AgentClass,
-    /// Position x, meters.
-    pub x: f32,
-    /// Position y, meters.
-    pub y: f32,
-    /// Speed, m/s, when the source gives it.
-    pub v: Option<f32>,
-    /// Heading, radians, when the source gives it.
-    pub yaw: Option<f32>,
-}
-
-impl TrackRow {
-    /// The row as a window-builder detection (the class is dropped).
-    pub fn detection(&self) -> Detection {
-        Detection {
-            t: self.t,
-            track_id: self.track_id,
-            x: self.x,
-            y: self.y,
-            v: self.v,
-            yaw: self.yaw,
-        }
-    }
-
-    /// The row as one detection of a streaming frame, its class as the
-    /// [`AgentClass`] discriminant.
-    pub fn frame_detection(&self) -> FrameDetection {
-        FrameDetection {
-            track_id: self.track_id,
-            class: self.class as u32,
-            x: self.x,
-            y: self.y,
-            v: self.v,
-            yaw: self.yaw,
-        }
-    }
-}
-
 /// All rows of a file, in file order, with where they came from.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct TrackTable {
     /// The path or name the rows were read from.
     pub source: String,
-    /// Every row, in file order.
-    pub rows: Vec<TrackRow>,
+    /// Every row, in file order: a time and what was detected then.
+    pub rows: Vec<TimedDetection>,
 }
 
 impl TrackTable {
-    /// Every row as a [`Detection`], in row order.
-    pub fn detections(&self) -> Vec<Detection> {
-        self.rows.iter().map(TrackRow::detection).collect()
-    }
-
     /// The distinct times of the rows, ascending.
     pub fn times(&self) -> Vec<f64> {
         let mut t: Vec<f64> = self.rows.iter().map(|r| r.t).collect();
@@ -209,7 +98,7 @@ impl TrackTable {
 
     /// The distinct track ids, ascending.
     pub fn track_ids(&self) -> Vec<u64> {
-        let mut ids: Vec<u64> = self.rows.iter().map(|r| r.track_id).collect();
+        let mut ids: Vec<u64> = self.rows.iter().map(|r| r.detection.track_id).collect();
         ids.sort_unstable();
         ids.dedup();
         ids
@@ -221,11 +110,11 @@ impl TrackTable {
     pub fn to_csv(&self) -> String {
         let mut out = CSV_HEADER.join(",");
         out.push('\n');
-        for r in &self.rows {
+        for TimedDetection { t, detection: r } in &self.rows {
             let opt = |v: Option<f32>| v.map(|v| v.to_string()).unwrap_or_default();
             out.push_str(&format!(
                 "{},{},{},{},{},{},{}\n",
-                r.t,
+                t,
                 r.track_id,
                 r.class,
                 r.x,
@@ -308,14 +197,16 @@ pub fn parse_csv(text: &str, source: &str) -> Result<TrackTable> {
         if let (Some(t), Some(track_id), Some(class), Some(x), Some(y), Some(v), Some(yaw)) =
             (t, track_id, class, x, y, v, yaw)
         {
-            rows.push(TrackRow {
+            rows.push(TimedDetection {
                 t,
-                track_id,
-                class,
-                x,
-                y,
-                v,
-                yaw,
+                detection: Detection {
+                    track_id,
+                    class,
+                    x,
+                    y,
+                    v,
+                    yaw,
+                },
             });
         }
     }
@@ -355,14 +246,16 @@ pub fn parse_social_gan(text: &str, source: &str, frames_per_second: f64) -> Res
         let x = rep.float32(n, "x", f[2]);
         let y = rep.float32(n, "y", f[3]);
         if let (Some(frame), Some(track_id), Some(x), Some(y)) = (frame, track_id, x, y) {
-            rows.push(TrackRow {
+            rows.push(TimedDetection {
                 t: frame as f64 / frames_per_second,
-                track_id,
-                class: AgentClass::Pedestrian,
-                x,
-                y,
-                v: None,
-                yaw: None,
+                detection: Detection {
+                    track_id,
+                    class: AgentClass::Pedestrian,
+                    x,
+                    y,
+                    v: None,
+                    yaw: None,
+                },
             });
         }
     }
@@ -411,14 +304,16 @@ pub fn parse_trajnet(text: &str, source: &str) -> Result<(TrackTable, Vec<Trajne
                 let x = json_f32(&mut rep, n, "track", body, "x");
                 let y = json_f32(&mut rep, n, "track", body, "y");
                 if let (Some(f), Some(p), Some(x), Some(y)) = (f, p, x, y) {
-                    rows.push(TrackRow {
+                    rows.push(TimedDetection {
                         t: f as f64 / TRAJNET_FPS,
-                        track_id: p,
-                        class: AgentClass::Pedestrian,
-                        x,
-                        y,
-                        v: None,
-                        yaw: None,
+                        detection: Detection {
+                            track_id: p,
+                            class: AgentClass::Pedestrian,
+                            x,
+                            y,
+                            v: None,
+                            yaw: None,
+                        },
                     });
                 }
             }
@@ -566,14 +461,16 @@ pub fn parse_dut(
                 Some(yaw),
             ) = (track_id, frame, class, x, y, v, yaw)
             {
-                rows.push(TrackRow {
+                rows.push(TimedDetection {
                     t: frame as f64 / DUT_FPS,
-                    track_id,
-                    class,
-                    x,
-                    y,
-                    v: Some(v),
-                    yaw: Some(yaw),
+                    detection: Detection {
+                        track_id,
+                        class,
+                        x,
+                        y,
+                        v: Some(v),
+                        yaw: Some(yaw),
+                    },
                 });
             }
         }
@@ -837,7 +734,7 @@ impl Report {
     }
 
     /// The table, or every problem as one [`Error::Invalid`].
-    fn finish(self, rows: Vec<TrackRow>) -> Result<TrackTable> {
+    fn finish(self, rows: Vec<TimedDetection>) -> Result<TrackTable> {
         if self.list.is_empty() {
             return Ok(TrackTable {
                 source: self.what,

@@ -8,37 +8,9 @@ use std::path::Path;
 
 use serde_json::Value;
 
+use super::tensor::{IntTensor, Tensor, TensorInfo};
 use super::tensor_file::{self, Metadata, NUM_BATCHES_TRACKED, json_kind};
 use crate::error::{Error, Problems, Result};
-
-/// A dense row-major f32 tensor.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Tensor {
-    /// Size of every axis, outermost first.
-    pub shape: Vec<usize>,
-    /// The elements, row-major; `data.len()` is the product of `shape`.
-    pub data: Vec<f32>,
-}
-
-/// A dense row-major i32 tensor (index arrays such as a forest's nodes).
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct IntTensor {
-    /// Size of every axis, outermost first.
-    pub shape: Vec<usize>,
-    /// The elements, row-major; `data.len()` is the product of `shape`.
-    pub data: Vec<i32>,
-}
-
-/// One tensor as the file's header lists it (for `streetcross inspect`).
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct TensorInfo {
-    /// The tensor's name.
-    pub name: String,
-    /// The dtype as stored: `"F32"`, `"F16"`, `"BF16"`, `"I64"`, ...
-    pub dtype: String,
-    /// The shape as stored.
-    pub shape: Vec<usize>,
-}
 
 /// A validated weight file: every float tensor converted to f32 and finite,
 /// and the config object from `__metadata__["config"]`.

@@ -16,7 +16,8 @@
 
 use crate::error::{Error, Result};
 use crate::nets::ia_tcnn::Prediction;
-use crate::nets::window::Window;
+use crate::scene::Profile;
+use crate::scene::window::Window;
 
 /// How a CV prediction's uncertainty grows with look-ahead time `t`:
 /// `sigma(t) = at_zero + per_second * t` (metres; m/s for speed).
@@ -93,9 +94,9 @@ impl ConstantVelocity {
 
     /// An output buffer for windows of `n_max` slots (pose: speed and
     /// heading too).
-    pub fn output(&self, n_max: usize, pose: bool) -> Prediction {
+    pub fn output(&self, n_max: usize, profile: Profile) -> Prediction {
         let steps = n_max * self.t_pred;
-        let dims = if pose { 3 } else { 2 };
+        let dims = profile.mean_dims();
         Prediction {
             batch: 1,
             n_max,
@@ -105,7 +106,7 @@ impl ConstantVelocity {
             sigma: vec![0.0; steps * dims],
             rho: vec![0.0; steps],
             p_valid: vec![0.0; steps],
-            quat: if pose {
+            quat: if profile == Profile::Pose {
                 vec![0.0; steps * 2]
             } else {
                 Vec::new()
@@ -270,8 +271,8 @@ impl CvGauss {
     }
 
     /// An output buffer for windows of `n_max` slots.
-    pub fn output(&self, n_max: usize, pose: bool) -> Prediction {
-        self.cv.output(n_max, pose)
+    pub fn output(&self, n_max: usize, profile: Profile) -> Prediction {
+        self.cv.output(n_max, profile)
     }
 
     /// Predicts every slot of `window` into `out`: the CV prediction, then
@@ -324,8 +325,8 @@ impl CvS {
     }
 
     /// An output buffer for windows of `n_max` slots.
-    pub fn output(&self, n_max: usize, pose: bool) -> Prediction {
-        self.cv.output(n_max, pose)
+    pub fn output(&self, n_max: usize, profile: Profile) -> Prediction {
+        self.cv.output(n_max, profile)
     }
 
     /// The means: exactly the CV prediction.
@@ -467,17 +468,21 @@ impl CvTlrRule {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::nets::window::{Detection, WindowBuilder};
+    use crate::scene::window::WindowBuilder;
+    use crate::scene::{AgentClass, Detection, TimedDetection};
 
-    fn walk(id: u64, x0: f32, y0: f32, vx: f32, vy: f32, frames: usize) -> Vec<Detection> {
+    fn walk(id: u64, x0: f32, y0: f32, vx: f32, vy: f32, frames: usize) -> Vec<TimedDetection> {
         (0..frames)
-            .map(|f| Detection {
+            .map(|f| TimedDetection {
                 t: f as f64 * 0.4,
-                track_id: id,
-                x: x0 + vx * 0.4 * f as f32,
-                y: y0 + vy * 0.4 * f as f32,
-                v: None,
-                yaw: None,
+                detection: Detection {
+                    track_id: id,
+                    class: AgentClass::Pedestrian,
+                    x: x0 + vx * 0.4 * f as f32,
+                    y: y0 + vy * 0.4 * f as f32,
+                    v: None,
+                    yaw: None,
+                },
             })
             .collect()
     }
@@ -486,12 +491,12 @@ mod tests {
     fn straight_walkers_are_extrapolated_exactly() {
         let mut dets = walk(1, 0.0, 5.0, 1.0, 0.0, 8);
         dets.extend(walk(2, 3.0, -2.0, 0.0, 0.5, 8));
-        let window = WindowBuilder::new(4, 8, false)
+        let window = WindowBuilder::new(4, 8, Profile::Xy)
             .unwrap()
             .build_latest(&dets)
             .unwrap();
         let cv = ConstantVelocity::new(12, 0.4).unwrap();
-        let mut out = cv.output(4, false);
+        let mut out = cv.output(4, Profile::Xy);
         cv.predict(&window, &mut out).unwrap();
         // Slot 0 is track 1 (first seen at t=0; tie broken by id).
         let at = |slot: usize, k: usize| {
@@ -517,12 +522,12 @@ mod tests {
         let rule = CvTlrRule::default();
         // One agent walking into the corridor (y from -3 towards +).
         let dets = walk(7, 5.0, -3.0, 0.0, 1.0, 8);
-        let window = WindowBuilder::new(2, 8, false)
+        let window = WindowBuilder::new(2, 8, Profile::Xy)
             .unwrap()
             .build_latest(&dets)
             .unwrap();
         let cv = ConstantVelocity::new(12, 0.4).unwrap();
-        let mut out = cv.output(2, false);
+        let mut out = cv.output(2, Profile::Xy);
         cv.predict(&window, &mut out).unwrap();
         let red = rule.decide("red", &out, 0, 0.4);
         assert!(!red.cross && red.reason.contains("red"));
@@ -534,7 +539,7 @@ mod tests {
         );
         // Walking away: clear.
         let dets = walk(7, 5.0, -3.0, 0.0, -1.0, 8);
-        let window = WindowBuilder::new(2, 8, false)
+        let window = WindowBuilder::new(2, 8, Profile::Xy)
             .unwrap()
             .build_latest(&dets)
             .unwrap();

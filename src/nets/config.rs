@@ -7,6 +7,7 @@ use serde_json::{Map, Value};
 use crate::error::Problems;
 use crate::io::image::{Fit, Preprocess};
 use crate::io::tensor_file::json_kind;
+use crate::scene::Profile;
 
 /// The only config format this build reads.
 pub const FORMAT_VERSION: u64 = 1;
@@ -47,57 +48,6 @@ impl Variant {
     /// The variant of a config name.
     pub fn from_name(name: &str) -> Option<Variant> {
         Self::ALL.into_iter().find(|v| v.name() == name)
-    }
-}
-
-/// Feature profile of the agents' tracks.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Profile {
-    /// (x, y), as in ETH/UCY.
-    Xy,
-    /// (x, y, v, qw, qz), as in FSC and L-CAS.
-    Pose,
-}
-
-impl Profile {
-    /// Every profile, in the order of the config names.
-    pub const ALL: [Profile; 2] = [Profile::Xy, Profile::Pose];
-
-    /// Features per agent and frame, F: 2 or 5.
-    pub fn features(self) -> usize {
-        match self {
-            Profile::Xy => 2,
-            Profile::Pose => 5,
-        }
-    }
-
-    /// Head outputs per agent and step, P: 6 or 10.
-    pub fn head_params(self) -> usize {
-        match self {
-            Profile::Xy => 6,
-            Profile::Pose => 10,
-        }
-    }
-
-    /// Dimensions of the predicted mean and sigma: 2 (x, y) or 3 (x, y, v).
-    pub fn mean_dims(self) -> usize {
-        match self {
-            Profile::Xy => 2,
-            Profile::Pose => 3,
-        }
-    }
-
-    /// The config name: `"xy"` or `"pose"`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Profile::Xy => "xy",
-            Profile::Pose => "pose",
-        }
-    }
-
-    /// The profile of a config name.
-    pub fn from_name(name: &str) -> Option<Profile> {
-        Self::ALL.into_iter().find(|p| p.name() == name)
     }
 }
 

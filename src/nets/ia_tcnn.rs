@@ -31,10 +31,9 @@ use crate::kernels::toom_conv1d::{ToomCost, ToomScratch};
 use crate::kernels::vmath;
 use crate::kernels::{AlignedBuffer, ThreadPool};
 use crate::nets::agent_frame::{EgoFrame, nearest, pose_heading, xy_heading};
-use crate::nets::config::{
-    Frame, IaTcnnConfig, NetworkConfig, Origin, Profile, ResidualBase, Variant,
-};
+use crate::nets::config::{Frame, IaTcnnConfig, NetworkConfig, Origin, ResidualBase, Variant};
 use crate::nets::layers::build_from_file;
+use crate::scene::Profile;
 
 /// A loaded IA-TCNN (any variant, either profile) with weights packed for
 /// one kernel path.

@@ -1,4 +1,5 @@
-//! Networks wired from kernels: configs, IA-TCNN, AtteNet, the window builder.
+//! Networks wired from kernels: configs, IA-TCNN, AtteNet, ARCP, NCP, the
+//! forest and the baselines; they read windows of [`crate::scene`].
 #![forbid(unsafe_code)]
 
 pub mod agent_frame;
@@ -10,8 +11,6 @@ pub mod forest;
 pub mod ia_tcnn;
 mod layers;
 pub mod ncp;
-pub mod tracker;
-pub mod window;
 
 use std::path::Path;
 
@@ -102,7 +101,7 @@ pub fn random_weights(
         problems.into_result("config")?;
         return Err(crate::Error::invalid("config", "could not be read"));
     };
-    let mut tensors: BTreeMap<String, crate::io::weights::Tensor> = BTreeMap::new();
+    let mut tensors: BTreeMap<String, crate::io::tensor::Tensor> = BTreeMap::new();
     // Which tensors a network asks for can depend on the ones it already
     // built (ARCP's motion layer is sized by its IA-TCNN), so ask until the
     // list stops growing.
@@ -143,7 +142,7 @@ pub fn random_weights(
 }
 
 /// One seeded random tensor, its distribution chosen by its role.
-fn random_tensor(name: &str, shape: &[usize], seed: u64) -> crate::io::weights::Tensor {
+fn random_tensor(name: &str, shape: &[usize], seed: u64) -> crate::io::tensor::Tensor {
     let n: usize = shape.iter().product();
     let mut state = name.bytes().fold(seed ^ 0x9E37_79B9_7F4A_7C15, |h, b| {
         (h ^ b as u64).wrapping_mul(0x0100_0000_01B3)
@@ -167,7 +166,7 @@ fn random_tensor(name: &str, shape: &[usize], seed: u64) -> crate::io::weights::
         (-bound, bound)
     };
     let data = (0..n).map(|_| lo + (hi - lo) * unit()).collect();
-    crate::io::weights::Tensor {
+    crate::io::tensor::Tensor {
         shape: shape.to_vec(),
         data,
     }

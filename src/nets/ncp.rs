@@ -17,7 +17,8 @@ use crate::kernels::isa::Isa;
 use crate::kernels::tile::Activation;
 use crate::kernels::vmath;
 use crate::nets::attenet::{Attenet, AttenetWorkspace, LightState};
-use crate::nets::config::{NcpConfig, NetworkConfig, Profile};
+use crate::nets::config::{NcpConfig, NetworkConfig};
+use crate::scene::Profile;
 use crate::nets::ia_tcnn::{IaTcnn, IaTcnnWorkspace, Prediction, Trace};
 use crate::nets::layers::{build_from_file, take_linear};
 

@@ -5,7 +5,7 @@
 //! `max_detections` detections each) and turns them into the slot-ordered
 //! IA-TCNN [`Window`] with [`WindowBuilder::build_into`]; slot order, masks,
 //! dropped agents and pose features are exactly those of the batch builder
-//! (`docs/contract.md#window`, and [`crate::nets::window`]). After
+//! (`docs/contract.md#window`, and [`crate::scene::window`]). After
 //! construction, neither [`push_frame`](TrackerWindow::push_frame) nor
 //! [`window`](TrackerWindow::window) allocates on success (only errors
 //! allocate, for their messages).
@@ -29,23 +29,22 @@
 //! a broken tracker is noticed, but they are not stored.
 //!
 //! # Classes
-//! [`FrameDetection::class`] is an opaque code chosen by the caller (for
-//! instance its own pedestrian / cyclist / car enumeration); the window does
-//! not interpret it. [`TrackerWindow::slot_classes`] gives, per slot of the
-//! last built window, the class of that agent's newest detection in the
-//! window.
+//! [`Detection::class`] is carried, not read by the window;
+//! [`TrackerWindow::slot_classes`] gives, per slot of the last built
+//! window, the class of that agent's newest detection in the window.
 //!
 //! # Example
 //! ```
-//! use streetcross::nets::tracker::{FrameDetection, PushReport, TrackerWindow};
+//! use streetcross::scene::tracker::{PushReport, TrackerWindow};
+//! use streetcross::scene::{AgentClass, Detection, Profile};
 //!
 //! # fn main() -> streetcross::Result<()> {
 //! // 4 slots, 8 frames, (x, y) features, at most 32 detections per frame.
-//! let mut tracker = TrackerWindow::new(4, 8, false, 32)?;
+//! let mut tracker = TrackerWindow::new(4, 8, Profile::Xy, 32)?;
 //! for tick in 0..10 {
-//!     let walker = FrameDetection {
+//!     let walker = Detection {
 //!         track_id: 7,
-//!         class: 0, // the caller's own code, e.g. "pedestrian"
+//!         class: AgentClass::Pedestrian,
 //!         x: 0.5 * tick as f32,
 //!         y: 2.0,
 //!         v: None,
@@ -57,33 +56,17 @@
 //! let window = tracker.window()?; // no allocation after the first call
 //! assert_eq!(window.slots[0], Some(7));
 //! assert_eq!(window.feature(0, 7), &[4.5, 2.0]); // tick 9, the newest frame
-//! assert_eq!(tracker.slot_classes()[0], Some(0));
+//! assert_eq!(tracker.slot_classes()[0], Some(AgentClass::Pedestrian));
 //! # Ok(())
 //! # }
 //! ```
 
 use crate::error::{Error, Problems, Result};
-use crate::nets::window::{Detection, Window, WindowBuilder, leading_frame_times};
+use crate::scene::window::{Window, WindowBuilder, leading_frame_times};
+use crate::scene::{AgentClass, Detection, Profile, TimedDetection};
 
 /// The `what` of every error this module returns.
 const WHAT: &str = "tracker";
-
-/// One detection of one frame, as the robot's tracker reports it.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct FrameDetection {
-    /// Tracker id; one agent per id, at most once per frame.
-    pub track_id: u64,
-    /// Opaque class code chosen by the caller; carried, never interpreted.
-    pub class: u32,
-    /// Position x in the caller's frame.
-    pub x: f32,
-    /// Position y in the caller's frame.
-    pub y: f32,
-    /// Speed, if measured; derived from positions when `None`.
-    pub v: Option<f32>,
-    /// Heading in radians, if known; derived from positions when `None`.
-    pub yaw: Option<f32>,
-}
 
 /// What happened to a pushed frame. Detections over capacity are also
 /// carried into the built [`Window::over_capacity`], so a decision on the
@@ -105,7 +88,7 @@ pub struct TrackerWindow {
     max_detections: usize,
     /// `t_obs` frames of `max_detections` detections, frame `k` at
     /// `k * max_detections`.
-    ring: Vec<FrameDetection>,
+    ring: Vec<Detection>,
     /// Detections stored per ring frame.
     counts: Vec<usize>,
     /// Time of each ring frame.
@@ -120,14 +103,14 @@ pub struct TrackerWindow {
     /// duplicate check.
     seen: Vec<(u64, usize)>,
     /// The stored detections flattened for the builder, oldest frame first.
-    flat: Vec<Detection>,
+    flat: Vec<TimedDetection>,
     /// The `t_obs` frame times handed to the builder.
     frame_times: Vec<f64>,
     /// `(track_id, age, class)` of every stored detection (age 0 = newest
     /// frame), sorted to find each slot's newest class.
-    classes: Vec<(u64, usize, u32)>,
+    classes: Vec<(u64, usize, AgentClass)>,
     window: Window,
-    slot_classes: Vec<Option<u32>>,
+    slot_classes: Vec<Option<AgentClass>>,
     /// Whether `window` and `slot_classes` are built from the stored frames.
     fresh: bool,
 }
@@ -137,9 +120,14 @@ impl TrackerWindow {
     /// `max_detections` (capacity allocated once, here). `n_max`, `t_obs`
     /// and `max_detections` must be at least 1; every problem is listed in
     /// one [`Error::Invalid`] (what: `"tracker"`).
-    pub fn new(n_max: usize, t_obs: usize, pose: bool, max_detections: usize) -> Result<Self> {
+    pub fn new(
+        n_max: usize,
+        t_obs: usize,
+        profile: Profile,
+        max_detections: usize,
+    ) -> Result<Self> {
         let mut problems = Problems::new();
-        let builder = match WindowBuilder::new(n_max, t_obs, pose) {
+        let builder = match WindowBuilder::new(n_max, t_obs, profile) {
             Ok(b) => Some(b),
             Err(e) => {
                 for p in e.problems() {
@@ -168,9 +156,9 @@ impl TrackerWindow {
         let features = builder.features();
         let cells = n_max * t_obs;
 
-        let blank = FrameDetection {
+        let blank = Detection {
             track_id: 0,
-            class: 0,
+            class: AgentClass::Other,
             x: 0.0,
             y: 0.0,
             v: None,
@@ -223,7 +211,7 @@ impl TrackerWindow {
     /// timestamp"`, `"out of order: t=.. after .."`), when a detection has a
     /// non-finite `x`, `y`, `v` or `yaw` (naming its index and track id), or
     /// when a track appears twice in the frame.
-    pub fn push_frame(&mut self, t: f64, detections: &[FrameDetection]) -> Result<PushReport> {
+    pub fn push_frame(&mut self, t: f64, detections: &[Detection]) -> Result<PushReport> {
         let kept = detections.len().min(self.max_detections);
         let mut problems = Problems::new();
         if !t.is_finite() {
@@ -284,7 +272,7 @@ impl TrackerWindow {
     /// Class of the agent in each slot of the last built window (`None` for
     /// empty slots): the class of its newest detection in the window. Empty
     /// before the first successful [`window`](Self::window) call.
-    pub fn slot_classes(&self) -> &[Option<u32>] {
+    pub fn slot_classes(&self) -> &[Option<AgentClass>] {
         &self.slot_classes
     }
 
@@ -317,9 +305,9 @@ impl TrackerWindow {
         self.builder.t_obs
     }
 
-    /// Whether the window has pose features `(x, y, v, qw, qz)`.
-    pub fn pose(&self) -> bool {
-        self.builder.pose
+    /// The window's features: `(x, y)` or `(x, y, v, qw, qz)`.
+    pub fn profile(&self) -> Profile {
+        self.builder.profile
     }
 
     /// Most detections a frame keeps.
@@ -338,7 +326,7 @@ impl TrackerWindow {
     /// not stored), which keeps the check allocation-free.
     fn check_duplicates(
         &mut self,
-        detections: &[FrameDetection],
+        detections: &[Detection],
         kept: usize,
         problems: &mut Problems,
     ) {
@@ -383,14 +371,7 @@ impl TrackerWindow {
             let t = self.times[r];
             let frame = &self.ring[r * cap..r * cap + self.counts[r]];
             let age = self.stored - 1 - k;
-            self.flat.extend(frame.iter().map(|d| Detection {
-                t,
-                track_id: d.track_id,
-                x: d.x,
-                y: d.y,
-                v: d.v,
-                yaw: d.yaw,
-            }));
+            self.flat.extend(frame.iter().map(|&detection| TimedDetection { t, detection }));
             self.classes
                 .extend(frame.iter().map(|d| (d.track_id, age, d.class)));
         }
@@ -436,7 +417,7 @@ impl TrackerWindow {
 }
 
 /// Records the non-finite fields of detection `i`.
-fn check_finite(i: usize, d: &FrameDetection, problems: &mut Problems) {
+fn check_finite(i: usize, d: &Detection, problems: &mut Problems) {
     let fields = [
         ("x", Some(d.x)),
         ("y", Some(d.y)),

@@ -19,7 +19,7 @@
 //! the earlier frame). Detections that belong to no frame are ignored.
 //!
 //! # Pose features
-//! With `pose`, the features are `(x, y, v, qw, qz)` with
+//! With [`Profile::Pose`], the features are `(x, y, v, qw, qz)` with
 //! `qw = cos(yaw / 2)`, `qz = sin(yaw / 2)`. A detection's own `v` and `yaw`
 //! are used as given. When missing, they are derived from that track's
 //! positions inside the window. The difference used at an observed frame is
@@ -43,26 +43,10 @@
 //! times that are not exactly `t_obs` finite, strictly ascending values.
 
 use crate::error::{Problems, Result};
+use crate::scene::{Profile, TimedDetection};
 
 /// The `what` of every error this module returns.
 const WHAT: &str = "window";
-
-/// One tracked detection in the caller's frame.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Detection {
-    /// Time of the detection, seconds.
-    pub t: f64,
-    /// Tracker id; one agent per id.
-    pub track_id: u64,
-    /// Position x in the caller's frame.
-    pub x: f32,
-    /// Position y in the caller's frame.
-    pub y: f32,
-    /// Speed, if the tracker measures it; derived from positions when `None`.
-    pub v: Option<f32>,
-    /// Heading in radians, if known; derived from positions when `None`.
-    pub yaw: Option<f32>,
-}
 
 /// A slot-ordered observation window, the IA-TCNN input for one scene.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -115,8 +99,8 @@ pub struct WindowBuilder {
     pub n_max: usize,
     /// Number of observed frames, at least 1.
     pub t_obs: usize,
-    /// `true`: features `(x, y, v, qw, qz)`; `false`: `(x, y)`.
-    pub pose: bool,
+    /// The features: `(x, y)` or `(x, y, v, qw, qz)`.
+    pub profile: Profile,
     /// Largest distance in seconds between a detection's `t` and the time of
     /// the frame it belongs to; finite and non-negative.
     pub time_tolerance: f64,
@@ -125,11 +109,11 @@ pub struct WindowBuilder {
 impl WindowBuilder {
     /// A builder for `n_max` slots and `t_obs` frames (both at least 1), with
     /// `time_tolerance` 1e-6 s.
-    pub fn new(n_max: usize, t_obs: usize, pose: bool) -> Result<Self> {
+    pub fn new(n_max: usize, t_obs: usize, profile: Profile) -> Result<Self> {
         let b = WindowBuilder {
             n_max,
             t_obs,
-            pose,
+            profile,
             time_tolerance: 1e-6,
         };
         let mut problems = Problems::new();
@@ -138,15 +122,15 @@ impl WindowBuilder {
         Ok(b)
     }
 
-    /// Features per agent and frame: 5 with `pose`, else 2.
+    /// Features per agent and frame: 2 for `xy`, 5 for `pose`.
     pub fn features(&self) -> usize {
-        if self.pose { 5 } else { 2 }
+        self.profile.features()
     }
 
     /// Window over the given frame times (ascending, exactly `t_obs` of
     /// them); a detection belongs to the frame whose time is within
     /// `time_tolerance` of its `t`.
-    pub fn build(&self, detections: &[Detection], frame_times: &[f64]) -> Result<Window> {
+    pub fn build(&self, detections: &[TimedDetection], frame_times: &[f64]) -> Result<Window> {
         let mut out = Window::default();
         self.build_into(detections, frame_times, &mut out)?;
         Ok(out)
@@ -160,7 +144,7 @@ impl WindowBuilder {
     /// the window and the first frames are empty; their times are
     /// extrapolated backwards at the mean frame period (1 s when fewer than
     /// two frames exist; a window without detections ends at time 0).
-    pub fn build_latest(&self, detections: &[Detection]) -> Result<Window> {
+    pub fn build_latest(&self, detections: &[TimedDetection]) -> Result<Window> {
         let mut problems = Problems::new();
         self.check_shape(&mut problems);
         problems.into_result(WHAT)?;
@@ -203,7 +187,7 @@ impl WindowBuilder {
     /// kept), so a stale window cannot pass for a fresh one.
     pub fn build_into(
         &self,
-        detections: &[Detection],
+        detections: &[TimedDetection],
         frame_times: &[f64],
         out: &mut Window,
     ) -> Result<()> {
@@ -274,7 +258,7 @@ impl WindowBuilder {
     }
 
     /// The whole build; `out` may be left half-written on error.
-    fn fill(&self, detections: &[Detection], frame_times: &[f64], out: &mut Window) -> Result<()> {
+    fn fill(&self, detections: &[TimedDetection], frame_times: &[f64], out: &mut Window) -> Result<()> {
         let mut problems = Problems::new();
         self.check_shape(&mut problems);
         self.check_frame_times(frame_times, &mut problems);
@@ -300,18 +284,18 @@ impl WindowBuilder {
         if frames_ok {
             order.extend((0..detections.len() as u64).filter(|&j| frame(j).is_some()));
         }
-        order.sort_unstable_by_key(|&j| (detections[j as usize].track_id, frame(j), j));
+        order.sort_unstable_by_key(|&j| (detections[j as usize].detection.track_id, frame(j), j));
 
         // Duplicates: same track and frame as the run's first detection.
         let mut run = 0;
         for k in 1..order.len() {
             let (a, b) = (order[run], order[k]);
             let (da, db) = (&detections[a as usize], &detections[b as usize]);
-            if da.track_id == db.track_id && frame(a) == frame(b) {
+            if da.detection.track_id == db.detection.track_id && frame(a) == frame(b) {
                 let f = frame(b).unwrap_or(0);
                 problems.push(format!(
                     "detection {b} (track {}): duplicate of detection {a} in frame {f} (t = {})",
-                    db.track_id, frame_times[f]
+                    db.detection.track_id, frame_times[f]
                 ));
             } else {
                 run = k;
@@ -327,7 +311,7 @@ impl WindowBuilder {
         for f in 0..self.t_obs {
             let mut prev: Option<u64> = None;
             for &j in order.iter() {
-                let id = detections[j as usize].track_id;
+                let id = detections[j as usize].detection.track_id;
                 if prev != Some(id) {
                     prev = Some(id);
                     if frame(j) == Some(f) {
@@ -348,18 +332,18 @@ impl WindowBuilder {
         let kept = slots.len().min(n);
         for (r, slot) in slots.iter().take(kept).enumerate() {
             let Some(id) = *slot else { continue };
-            let start = order.partition_point(|&j| detections[j as usize].track_id < id);
+            let start = order.partition_point(|&j| detections[j as usize].detection.track_id < id);
             for &j in order[start..]
                 .iter()
-                .take_while(|&&j| detections[j as usize].track_id == id)
+                .take_while(|&&j| detections[j as usize].detection.track_id == id)
             {
-                let d = &detections[j as usize];
+                let d = &detections[j as usize].detection;
                 let Some(f) = frame(j) else { continue };
                 out.mask[r * t_obs + f] = 1.0;
                 let px = &mut out.data[(r * t_obs + f) * nf..(r * t_obs + f + 1) * nf];
                 px[0] = d.x;
                 px[1] = d.y;
-                if self.pose {
+                if self.profile == Profile::Pose {
                     // NaN marks a value still to derive; inputs are finite.
                     px[2] = d.v.unwrap_or(f32::NAN);
                     match d.yaw {
@@ -382,7 +366,7 @@ impl WindowBuilder {
         out.frame_times.clear();
         out.frame_times.extend_from_slice(frame_times);
 
-        if self.pose {
+        if self.profile == Profile::Pose {
             for r in 0..kept {
                 derive_pose(out, r);
             }
@@ -391,9 +375,10 @@ impl WindowBuilder {
     }
 }
 
-/// Whether every value of `d` is finite.
-fn finite(d: &Detection) -> bool {
-    d.t.is_finite()
+/// Whether every value of `timed` is finite.
+fn finite(timed: &TimedDetection) -> bool {
+    let d = &timed.detection;
+    timed.t.is_finite()
         && d.x.is_finite()
         && d.y.is_finite()
         && d.v.is_none_or(f32::is_finite)
@@ -401,14 +386,15 @@ fn finite(d: &Detection) -> bool {
 }
 
 /// Records the non-finite fields of detection `i`.
-fn check_detection(i: usize, d: &Detection, problems: &mut Problems) {
-    if finite(d) {
+fn check_detection(i: usize, timed: &TimedDetection, problems: &mut Problems) {
+    if finite(timed) {
         return;
     }
     let mut bad = Vec::new();
-    if !d.t.is_finite() {
-        bad.push(format!("t = {}", d.t));
+    if !timed.t.is_finite() {
+        bad.push(format!("t = {}", timed.t));
     }
+    let d = &timed.detection;
     for (name, v) in [
         ("x", Some(d.x)),
         ("y", Some(d.y)),
