@@ -22,7 +22,8 @@ use std::time::{Duration, Instant};
 
 use streetcross::crossing::{CrossingPredictor, Decision, Safety};
 use streetcross::io::image::decode_file;
-use streetcross::nets::tracker::{FrameDetection, TrackerWindow};
+use streetcross::scene::tracker::TrackerWindow;
+use streetcross::scene::{AgentClass, Detection};
 
 /// Gross-violation bounds of `--check`: the ratios, and an absolute slack
 /// the difference must also exceed. The slack is one scheduler time slice
@@ -136,10 +137,10 @@ fn scene(robot: &CrossingPredictor) -> streetcross::Result<(TrackerWindow, f64)>
     let mut t = 0.0;
     for frame in 0..tracks.t_obs() {
         t = frame as f64 * dt;
-        let seen: Vec<FrameDetection> = (0..agents)
-            .map(|id| FrameDetection {
+        let seen: Vec<Detection> = (0..agents)
+            .map(|id| Detection {
                 track_id: id,
-                class: 0,
+                class: AgentClass::Pedestrian,
                 x: 6.0 + id as f32 - 0.5 * t as f32,
                 y: 1.0 + 0.3 * id as f32,
                 v: None,

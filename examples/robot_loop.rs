@@ -14,7 +14,7 @@ use std::collections::BTreeMap;
 use streetcross::crossing::{CrossingPredictor, Decision, Safety};
 use streetcross::io::image::decode_file;
 use streetcross::io::tracks::read_csv;
-use streetcross::nets::tracker::FrameDetection;
+use streetcross::scene::Detection;
 
 /// Runs the loop; an error prints its message (not its `Debug` form) and
 /// exits 1.
@@ -59,19 +59,12 @@ fn run() -> streetcross::Result<()> {
 
     // The replayed tracker output, grouped into frames by timestamp.
     let table = read_csv(tracks.as_ref())?;
-    let mut frames: BTreeMap<u64, Vec<FrameDetection>> = BTreeMap::new();
+    let mut frames: BTreeMap<u64, Vec<Detection>> = BTreeMap::new();
     for r in &table.rows {
         frames
             .entry((r.t * 1e3).round() as u64)
             .or_default()
-            .push(FrameDetection {
-                track_id: r.track_id,
-                class: r.class as u32,
-                x: r.x,
-                y: r.y,
-                v: r.v,
-                yaw: r.yaw,
-            });
+            .push(r.detection);
     }
 
     for (tick, (millis, detections)) in frames.iter().enumerate() {

@@ -26,7 +26,7 @@ use std::time::Instant;
 use streetcross::crossing::{CrossingPredictor, Decision, Safety, Verdict};
 use streetcross::io::image::decode_file;
 use streetcross::io::tracks::read_csv;
-use streetcross::nets::tracker::FrameDetection;
+use streetcross::scene::Detection;
 
 /// The system allocator, counting allocations while `COUNTING` is set.
 struct Counting;
@@ -139,14 +139,14 @@ fn run() -> Result<bool, String> {
             ..Safety::default()
         });
     let table = read_csv("examples/data/street_scene.csv".as_ref()).map_err(|e| e.to_string())?;
-    let mut frames: BTreeMap<u64, Vec<FrameDetection>> = BTreeMap::new();
+    let mut frames: BTreeMap<u64, Vec<Detection>> = BTreeMap::new();
     for r in &table.rows {
         frames
             .entry((r.t * 1e3).round() as u64)
             .or_default()
-            .push(r.frame_detection());
+            .push(r.detection);
     }
-    let frames: Vec<(f64, Vec<FrameDetection>)> = frames
+    let frames: Vec<(f64, Vec<Detection>)> = frames
         .into_iter()
         .map(|(ms, d)| (ms as f64 / 1e3, d))
         .collect();
@@ -156,7 +156,7 @@ fn run() -> Result<bool, String> {
     let mut image = original.clone();
     let most = frames.iter().map(|f| f.1.len()).max().unwrap_or(0);
     let mut tracks = robot.tracker(most.max(1)).map_err(|e| e.to_string())?;
-    let mut seen: Vec<FrameDetection> = Vec::with_capacity(most);
+    let mut seen: Vec<Detection> = Vec::with_capacity(most);
     let mut decision = Decision::default();
     let mut latencies: Vec<u32> = Vec::with_capacity(decisions);
     let mut kinds: [(&str, u64); 4] = [
@@ -191,7 +191,7 @@ fn run() -> Result<bool, String> {
             tracks.clear();
         }
         seen.clear();
-        seen.extend(detections.iter().map(|d| FrameDetection {
+        seen.extend(detections.iter().map(|d| Detection {
             x: d.x + 0.05 * noise.signed(),
             y: d.y + 0.05 * noise.signed(),
             ..*d

@@ -109,8 +109,8 @@ typedef struct sc_session_options {
 typedef struct sc_detection {
   // Tracker id; at most once per frame.
   uint64_t track_id;
-  // The caller's class code, carried, not interpreted (the ROS 2 output
-  // reads 0..3 as pedestrian, cyclist, car, other).
+  // The agent's class: 0 pedestrian, 1 cyclist, 2 car, 3 other (the
+  // ROS 2 output's labels); any other code refuses the frame.
   uint32_t class_code;
   // `SC_DETECTION_HAS_V` | `SC_DETECTION_HAS_YAW`.
   uint32_t flags;

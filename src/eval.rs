@@ -71,8 +71,8 @@ use crate::error::{Error, Result};
 use crate::io::tracks::{TrackTable, most_common_step, read_social_gan};
 use crate::kernels::ThreadPool;
 use crate::nets::baselines::{ConstantVelocity, CvGauss, CvS, hold_observed_speed_heading};
-use crate::scene::Profile;
 use crate::nets::ia_tcnn::{IaTcnn, Prediction};
+use crate::scene::Profile;
 use crate::scene::TimedDetection;
 use crate::scene::window::{Window, WindowBuilder};
 use prob::{Forecast, ForecastKind, ProbMetrics, ProbSums, agent_stream};
@@ -324,7 +324,9 @@ pub fn windows(table: &TrackTable) -> Vec<EvalWindow> {
         seen.clear();
         for (f, frame) in by_frame.iter().enumerate().skip(start).take(WINDOW_FRAMES) {
             for &i in frame {
-                let e = seen.entry(rows[i].detection.track_id).or_insert((0, usize::MAX));
+                let e = seen
+                    .entry(rows[i].detection.track_id)
+                    .or_insert((0, usize::MAX));
                 if e.1 != f {
                     *e = (e.0 + 1, f);
                 }

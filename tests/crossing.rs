@@ -13,8 +13,9 @@ use streetcross::crossing::{
 use streetcross::io::image::Rgb;
 use streetcross::io::tensor_file::{read_tensors, tensors_to_bytes};
 use streetcross::io::weights::WeightFile;
-use streetcross::nets::tracker::{FrameDetection, TrackerWindow};
-use streetcross::nets::window::Window;
+use streetcross::scene::tracker::TrackerWindow;
+use streetcross::scene::window::Window;
+use streetcross::scene::{AgentClass, Detection, Profile};
 
 /// A camera frame: a smooth random picture.
 fn camera(w: usize, h: usize) -> Rgb {
@@ -32,10 +33,10 @@ fn walking(tracks: &mut TrackerWindow, agents: u64) -> f64 {
     let mut t = 0.0;
     for tick in 0..8 {
         t = tick as f64 * 0.4;
-        let frame: Vec<FrameDetection> = (0..agents)
-            .map(|id| FrameDetection {
+        let frame: Vec<Detection> = (0..agents)
+            .map(|id| Detection {
                 track_id: id,
-                class: 0,
+                class: AgentClass::Pedestrian,
                 x: id as f32 - 0.4 * t as f32,
                 y: 3.0 - 0.1 * id as f32,
                 v: None,
@@ -167,7 +168,7 @@ fn malformed_inputs_are_dont_cross_with_the_reason() {
     let mut robot = predictor();
     let image = camera(64, 64);
     // A window shaped for another model.
-    let mut other = TrackerWindow::new(9, 8, true, 16).unwrap();
+    let mut other = TrackerWindow::new(9, 8, Profile::Pose, 16).unwrap();
     let now = walking(&mut other, 2);
     let d = robot.decide(Some(&image), None, other.window().unwrap(), now);
     assert!(!d.cross());

@@ -18,11 +18,12 @@ use streetcross::eval::crossing::{
 use streetcross::eval::datasets::{DUT_DIR, Split};
 use streetcross::eval::scenarios::{ForestDecision, check_motion_model, window_builder};
 use streetcross::io::tensor_file::read_tensors;
-use streetcross::io::tracks::{AgentClass, TrackRow, TrackTable};
+use streetcross::io::tracks::TrackTable;
 use streetcross::nets::Network;
 use streetcross::nets::config::IaTcnnConfig;
 use streetcross::nets::forest::Forest;
-use streetcross::nets::window::Window;
+use streetcross::scene::window::Window;
+use streetcross::scene::{AgentClass, Detection, TimedDetection};
 
 const ARCP_WEIGHTS: &str = "weights/dut/arcp_mp.safetensors";
 const FOREST_WEIGHTS: &str = "weights/dut/forest.safetensors";
@@ -46,15 +47,17 @@ fn shared() -> Option<PathBuf> {
     }
 }
 
-fn row(t: f64, id: u64, class: AgentClass, x: f32, y: f32, v: f32, yaw: f32) -> TrackRow {
-    TrackRow {
+fn row(t: f64, id: u64, class: AgentClass, x: f32, y: f32, v: f32, yaw: f32) -> TimedDetection {
+    TimedDetection {
         t,
-        track_id: id,
-        class,
-        x,
-        y,
-        v: Some(v),
-        yaw: Some(yaw),
+        detection: Detection {
+            track_id: id,
+            class,
+            x,
+            y,
+            v: Some(v),
+            yaw: Some(yaw),
+        },
     }
 }
 
@@ -126,7 +129,11 @@ fn a_detection_ahead_of_the_east_robot_lands_on_its_x_axis() {
     let c = tick.corridor;
     assert_eq!((c.x, c.y, c.heading), (0.0, 0.0, 0.0));
     assert_eq!((c.length, c.width), (east.length, east.width));
-    let ahead = tick.observed.iter().find(|d| d.track_id == 1).unwrap();
+    let find = |id: u64| {
+        let seen = tick.observed.iter().find(|d| d.detection.track_id == id);
+        seen.unwrap().detection
+    };
+    let ahead = find(1);
     assert!(
         (ahead.x - 3.0).abs() < 1e-4 && ahead.y.abs() < 1e-4,
         "{ahead:?}"
@@ -136,7 +143,7 @@ fn a_detection_ahead_of_the_east_robot_lands_on_its_x_axis() {
         "walking the robot's way: heading 0"
     );
     assert_eq!(ahead.v, Some(1.2), "speeds do not turn");
-    let left = tick.observed.iter().find(|d| d.track_id == 2).unwrap();
+    let left = find(2);
     assert!(
         left.x.abs() < 1e-4 && (left.y - 1.0).abs() < 1e-4,
         "{left:?}"

@@ -15,12 +15,12 @@ use streetcross::eval::crossing::{Benchmark, Label, Truth, evaluate};
 use streetcross::eval::datasets::{Split, scenario_windows};
 use streetcross::eval::scenarios::{Kind, LightProbs, ScenarioSet, SimLabel, SimLight};
 use streetcross::io::tensor_file::read_tensors;
-use streetcross::io::tracks::AgentClass;
 use streetcross::nets::attenet::Attenet;
 use streetcross::nets::baselines::Corridor;
 use streetcross::nets::config::FeatureConfig;
 use streetcross::nets::forest::{self, Forest};
-use streetcross::nets::window::WindowBuilder;
+use streetcross::scene::window::WindowBuilder;
+use streetcross::scene::{AgentClass, Profile};
 
 const FIXTURE: &str = "tests/data/scenarios_fixture";
 
@@ -113,14 +113,17 @@ fn a_tick_sees_the_trackers_last_frames_and_its_photo() {
     assert_eq!(set.episodes[0].kind, Kind::Signalised);
     assert_eq!(set.episodes[1].kind, Kind::Unmarked);
     let bench = set.benchmark(8).unwrap();
-    assert_eq!((bench.dt, bench.t_obs, bench.pose), (0.4, 8, false));
+    assert_eq!(
+        (bench.dt, bench.t_obs, bench.profile),
+        (0.4, 8, Profile::Xy)
+    );
     let tick = &bench.ticks[0];
     assert_eq!(tick.key, "test-000 t 2.800");
     let want: Vec<f64> = (0..8).map(|k| f64::from(k) * 0.4).collect();
     assert_eq!(tick.frame_times, want);
     // The tracker's ids (true id + 40), never the truth's.
-    assert!(tick.observed.iter().all(|d| d.track_id > 40));
-    assert!(tick.observed.iter().any(|d| d.track_id == 53));
+    assert!(tick.observed.iter().all(|d| d.detection.track_id > 40));
+    assert!(tick.observed.iter().any(|d| d.detection.track_id == 53));
     assert!(tick.image.as_ref().is_some_and(|p| p.is_file()));
     assert_eq!(tick.kind.as_deref(), Some("signalised"));
     let unmarked = bench
@@ -452,7 +455,7 @@ fn export_crossing_is_reproducible_and_holds_every_labelled_tick() {
 /// its `features` are `tick_features` of the tick's window, the tracker's
 /// classes, those probabilities and the tick's own corridor.
 fn assert_features_are_the_engines(
-    t: &std::collections::BTreeMap<String, streetcross::io::weights::Tensor>,
+    t: &std::collections::BTreeMap<String, streetcross::io::tensor::Tensor>,
     meta: &std::collections::HashMap<String, String>,
     bench: &Benchmark,
 ) {
@@ -486,7 +489,7 @@ fn assert_features_are_the_engines(
     let names: Vec<String> = serde_json::from_str(&meta["feature_names"]).unwrap();
     assert_eq!(names, forest::feature_names(&config));
     let mut probs = LightProbs::new(&lights, 1).unwrap();
-    let builder = WindowBuilder::new(80, 8, false).unwrap();
+    let builder = WindowBuilder::new(80, 8, Profile::Xy).unwrap();
     let mut checked_vehicle = false;
     for (i, tick) in bench.ticks.iter().enumerate() {
         let p = &t["light_probs"].data[i * l..(i + 1) * l];
@@ -655,7 +658,7 @@ fn eval_crossing_data_runs_ncp_and_the_forest_one_call_per_labelled_tick() {
     // The file's 6 slots: a window with more agents is refused, not cut.
     let set = ScenarioSet::open(fixture(), Split::Test).unwrap();
     let bench = set.benchmark(8).unwrap();
-    let six = WindowBuilder::new(6, 8, false).unwrap();
+    let six = WindowBuilder::new(6, 8, Profile::Xy).unwrap();
     let crowded = bench
         .ticks
         .iter()
@@ -690,7 +693,7 @@ fn eval_crossing_data_runs_ncp_and_the_forest_one_call_per_labelled_tick() {
     let forest = Forest::load(&forest_path).unwrap();
     let lights = Attenet::load(&attenet_path, Isa::detect()).unwrap();
     let mut probs = LightProbs::new(&lights, 1).unwrap();
-    let builder = WindowBuilder::new(80, 8, false).unwrap();
+    let builder = WindowBuilder::new(80, 8, Profile::Xy).unwrap();
     let mut safe_calls = 0;
     for tick in &bench.ticks {
         let window = builder.build(&tick.observed, &tick.frame_times).unwrap();

@@ -11,12 +11,12 @@ use std::process::Command;
 use streetcross::Isa;
 use streetcross::crossing::{CrossingPredictor, Decision, Safety};
 use streetcross::io::image::Rgb;
+use streetcross::io::tensor::Tensor;
 use streetcross::io::tensor_file::read_tensors;
-use streetcross::io::weights::Tensor;
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::Network;
 use streetcross::nets::arcp::ArcpInputs;
-use streetcross::nets::tracker::FrameDetection;
+use streetcross::scene::{AgentClass, Detection};
 
 fn golden_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/golden")
@@ -183,10 +183,10 @@ fn a_crossing_decision_is_bit_identical_at_1_2_and_3_threads() {
         let mut all = Vec::new();
         for tick in 0..12 {
             let t = tick as f64 * 0.4;
-            let seen: Vec<FrameDetection> = (0..3u64)
-                .map(|id| FrameDetection {
+            let seen: Vec<Detection> = (0..3u64)
+                .map(|id| Detection {
                     track_id: id,
-                    class: 0,
+                    class: AgentClass::Pedestrian,
                     x: 3.0 * id as f32 - 0.4 * t as f32,
                     y: 1.5 - 0.2 * (id as f32) * t as f32,
                     v: None,

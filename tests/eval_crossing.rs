@@ -13,8 +13,23 @@ use streetcross::eval::crossing::{
     track_benchmark,
 };
 use streetcross::eval::datasets::{DUT_DIR, Split, dut_clip_windows, dut_clips, dut_observed};
-use streetcross::io::tracks::{AgentClass, DUT_FPS, TrackRow, TrackTable, read_dut};
+use streetcross::io::tracks::{DUT_FPS, TrackTable, read_dut};
 use streetcross::nets::baselines::ConstantVelocity;
+use streetcross::scene::{AgentClass, Detection, TimedDetection};
+
+/// A row at `t` of track `track_id` at `(x, y)`, speed and heading unknown.
+fn row(t: f64, track_id: u64, class: AgentClass, x: f32, y: f32) -> TimedDetection {
+    let (v, yaw) = (None, None);
+    let detection = Detection {
+        track_id,
+        class,
+        x,
+        y,
+        v,
+        yaw,
+    };
+    TimedDetection { t, detection }
+}
 
 /// A 4 m road crossed along +x from the origin at 1 m/s (4 s), corridor
 /// 2 m wide, margin 1 m: the grown corridor for vehicles is
@@ -190,15 +205,8 @@ fn table(paths: &[AgentPath]) -> TrackTable {
     let mut rows = Vec::new();
     for p in paths {
         for q in &p.points {
-            rows.push(TrackRow {
-                t: (q.t * 1e6).round() / 1e6,
-                track_id: p.track_id,
-                class: p.class,
-                x: q.x as f32,
-                y: q.y as f32,
-                v: None,
-                yaw: None,
-            });
+            let t = (q.t * 1e6).round() / 1e6;
+            rows.push(row(t, p.track_id, p.class, q.x as f32, q.y as f32));
         }
     }
     TrackTable {
@@ -281,7 +289,7 @@ fn constant_velocity_is_exact_on_straight_cars() {
     // A car that brakes to a stop before the corridor fools CV: unsafe by
     // the prediction, safe by the truth.
     let mut rows = two_cars().rows;
-    rows.retain(|r| r.track_id != 2);
+    rows.retain(|r| r.detection.track_id != 2);
     for i in 0..=48 {
         let t = i as f64 * 0.5;
         // Approaches at 5 m/s, brakes at 1 m/s^2 from 7 s (at y = -15.5)
@@ -292,15 +300,7 @@ fn constant_velocity_is_exact_on_straight_cars() {
             let s = (t - 7.0).min(5.0);
             -3.0 - 0.5 * (5.0 - s) * (5.0 - s)
         };
-        rows.push(TrackRow {
-            t,
-            track_id: 2,
-            class: AgentClass::Car,
-            x: 2.0,
-            y: y as f32,
-            v: None,
-            yaw: None,
-        });
+        rows.push(row(t, 2, AgentClass::Car, 2.0, y as f32));
     }
     let braking = TrackTable {
         source: "braking.csv".into(),
@@ -562,7 +562,11 @@ fn dut_observed_matches_the_trajectory_windows() {
         .collect();
     let seen = dut_observed(&table, &[frames]).unwrap();
     assert_eq!(seen[0], w.observed, "{}", w.key);
-    assert!(w.observed.iter().all(|d| d.v.is_some() && d.yaw.is_some()));
+    assert!(
+        w.observed
+            .iter()
+            .all(|d| d.detection.v.is_some() && d.detection.yaw.is_some())
+    );
 }
 
 #[test]
@@ -570,18 +574,16 @@ fn a_car_that_pulls_away_is_a_false_safe_for_constant_velocity() {
     let (rule, c) = setup();
     // Waits at y = -8 until 12 s, then drives through at 5 m/s: inside the
     // grown corridor (y >= -2) from 13.2 s.
-    let rows: Vec<TrackRow> = (0..=48)
+    let rows: Vec<TimedDetection> = (0..=48)
         .map(|i| {
             let t = i as f64 * 0.5;
-            TrackRow {
+            row(
                 t,
-                track_id: 5,
-                class: AgentClass::Car,
-                x: 2.0,
-                y: (-8.0 + 5.0 * (t - 12.0).max(0.0)) as f32,
-                v: None,
-                yaw: None,
-            }
+                5,
+                AgentClass::Car,
+                2.0,
+                (-8.0 + 5.0 * (t - 12.0).max(0.0)) as f32,
+            )
         })
         .collect();
     let waiting = TrackTable {

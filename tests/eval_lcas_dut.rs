@@ -218,8 +218,8 @@ fn pose_features_use_past_only_differences() {
     // Frames 1..=300, samples every 12 from frame 1: 25 samples, 6 windows.
     assert_eq!(w.len(), 6);
     let first = &w[0];
-    for d in &first.observed {
-        let f = (d.t * fps).round() as u64;
+    for timed in &first.observed {
+        let (f, d) = ((timed.t * fps).round() as u64, timed.detection);
         let (v, yaw) = (d.v.unwrap(), d.yaw.unwrap());
         if d.track_id == 0 {
             let x = |f: u64| 0.001 * (f * f) as f64;
@@ -243,10 +243,10 @@ fn pose_features_use_past_only_differences() {
     let at13 = first
         .observed
         .iter()
-        .find(|d| d.track_id == 0 && (d.t * fps).round() as u64 == 13)
+        .find(|d| d.detection.track_id == 0 && (d.t * fps).round() as u64 == 13)
         .unwrap();
     let backward = (0.169 - 0.001) / dt;
-    assert!((f64::from(at13.v.unwrap()) - backward).abs() < 1e-4);
+    assert!((f64::from(at13.detection.v.unwrap()) - backward).abs() < 1e-4);
 
     // Changing the track after a window's last observed frame changes
     // nothing that window observes.

@@ -30,7 +30,8 @@ use streetcross::io::tracks::{
 };
 use streetcross::nets::baselines::{ConstantVelocity, CvGauss, CvS};
 use streetcross::nets::ia_tcnn::IaTcnn;
-use streetcross::nets::window::{Detection, WindowBuilder};
+use streetcross::scene::window::WindowBuilder;
+use streetcross::scene::{AgentClass, Detection, Profile, TimedDetection};
 
 fn data_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("data/eth_ucy")
@@ -260,17 +261,20 @@ fn track(
     id: u64,
     xy: impl Fn(usize) -> (f32, f32),
     frames: std::ops::Range<usize>,
-) -> Vec<Detection> {
+) -> Vec<TimedDetection> {
     frames
         .map(|f| {
             let (x, y) = xy(f);
-            Detection {
+            TimedDetection {
                 t: f as f64 * 0.4,
-                track_id: id,
-                x,
-                y,
-                v: None,
-                yaw: None,
+                detection: Detection {
+                    track_id: id,
+                    class: AgentClass::Pedestrian,
+                    x,
+                    y,
+                    v: None,
+                    yaw: None,
+                },
             }
         })
         .collect()
@@ -283,14 +287,14 @@ fn cv_k_averages_the_last_k_displacements() {
     let mut dets = track(1, |f| (0.1 * (f * f) as f32, 0.0), 0..8);
     dets.extend(track(2, |f| (0.0, f as f32), 5..8));
     let times: Vec<f64> = (0..8).map(|f| f as f64 * 0.4).collect();
-    let window = WindowBuilder::new(2, 8, false)
+    let window = WindowBuilder::new(2, 8, Profile::Xy)
         .unwrap()
         .build(&dets, &times)
         .unwrap();
     let x = |f: usize| 0.1 * (f * f) as f32;
     for k in 1..=7 {
         let p = cv().with_velocity_steps(k).unwrap();
-        let mut out = p.output(2, false);
+        let mut out = p.output(2, Profile::Xy);
         p.predict(&window, &mut out).unwrap();
         // Slot 0 is track 1: v = (x7 - x(7-k)) / (0.4 k).
         let v = (x(7) - x(7 - k)) / (0.4 * k as f32);
@@ -305,8 +309,8 @@ fn cv_k_averages_the_last_k_displacements() {
         assert!((out.mean[o + 1] - (7.0 + 2.5 * 0.4)).abs() < 1e-4, "k {k}");
     }
     // k = 1 is CV, bit for bit; k = 0 is refused.
-    let mut a = cv().output(2, false);
-    let mut b = cv().output(2, false);
+    let mut a = cv().output(2, Profile::Xy);
+    let mut b = cv().output(2, Profile::Xy);
     cv().predict(&window, &mut a).unwrap();
     cv().with_velocity_steps(1)
         .unwrap()

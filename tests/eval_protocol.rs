@@ -17,7 +17,8 @@ use streetcross::io::tracks::{SOCIAL_GAN_FPS, parse_social_gan};
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::baselines::ConstantVelocity;
 use streetcross::nets::ia_tcnn::IaTcnn;
-use streetcross::nets::window::WindowBuilder;
+use streetcross::scene::Profile;
+use streetcross::scene::window::WindowBuilder;
 
 fn data_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("data/eth_ucy")
@@ -106,7 +107,7 @@ fn hand_made_table_windows_and_scoring() {
     assert_eq!(w[1].observed_times(), &t[..T_OBS]);
 
     // Every agent of the observed frames feeds the input, scored or not.
-    let mut fed: Vec<u64> = w[0].observed.iter().map(|d| d.track_id).collect();
+    let mut fed: Vec<u64> = w[0].observed.iter().map(|d| d.detection.track_id).collect();
     fed.sort_unstable();
     fed.dedup();
     assert_eq!(fed, [1, 2, 3, 4, 5]);
@@ -213,7 +214,7 @@ fn batched_ia_tcnn_matches_one_window_at_a_time() {
     assert_eq!((r.windows, r.model.as_str()), (70, "ia_tcnn"));
 
     let c = net.config();
-    let builder = WindowBuilder::new(c.n_max, T_OBS, false).unwrap();
+    let builder = WindowBuilder::new(c.n_max, T_OBS, Profile::Xy).unwrap();
     let pool = ThreadPool::new(1).unwrap();
     let mut ws = net.workspace(1);
     let (mut sum, mut n, mut dropped) = (0.0, 0, 0);

@@ -15,7 +15,8 @@ use streetcross::crossing::{CrossingPredictor, Decision, Mode, Reason, Safety, u
 use streetcross::io::image::{Rgb, Roi};
 use streetcross::io::tensor_file::{read_tensors, tensors_to_bytes};
 use streetcross::io::weights::WeightFile;
-use streetcross::nets::tracker::{FrameDetection, TrackerWindow};
+use streetcross::scene::tracker::TrackerWindow;
+use streetcross::scene::{AgentClass, Detection};
 
 const SEEDED: &str = "random init, seed 601";
 
@@ -58,10 +59,10 @@ fn camera(w: usize, h: usize) -> Rgb {
     }
 }
 
-fn walker(id: u64, t: f64) -> FrameDetection {
-    FrameDetection {
+fn walker(id: u64, t: f64) -> Detection {
+    Detection {
         track_id: id,
-        class: 0,
+        class: AgentClass::Pedestrian,
         x: 4.0 + id as f32 - 0.5 * t as f32,
         y: 2.0,
         v: None,
@@ -72,7 +73,7 @@ fn walker(id: u64, t: f64) -> FrameDetection {
 /// Pushes one frame per time of `times` with `agents` walkers; the newest time.
 fn push(tracks: &mut TrackerWindow, times: &[f64], agents: u64) -> f64 {
     for &t in times {
-        let frame: Vec<FrameDetection> = (0..agents).map(|id| walker(id, t)).collect();
+        let frame: Vec<Detection> = (0..agents).map(|id| walker(id, t)).collect();
         let _ = tracks.push_frame(t, &frame).unwrap();
     }
     *times.last().unwrap()
@@ -223,7 +224,7 @@ fn implausible_positions_speeds_and_images_are_dont_cross() {
     let mut tracks = robot.tracker(8).unwrap();
     let times = ticks(0.0, 0.4, 8);
     push(&mut tracks, &times[..7], 1);
-    let far = FrameDetection {
+    let far = Detection {
         x: 1e30,
         ..walker(7, 2.8)
     };
@@ -244,7 +245,7 @@ fn implausible_positions_speeds_and_images_are_dont_cross() {
     // A measured speed of 100 m/s.
     tracks.clear();
     push(&mut tracks, &times[..7], 1);
-    let fast = FrameDetection {
+    let fast = Detection {
         v: Some(100.0),
         ..walker(0, 2.8)
     };
@@ -264,7 +265,7 @@ fn implausible_positions_speeds_and_images_are_dont_cross() {
     // A 50 m jump in 0.4 s: 125 m/s between two frames.
     tracks.clear();
     push(&mut tracks, &times[..7], 1);
-    let jump = FrameDetection {
+    let jump = Detection {
         x: walker(0, 2.4).x + 50.0,
         ..walker(0, 2.8)
     };
@@ -317,7 +318,7 @@ fn implausible_positions_speeds_and_images_are_dont_cross() {
     );
     let mut far_tracks = wide.tracker(8).unwrap();
     for &t in &times {
-        let d = FrameDetection {
+        let d = Detection {
             x: 1500.0,
             ..walker(0, t)
         };

@@ -19,7 +19,8 @@ use streetcross::io::tensor_file::{read_tensors, tensors_to_bytes};
 use streetcross::io::weights::WeightFile;
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::ia_tcnn::IaTcnn;
-use streetcross::nets::tracker::{FrameDetection, TrackerWindow};
+use streetcross::scene::tracker::TrackerWindow;
+use streetcross::scene::{AgentClass, Detection};
 
 const FRAME: f64 = 0.4;
 
@@ -74,9 +75,9 @@ fn camera() -> Rgb {
 fn push(tracks: &mut TrackerWindow, times: impl IntoIterator<Item = f64>) -> f64 {
     let mut last = f64::NAN;
     for t in times {
-        let seen = [0u64, 1].map(|id| FrameDetection {
+        let seen = [0u64, 1].map(|id| Detection {
             track_id: id,
-            class: 0,
+            class: AgentClass::Pedestrian,
             x: 5.0 + id as f32 - 0.5 * t as f32,
             y: 2.0,
             v: None,

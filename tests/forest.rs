@@ -7,14 +7,14 @@ mod common;
 
 use serde_json::{Value, json};
 use streetcross::Error;
-use streetcross::io::tracks::AgentClass;
 use streetcross::io::weights::WeightFile;
 use streetcross::nets::Network;
 use streetcross::nets::config::FeatureConfig;
 use streetcross::nets::forest::{
     DISTANCE_CAP, Forest, feature_count, feature_names, tick_features, tick_features_into,
 };
-use streetcross::nets::window::Window;
+use streetcross::scene::AgentClass;
+use streetcross::scene::window::Window;
 
 #[test]
 fn golden_equals_sklearn_predict_proba() {

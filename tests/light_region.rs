@@ -19,7 +19,7 @@ use streetcross::io::image::{Fit, Preprocess, Rgb, Roi, decode_file};
 use streetcross::io::tensor_file::{read_tensors, write_tensors};
 use streetcross::kernels::{Isa, ThreadPool};
 use streetcross::nets::attenet::Attenet;
-use streetcross::nets::tracker::FrameDetection;
+use streetcross::scene::{AgentClass, Detection};
 
 fn scratch(name: &str) -> PathBuf {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("light_region");
@@ -295,9 +295,9 @@ fn decide_with_a_light_region() {
     let mut now = 0.0;
     for tick in 0..8 {
         now = tick as f64 * 0.4;
-        let seen = [FrameDetection {
+        let seen = [Detection {
             track_id: 7,
-            class: 0,
+            class: AgentClass::Pedestrian,
             x: 4.0 - 0.5 * now as f32,
             y: 2.0,
             v: None,

@@ -17,7 +17,7 @@ use streetcross::nets::ncp::Ncp;
 const TOL: f32 = 1e-4;
 
 /// Item `b` of a `[B, ...]` tensor.
-fn item(t: &streetcross::io::weights::Tensor, b: usize) -> Vec<f32> {
+fn item(t: &streetcross::io::tensor::Tensor, b: usize) -> Vec<f32> {
     let per = t.data.len() / t.shape[0];
     t.data[b * per..(b + 1) * per].to_vec()
 }

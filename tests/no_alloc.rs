@@ -11,7 +11,7 @@ use streetcross::io::image::Rgb;
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::attenet::Attenet;
 use streetcross::nets::ia_tcnn::IaTcnn;
-use streetcross::nets::tracker::FrameDetection;
+use streetcross::scene::{AgentClass, Detection};
 
 #[path = "common/counting_alloc.rs"]
 mod counting_alloc;
@@ -109,13 +109,13 @@ fn forward_allocates_nothing_after_the_first_call() {
         data: (0..80 * 60 * 3).map(|i| (i % 255) as f32).collect(),
     };
     let mut frame = Vec::with_capacity(8);
-    let mut tick = |tracks: &mut streetcross::nets::tracker::TrackerWindow, k: usize| {
+    let mut tick = |tracks: &mut streetcross::scene::tracker::TrackerWindow, k: usize| {
         let t = k as f64 * 0.4;
         frame.clear();
         // Four agents fill the model's four slots: none dropped.
-        frame.extend((0..4u64).map(|id| FrameDetection {
+        frame.extend((0..4u64).map(|id| Detection {
             track_id: id,
-            class: 0,
+            class: AgentClass::Pedestrian,
             x: id as f32 + 0.3 * t as f32,
             y: 2.0,
             v: None,

@@ -245,7 +245,7 @@ proptest! {
         let bytes = apply(original.to_vec(), &edits, 64);
         let text = String::from_utf8_lossy(&bytes);
         if let Ok(table) = parse_csv(&text, "<mutated>") {
-            prop_assert!(table.rows.iter().all(|r| r.t.is_finite() && r.x.is_finite() && r.y.is_finite()));
+            prop_assert!(table.rows.iter().all(|r| r.t.is_finite() && r.detection.x.is_finite() && r.detection.y.is_finite()));
         }
     }
 

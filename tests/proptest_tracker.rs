@@ -20,7 +20,7 @@ use streetcross::crossing::{CrossingPredictor, Decision, Reason, Safety, Verdict
 use streetcross::io::image::Rgb;
 use streetcross::io::tensor_file::{read_tensors, tensors_to_bytes};
 use streetcross::io::weights::WeightFile;
-use streetcross::nets::tracker::FrameDetection;
+use streetcross::scene::{AgentClass, Detection};
 
 const CASES: u32 = 192;
 
@@ -134,16 +134,16 @@ fn coordinate() -> impl Strategy<Value = f32> {
     ]
 }
 
-fn detection() -> impl Strategy<Value = FrameDetection> {
+fn detection() -> impl Strategy<Value = Detection> {
     (
         prop_oneof![8 => 0u64..12, 1 => Just(u64::MAX), 1 => any::<u64>()],
-        any::<u32>(),
+        prop::sample::select(AgentClass::ALL.to_vec()),
         coordinate(),
         coordinate(),
         prop::option::of(coordinate()),
         prop::option::of(coordinate()),
     )
-        .prop_map(|(track_id, class, x, y, v, yaw)| FrameDetection {
+        .prop_map(|(track_id, class, x, y, v, yaw)| Detection {
             track_id,
             class,
             x,
@@ -153,7 +153,7 @@ fn detection() -> impl Strategy<Value = FrameDetection> {
         })
 }
 
-fn frame() -> impl Strategy<Value = (Step, Vec<FrameDetection>, bool, f64)> {
+fn frame() -> impl Strategy<Value = (Step, Vec<Detection>, bool, f64)> {
     (
         step(),
         prop_oneof![

@@ -3,27 +3,31 @@
 
 use streetcross::crossing::{Light, LightState};
 use streetcross::nets::ia_tcnn::Prediction;
-use streetcross::nets::window::{Detection, WindowBuilder};
 use streetcross::ros2::{self, Duration, label, light};
+use streetcross::scene::window::WindowBuilder;
+use streetcross::scene::{AgentClass, Detection, Profile, TimedDetection};
 
-fn walker(t: f64, id: u64, x: f32, y: f32) -> Detection {
-    Detection {
+fn walker(t: f64, id: u64, x: f32, y: f32) -> TimedDetection {
+    TimedDetection {
         t,
-        track_id: id,
-        x,
-        y,
-        v: None,
-        yaw: None,
+        detection: Detection {
+            track_id: id,
+            class: AgentClass::Pedestrian,
+            x,
+            y,
+            v: None,
+            yaw: None,
+        },
     }
 }
 
 #[test]
 fn a_prediction_becomes_one_object_per_occupied_slot() {
     // Track 9 walks along +y, 0.5 m a frame; slot 1 stays empty.
-    let dets: Vec<Detection> = (0..4)
+    let dets: Vec<TimedDetection> = (0..4)
         .map(|f| walker(f as f64 * 0.4, 9, 2.0, 0.5 * f as f32))
         .collect();
-    let window = WindowBuilder::new(2, 4, false)
+    let window = WindowBuilder::new(2, 4, Profile::Xy)
         .unwrap()
         .build_latest(&dets)
         .unwrap();
@@ -80,7 +84,7 @@ fn a_prediction_becomes_one_object_per_occupied_slot() {
 
 #[test]
 fn a_prediction_of_another_window_is_refused() {
-    let window = WindowBuilder::new(3, 4, false)
+    let window = WindowBuilder::new(3, 4, Profile::Xy)
         .unwrap()
         .build_latest(&[walker(0.0, 1, 0.0, 0.0)])
         .unwrap();
@@ -130,7 +134,7 @@ fn a_light_reading_becomes_one_element() {
         (e.color, e.shape, e.status),
         (light::UNKNOWN, light::UNKNOWN, light::UNKNOWN)
     );
-    assert_eq!(ros2::label_of_class_code(2), label::CAR);
-    assert_eq!(ros2::label_of_class_code(1), label::BICYCLE);
-    assert_eq!(ros2::label_of_class_code(99), label::UNKNOWN);
+    assert_eq!(ros2::agent_label(AgentClass::Car), label::CAR);
+    assert_eq!(ros2::agent_label(AgentClass::Cyclist), label::BICYCLE);
+    assert_eq!(ros2::agent_label(AgentClass::Other), label::UNKNOWN);
 }

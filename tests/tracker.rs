@@ -7,15 +7,18 @@ mod common;
 use std::f32::consts::{FRAC_PI_2, FRAC_PI_4};
 
 use streetcross::Error;
-use streetcross::nets::tracker::{FrameDetection, PushReport, TrackerWindow};
-use streetcross::nets::window::{Detection, Window, WindowBuilder};
+use streetcross::scene::tracker::{PushReport, TrackerWindow};
+use streetcross::scene::window::{Window, WindowBuilder};
+use streetcross::scene::{AgentClass, Detection, Profile, TimedDetection};
 
+use AgentClass::{Car, Cyclist, Other, Pedestrian};
 use common::SplitMix64;
 
-fn fd(track_id: u64, class: u32, x: f32, y: f32) -> FrameDetection {
-    FrameDetection {
+/// A detection of class `code` ([`AgentClass::code`]).
+fn fd(track_id: u64, code: u32, x: f32, y: f32) -> Detection {
+    Detection {
         track_id,
-        class,
+        class: AgentClass::from_code(code).unwrap(),
         x,
         y,
         v: None,
@@ -23,10 +26,10 @@ fn fd(track_id: u64, class: u32, x: f32, y: f32) -> FrameDetection {
     }
 }
 
-fn posed(track_id: u64, x: f32, y: f32, v: Option<f32>, yaw: Option<f32>) -> FrameDetection {
-    FrameDetection {
+fn posed(track_id: u64, x: f32, y: f32, v: Option<f32>, yaw: Option<f32>) -> Detection {
+    Detection {
         track_id,
-        class: 0,
+        class: AgentClass::Pedestrian,
         x,
         y,
         v,
@@ -56,18 +59,12 @@ fn problems(e: Error) -> Vec<String> {
 }
 
 /// The detections of `frames` as the batch builder takes them.
-fn flatten(frames: &[(f64, Vec<FrameDetection>)]) -> Vec<Detection> {
+fn flatten(frames: &[(f64, Vec<Detection>)]) -> Vec<TimedDetection> {
     frames
         .iter()
         .flat_map(|(t, dets)| {
-            dets.iter().map(|d| Detection {
-                t: *t,
-                track_id: d.track_id,
-                x: d.x,
-                y: d.y,
-                v: d.v,
-                yaw: d.yaw,
-            })
+            dets.iter()
+                .map(|&detection| TimedDetection { t: *t, detection })
         })
         .collect()
 }
@@ -93,9 +90,14 @@ fn expected_times(stored: &[f64], t_obs: usize) -> Vec<f64> {
 
 #[test]
 fn tracks_appear_vanish_reappear_and_move_up_as_frames_age_out() {
-    let mut tr = TrackerWindow::new(3, 3, false, 8).unwrap();
-    // Class codes: track 2 -> 20, 5 -> 50, 9 -> 90.
-    let d = |id: u64, f: usize| fd(id, 10 * id as u32, id as f32 + 0.1 * f as f32, -(f as f32));
+    let mut tr = TrackerWindow::new(3, 3, Profile::Xy, 8).unwrap();
+    // Classes: track 2 pedestrian (code 0), 5 cyclist (1), 9 car (2).
+    let code = |id: u64| match id {
+        2 => 0,
+        5 => 1,
+        _ => 2,
+    };
+    let d = |id: u64, f: usize| fd(id, code(id), id as f32 + 0.1 * f as f32, -(f as f32));
     let frames: [&[u64]; 6] = [&[5], &[5, 2], &[9, 2], &[5, 9], &[9], &[9]];
     let mut windows = Vec::new();
     for (f, ids) in frames.iter().enumerate() {
@@ -115,7 +117,7 @@ fn tracks_appear_vanish_reappear_and_move_up_as_frames_age_out() {
     assert_eq!(mask_row(w, 2), [0.0, 0.0, 1.0]);
     assert_eq!(w.feature(1, 2), &[2.2, -2.0]);
     assert_eq!(w.feature(1, 0), &[0.0, 0.0]);
-    assert_eq!(classes, &[Some(50), Some(20), Some(90)]);
+    assert_eq!(classes, &[Some(Cyclist), Some(Pedestrian), Some(Car)]);
 
     // After frame 3 (frames 1, 2, 3): 5 reappears; 2 and 5 tie on frame 1,
     // the smaller id first.
@@ -133,7 +135,7 @@ fn tracks_appear_vanish_reappear_and_move_up_as_frames_age_out() {
     assert_eq!(mask_row(w, 0), [1.0, 0.0, 0.0]);
     assert_eq!(mask_row(w, 1), [1.0, 1.0, 1.0]);
     assert_eq!(mask_row(w, 2), [0.0, 1.0, 0.0]);
-    assert_eq!(classes, &[Some(20), Some(90), Some(50)]);
+    assert_eq!(classes, &[Some(Pedestrian), Some(Car), Some(Cyclist)]);
 
     // After frame 5 (frames 3, 4, 5): 2 is gone, the last slot is empty.
     let (w, classes) = &windows[5];
@@ -144,7 +146,7 @@ fn tracks_appear_vanish_reappear_and_move_up_as_frames_age_out() {
     assert_eq!(mask_row(w, 2), [0.0, 0.0, 0.0]);
     assert!(w.data[2 * 3 * 2..].iter().all(|&v| v == 0.0));
     assert_eq!(w.feature(1, 2), &[9.5, -5.0]);
-    assert_eq!(classes, &[Some(50), Some(90), None]);
+    assert_eq!(classes, &[Some(Cyclist), Some(Car), None]);
     assert!(w.dropped.is_empty());
     assert_eq!(tr.frames(), 3);
     assert_eq!(tr.latest_time(), Some(2.5));
@@ -152,17 +154,17 @@ fn tracks_appear_vanish_reappear_and_move_up_as_frames_age_out() {
 
 #[test]
 fn slot_class_is_the_newest_detections_class() {
-    let mut tr = TrackerWindow::new(2, 3, false, 4).unwrap();
-    let _ = tr.push_frame(0.0, &[fd(1, 7, 0.0, 0.0)]).unwrap();
-    let _ = tr.push_frame(1.0, &[fd(1, 8, 1.0, 0.0)]).unwrap();
+    let mut tr = TrackerWindow::new(2, 3, Profile::Xy, 4).unwrap();
+    let _ = tr.push_frame(0.0, &[fd(1, 1, 0.0, 0.0)]).unwrap();
+    let _ = tr.push_frame(1.0, &[fd(1, 2, 1.0, 0.0)]).unwrap();
     let _ = tr.push_frame(2.0, &[fd(2, 3, 1.0, 0.0)]).unwrap();
     tr.window().unwrap();
-    assert_eq!(tr.slot_classes(), &[Some(8), Some(3)]);
+    assert_eq!(tr.slot_classes(), &[Some(Car), Some(Other)]);
 }
 
 #[test]
 fn agents_beyond_n_max_are_listed_in_dropped() {
-    let mut tr = TrackerWindow::new(2, 2, false, 8).unwrap();
+    let mut tr = TrackerWindow::new(2, 2, Profile::Xy, 8).unwrap();
     let _ = tr
         .push_frame(
             0.0,
@@ -189,7 +191,7 @@ fn agents_beyond_n_max_are_listed_in_dropped() {
 
 #[test]
 fn over_capacity_detections_are_reported_and_the_first_kept() {
-    let mut tr = TrackerWindow::new(8, 2, false, 3).unwrap();
+    let mut tr = TrackerWindow::new(8, 2, Profile::Xy, 3).unwrap();
     let dets: Vec<_> = [11, 12, 13, 14, 15]
         .iter()
         .map(|&id| fd(id, 1, id as f32, 0.0))
@@ -236,7 +238,7 @@ fn assert_unchanged(tr: &mut TrackerWindow, twin: &mut TrackerWindow, before: &W
 }
 
 fn started() -> TrackerWindow {
-    let mut tr = TrackerWindow::new(4, 3, true, 4).unwrap();
+    let mut tr = TrackerWindow::new(4, 3, Profile::Pose, 4).unwrap();
     let _ = tr.push_frame(0.0, &[fd(7, 1, 0.0, 0.0)]).unwrap();
     let _ = tr
         .push_frame(1.0, &[fd(7, 1, 1.0, 0.0), fd(3, 2, 5.0, 5.0)])
@@ -266,7 +268,7 @@ fn bad_timestamps_are_rejected_and_leave_the_window_unchanged() {
         assert_unchanged(&mut tr, &mut twin, &before);
     }
     // A first frame may have any finite time, also a negative one.
-    let mut tr = TrackerWindow::new(1, 2, false, 1).unwrap();
+    let mut tr = TrackerWindow::new(1, 2, Profile::Xy, 1).unwrap();
     assert!(tr.push_frame(-5.0, &[]).is_ok());
     assert!(tr.push_frame(f64::NAN, &[]).is_err());
     assert_eq!(tr.latest_time(), Some(-5.0));
@@ -342,7 +344,7 @@ fn the_same_track_twice_in_a_frame_is_rejected() {
 
 #[test]
 fn pose_features_from_given_speed_and_yaw() {
-    let mut tr = TrackerWindow::new(2, 2, true, 4).unwrap();
+    let mut tr = TrackerWindow::new(2, 2, Profile::Pose, 4).unwrap();
     let _ = tr
         .push_frame(0.0, &[posed(1, 1.0, 2.0, Some(2.0), Some(FRAC_PI_2))])
         .unwrap();
@@ -363,7 +365,7 @@ fn pose_features_from_given_speed_and_yaw() {
 
 #[test]
 fn pose_features_from_finite_differences_match_the_builder() {
-    let mut tr = TrackerWindow::new(3, 4, true, 4).unwrap();
+    let mut tr = TrackerWindow::new(3, 4, Profile::Pose, 4).unwrap();
     // Track 1 walks +y at 1 m/s; track 2 stands still; track 3 has a given
     // speed but no heading, walking -x at 2 m/s.
     let mut frames = Vec::new();
@@ -392,15 +394,15 @@ fn pose_features_from_finite_differences_match_the_builder() {
         // Heading pi: (cos pi/2, sin pi/2).
         close(w.feature(2, f), [-(f as f32), 1.0, 7.0, 0.0, 1.0]);
     }
-    let b = WindowBuilder::new(3, 4, true).unwrap();
+    let b = WindowBuilder::new(3, 4, Profile::Pose).unwrap();
     let times: Vec<f64> = frames.iter().map(|f| f.0).collect();
     assert_eq!(w, b.build(&flatten(&frames), &times).unwrap());
 }
 
 #[test]
 fn fewer_than_t_obs_frames_fill_the_last_frames() {
-    let mut tr = TrackerWindow::new(2, 5, true, 4).unwrap();
-    let b = WindowBuilder::new(2, 5, true).unwrap();
+    let mut tr = TrackerWindow::new(2, 5, Profile::Pose, 4).unwrap();
+    let b = WindowBuilder::new(2, 5, Profile::Pose).unwrap();
 
     // No frame: empty window ending at time 0.
     let w = tr.window().unwrap();
@@ -441,7 +443,7 @@ fn clear_forgets_every_frame() {
     tr.clear();
     assert_eq!(tr.frames(), 0);
     assert_eq!(tr.latest_time(), None);
-    let mut fresh = TrackerWindow::new(4, 3, true, 4).unwrap();
+    let mut fresh = TrackerWindow::new(4, 3, Profile::Pose, 4).unwrap();
     assert_eq!(tr.window().unwrap(), fresh.window().unwrap());
     assert_eq!(tr.slot_classes(), &[None; 4]);
     // Any time is accepted again, also one before the cleared frames.
@@ -457,14 +459,14 @@ fn clear_forgets_every_frame() {
 
 #[test]
 fn accessors_and_construction_errors() {
-    let tr = TrackerWindow::new(5, 7, true, 9).unwrap();
+    let tr = TrackerWindow::new(5, 7, Profile::Pose, 9).unwrap();
     assert_eq!(
-        (tr.n_max(), tr.t_obs(), tr.pose(), tr.max_detections()),
-        (5, 7, true, 9)
+        (tr.n_max(), tr.t_obs(), tr.profile(), tr.max_detections()),
+        (5, 7, Profile::Pose, 9)
     );
     assert_eq!(tr.frames(), 0);
     assert!(tr.slot_classes().is_empty());
-    let p = problems(TrackerWindow::new(0, 0, false, 0).unwrap_err());
+    let p = problems(TrackerWindow::new(0, 0, Profile::Xy, 0).unwrap_err());
     assert_eq!(
         p,
         [
@@ -473,7 +475,7 @@ fn accessors_and_construction_errors() {
             "max_detections must be at least 1, got 0",
         ]
     );
-    assert!(TrackerWindow::new(1, usize::MAX, false, 2).is_err());
+    assert!(TrackerWindow::new(1, usize::MAX, Profile::Xy, 2).is_err());
 }
 
 #[test]
@@ -490,12 +492,12 @@ fn window_is_rebuilt_only_when_frames_change() {
 /// Several hundred ticks of a random scene (tracks appearing, vanishing and
 /// reappearing, classes changing, over-capacity frames, bad frames, clears)
 /// against `WindowBuilder::build` over the same detections and times.
-fn random_scene(seed: u64, n_max: usize, t_obs: usize, pose: bool, cap: usize) {
+fn random_scene(seed: u64, n_max: usize, t_obs: usize, profile: Profile, cap: usize) {
     const TRACKS: usize = 24;
     let mut rng = SplitMix64(seed);
-    let mut tr = TrackerWindow::new(n_max, t_obs, pose, cap).unwrap();
-    let builder = WindowBuilder::new(n_max, t_obs, pose).unwrap();
-    let mut history: Vec<(f64, Vec<FrameDetection>)> = Vec::new();
+    let mut tr = TrackerWindow::new(n_max, t_obs, profile, cap).unwrap();
+    let builder = WindowBuilder::new(n_max, t_obs, profile).unwrap();
+    let mut history: Vec<(f64, Vec<Detection>)> = Vec::new();
     // Detections over capacity per pushed frame.
     let mut overs: Vec<usize> = Vec::new();
     let mut present = [false; TRACKS];
@@ -524,9 +526,9 @@ fn random_scene(seed: u64, n_max: usize, t_obs: usize, pose: bool, cap: usize) {
             pos[id].0 += (rng.unit_f64() as f32 - 0.5) * 0.8;
             pos[id].1 += (rng.unit_f64() as f32 - 0.5) * 0.8;
             if present[id] {
-                dets.push(FrameDetection {
+                dets.push(Detection {
                     track_id: id as u64 * 7 + 3,
-                    class: ((id + tick / 40) % 4) as u32,
+                    class: AgentClass::ALL[(id + tick / 40) % 4],
                     x: pos[id].0,
                     y: pos[id].1,
                     v: rng.chance(0.3).then(|| rng.unit_f64() as f32 * 3.0),
@@ -593,7 +595,7 @@ fn random_scene(seed: u64, n_max: usize, t_obs: usize, pose: bool, cap: usize) {
         dropped += usize::from(!got.dropped.is_empty());
 
         // Each slot's class: that of the track's newest detection.
-        let want_classes: Vec<Option<u32>> = want
+        let want_classes: Vec<Option<AgentClass>> = want
             .slots
             .iter()
             .map(|s| {
@@ -616,8 +618,8 @@ fn random_scene(seed: u64, n_max: usize, t_obs: usize, pose: bool, cap: usize) {
 
 #[test]
 fn random_scenes_equal_the_batch_builder() {
-    random_scene(1, 6, 8, true, 5);
-    random_scene(2, 4, 3, false, 4);
-    random_scene(3, 8, 12, true, 6);
-    random_scene(4, 2, 1, true, 3);
+    random_scene(1, 6, 8, Profile::Pose, 5);
+    random_scene(2, 4, 3, Profile::Xy, 4);
+    random_scene(3, 8, 12, Profile::Pose, 6);
+    random_scene(4, 2, 1, Profile::Pose, 3);
 }

@@ -3,7 +3,8 @@
 //! ticks. One test in this binary, so no other test allocates at the same
 //! time.
 
-use streetcross::nets::tracker::{FrameDetection, TrackerWindow};
+use streetcross::scene::tracker::TrackerWindow;
+use streetcross::scene::{AgentClass, Detection, Profile};
 
 #[path = "common/counting_alloc.rs"]
 mod counting_alloc;
@@ -16,14 +17,14 @@ static GLOBAL: Counting = Counting;
 /// Fills `frame` with tick `tick`'s detections and returns how many: a
 /// changing crowd of up to 20 tracks, more than the 16 a frame keeps and
 /// more than the 6 slots, with and without measured speed and heading.
-fn scene(tick: usize, frame: &mut [FrameDetection; 20]) -> usize {
+fn scene(tick: usize, frame: &mut [Detection; 20]) -> usize {
     let mut n = 0;
     for id in 0..20u64 {
         let phase = (tick as u64 / 3 + id * 5) % 11;
         if phase < 9 {
-            frame[n] = FrameDetection {
+            frame[n] = Detection {
                 track_id: id,
-                class: (id % 4) as u32,
+                class: AgentClass::ALL[(id % 4) as usize],
                 x: id as f32 + 0.1 * tick as f32,
                 y: (tick % 17) as f32 * 0.3 - id as f32,
                 v: (id % 3 == 0).then_some(1.5),
@@ -37,10 +38,10 @@ fn scene(tick: usize, frame: &mut [FrameDetection; 20]) -> usize {
 
 #[test]
 fn push_and_window_allocate_nothing_after_warm_up() {
-    let mut tr = TrackerWindow::new(6, 8, true, 16).unwrap();
-    let mut frame = [FrameDetection {
+    let mut tr = TrackerWindow::new(6, 8, Profile::Pose, 16).unwrap();
+    let mut frame = [Detection {
         track_id: 0,
-        class: 0,
+        class: AgentClass::Pedestrian,
         x: 0.0,
         y: 0.0,
         v: None,

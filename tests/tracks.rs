@@ -2,14 +2,15 @@
 //! case with its line number, the Social-GAN integer/float frame trap, and
 //! the real data files of `../shared/data` when present.
 
+use std::f32::consts::FRAC_PI_2;
 use std::path::{Path, PathBuf};
 
 use streetcross::Error;
 use streetcross::io::tracks::{
-    self, AgentClass, DUT_FPS, DUT_VEHICLE_ID_OFFSET, MAX_PROBLEMS, SOCIAL_GAN_FPS, TrackRow,
-    TrackTable, TrajnetScene,
+    self, DUT_FPS, DUT_VEHICLE_ID_OFFSET, MAX_PROBLEMS, SOCIAL_GAN_FPS, TrackTable, TrajnetScene,
 };
-use streetcross::nets::window::{Detection, WindowBuilder};
+use streetcross::scene::window::WindowBuilder;
+use streetcross::scene::{AgentClass, Detection, Profile, TimedDetection};
 
 /// The problems of an `Error::Invalid`, panicking on anything else.
 fn problems(err: Error) -> (String, Vec<String>) {
@@ -35,16 +36,28 @@ fn csv(body: &str) -> String {
     format!("t,track_id,class,x,y,v,yaw\n{body}")
 }
 
-fn row(t: f64, id: u64, class: AgentClass, x: f32, y: f32) -> TrackRow {
-    TrackRow {
-        t,
-        track_id: id,
+fn row(t: f64, id: u64, class: AgentClass, x: f32, y: f32) -> TimedDetection {
+    posed(t, id, class, x, y, None, None)
+}
+
+fn posed(
+    t: f64,
+    track_id: u64,
+    class: AgentClass,
+    x: f32,
+    y: f32,
+    v: Option<f32>,
+    yaw: Option<f32>,
+) -> TimedDetection {
+    let detection = Detection {
+        track_id,
         class,
         x,
         y,
-        v: None,
-        yaw: None,
-    }
+        v,
+        yaw,
+    };
+    TimedDetection { t, detection }
 }
 
 // ---------------------------------------------------------------- CSV
@@ -61,16 +74,26 @@ fn csv_round_trip() {
                 1.2,12,tram,1,2,0,0";
     let table = tracks::parse_csv(text, "tracks.csv").unwrap();
     assert_eq!(table.source, "tracks.csv");
-    let mut r1 = row(0.4, 7, AgentClass::Pedestrian, 1.75, -2.0);
-    r1.v = Some(0.625);
-    r1.yaw = Some(1.5);
-    let mut r2 = row(0.4, 3, AgentClass::Cyclist, 0.0, 0.0);
-    r2.v = Some(3.5);
-    let mut r3 = row(0.8, 12, AgentClass::Car, -0.001, 400.0);
-    r3.yaw = Some(-2.71875);
-    let mut r4 = row(1.2, 12, AgentClass::Other, 1.0, 2.0);
-    r4.v = Some(0.0);
-    r4.yaw = Some(0.0);
+    let r1 = posed(
+        0.4,
+        7,
+        AgentClass::Pedestrian,
+        1.75,
+        -2.0,
+        Some(0.625),
+        Some(1.5),
+    );
+    let r2 = posed(0.4, 3, AgentClass::Cyclist, 0.0, 0.0, Some(3.5), None);
+    let r3 = posed(
+        0.8,
+        12,
+        AgentClass::Car,
+        -0.001,
+        400.0,
+        None,
+        Some(-2.71875),
+    );
+    let r4 = posed(1.2, 12, AgentClass::Other, 1.0, 2.0, Some(0.0), Some(0.0));
     let want = vec![
         row(0.0, 7, AgentClass::Pedestrian, 1.5, -2.25),
         r1,
@@ -81,17 +104,18 @@ fn csv_round_trip() {
     assert_eq!(table.rows, want);
     assert_eq!(table.times(), vec![0.0, 0.4, 0.8, 1.2]);
     assert_eq!(table.track_ids(), vec![3, 7, 12]);
-    let det = table.detections();
-    assert_eq!(det.len(), 5);
     assert_eq!(
-        det[1],
-        Detection {
+        table.rows[1],
+        TimedDetection {
             t: 0.4,
-            track_id: 7,
-            x: 1.75,
-            y: -2.0,
-            v: Some(0.625),
-            yaw: Some(1.5),
+            detection: Detection {
+                track_id: 7,
+                class: AgentClass::Pedestrian,
+                x: 1.75,
+                y: -2.0,
+                v: Some(0.625),
+                yaw: Some(1.5),
+            },
         }
     );
 
@@ -244,6 +268,24 @@ fn agent_class_labels() {
     );
     for class in AgentClass::ALL {
         assert_eq!(AgentClass::parse(&class.to_string()), Some(class));
+    }
+}
+
+#[test]
+fn agent_class_codes() {
+    for (code, class) in AgentClass::ALL.into_iter().enumerate() {
+        assert_eq!(class.code(), code as u32);
+        assert_eq!(AgentClass::from_code(code as u32).unwrap(), class);
+    }
+    for bad in [4, 7, u32::MAX] {
+        let (what, problems) = problems(AgentClass::from_code(bad).unwrap_err());
+        assert_eq!(what, "class code");
+        assert_eq!(
+            problems,
+            [format!(
+                "{bad} is not a class code: 0 pedestrian, 1 cyclist, 2 car, 3 other"
+            )]
+        );
     }
 }
 
@@ -434,34 +476,21 @@ fn dut_round_trip() {
     let veh = format!("{VEH_HEADER}\n0,22,veh,12.5,3.625,1.6438917205750274,3.342723112832205\n");
     let table = tracks::parse_dut(&ped, "p.csv", &veh, "v.csv").unwrap();
     assert_eq!(table.source, "p.csv + v.csv");
+    let yaw0 = (-4.0f64).atan2(3.0) as f32;
+    let (ped, car) = (AgentClass::Pedestrian, AgentClass::Car);
+    let (v2, yaw2) = (f32_of("3.342723112832205"), f32_of("1.6438917205750274"));
     let want = vec![
-        TrackRow {
-            t: 1.0 / DUT_FPS,
-            track_id: 0,
-            class: AgentClass::Pedestrian,
-            x: 5.5,
-            y: 7.75,
-            v: Some(5.0),
-            yaw: Some((-4.0f64).atan2(3.0) as f32),
-        },
-        TrackRow {
-            t: 2.0 / DUT_FPS,
-            track_id: 1,
-            class: AgentClass::Pedestrian,
-            x: 6.0,
-            y: 10.0,
-            v: Some(1.0),
-            yaw: Some(std::f32::consts::FRAC_PI_2),
-        },
-        TrackRow {
-            t: 22.0 / 23.976,
-            track_id: DUT_VEHICLE_ID_OFFSET,
-            class: AgentClass::Car,
-            x: 12.5,
-            y: 3.625,
-            v: Some(f32_of("3.342723112832205")),
-            yaw: Some(f32_of("1.6438917205750274")),
-        },
+        posed(1.0 / DUT_FPS, 0, ped, 5.5, 7.75, Some(5.0), Some(yaw0)),
+        posed(2.0 / DUT_FPS, 1, ped, 6.0, 10.0, Some(1.0), Some(FRAC_PI_2)),
+        posed(
+            22.0 / 23.976,
+            DUT_VEHICLE_ID_OFFSET,
+            car,
+            12.5,
+            3.625,
+            Some(v2),
+            Some(yaw2),
+        ),
     ];
     assert_eq!(table.rows, want);
     assert_eq!(table.track_ids(), vec![0, 1, 1_000_000]);
@@ -601,7 +630,7 @@ fn real_eth_ucy_files() {
             table
                 .rows
                 .iter()
-                .all(|r| r.class == AgentClass::Pedestrian && r.v.is_none())
+                .all(|r| r.detection.class == AgentClass::Pedestrian && r.detection.v.is_none())
         );
     }
 
@@ -634,9 +663,9 @@ fn real_eth_ucy_files() {
     // The detections feed the window builder: 8 frames at 0.4 s.
     let table =
         tracks::read_social_gan(&eth_ucy.join("eth/test/biwi_eth.txt"), SOCIAL_GAN_FPS).unwrap();
-    let window = WindowBuilder::new(64, 8, true)
+    let window = WindowBuilder::new(64, 8, Profile::Pose)
         .unwrap()
-        .build_latest(&table.detections())
+        .build_latest(&table.rows)
         .unwrap();
     assert!(window.mask.iter().any(|&m| m != 0.0));
 }
@@ -656,8 +685,8 @@ fn real_lcas_trajnet() {
     assert!(scenes.iter().all(|s| ids.binary_search(&s.primary).is_ok()));
     let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
     for r in &table.rows {
-        lo = lo.min(r.x);
-        hi = hi.max(r.x);
+        lo = lo.min(r.detection.x);
+        hi = hi.max(r.detection.x);
     }
     assert_eq!((lo, hi), (-21.28, 26.93));
 }
@@ -671,12 +700,12 @@ fn real_dut_clip() {
         &dir.join("intersection_01_traj_veh_filtered.csv"),
     )
     .unwrap();
-    let (peds, vehs): (Vec<&TrackRow>, Vec<&TrackRow>) = table
+    let (peds, vehs): (Vec<&TimedDetection>, Vec<&TimedDetection>) = table
         .rows
         .iter()
-        .partition(|r| r.class == AgentClass::Pedestrian);
+        .partition(|r| r.detection.class == AgentClass::Pedestrian);
     assert_eq!((peds.len(), vehs.len()), (1750, 290));
-    assert!(vehs.iter().all(|r| r.class == AgentClass::Car));
+    assert!(vehs.iter().all(|r| r.detection.class == AgentClass::Car));
     let ids = table.track_ids();
     assert_eq!(ids.len(), 15);
     assert_eq!(
@@ -689,14 +718,19 @@ fn real_dut_clip() {
             .count(),
         2
     );
-    assert!(table.rows.iter().all(|r| r.v.is_some() && r.yaw.is_some()));
+    assert!(
+        table
+            .rows
+            .iter()
+            .all(|r| r.detection.v.is_some() && r.detection.yaw.is_some())
+    );
     let times = table.times();
     assert_eq!(times[0], 1.0 / DUT_FPS);
     assert_eq!(*times.last().unwrap(), 262.0 / DUT_FPS);
     // The README's first vehicle row: frame 22, psi 1.6438..., vel 3.3427...
     let first_veh = vehs[0];
-    assert_eq!(first_veh.track_id, DUT_VEHICLE_ID_OFFSET);
+    assert_eq!(first_veh.detection.track_id, DUT_VEHICLE_ID_OFFSET);
     assert_eq!(first_veh.t, 22.0 / DUT_FPS);
-    assert_eq!(first_veh.yaw, Some(f32_of("1.6438917205750274")));
-    assert_eq!(first_veh.v, Some(f32_of("3.342723112832205")));
+    assert_eq!(first_veh.detection.yaw, Some(f32_of("1.6438917205750274")));
+    assert_eq!(first_veh.detection.v, Some(f32_of("3.342723112832205")));
 }

@@ -6,32 +6,35 @@ mod common;
 use std::f32::consts::{FRAC_PI_2, PI};
 
 use streetcross::Error;
-use streetcross::nets::window::{Detection, Window, WindowBuilder};
+use streetcross::scene::window::{Window, WindowBuilder};
+use streetcross::scene::{AgentClass, Detection, Profile, TimedDetection};
 
 use common::SplitMix64;
 
 const EPS: f32 = 1e-6;
 
-fn det(t: f64, track_id: u64, x: f32, y: f32) -> Detection {
-    Detection {
-        t,
-        track_id,
-        x,
-        y,
-        v: None,
-        yaw: None,
-    }
+fn det(t: f64, track_id: u64, x: f32, y: f32) -> TimedDetection {
+    posed(t, track_id, x, y, None, None)
 }
 
-fn posed(t: f64, track_id: u64, x: f32, y: f32, v: Option<f32>, yaw: Option<f32>) -> Detection {
-    Detection {
-        t,
+fn posed(
+    t: f64,
+    track_id: u64,
+    x: f32,
+    y: f32,
+    v: Option<f32>,
+    yaw: Option<f32>,
+) -> TimedDetection {
+    let class = AgentClass::Pedestrian;
+    let detection = Detection {
         track_id,
+        class,
         x,
         y,
         v,
         yaw,
-    }
+    };
+    TimedDetection { t, detection }
 }
 
 /// Frame times 0, 0.5, 1.0, ...
@@ -67,7 +70,7 @@ fn problems(e: Error) -> Vec<String> {
 
 #[test]
 fn slots_ordered_by_first_detection_then_track_id() {
-    let b = WindowBuilder::new(5, 4, false).unwrap();
+    let b = WindowBuilder::new(5, 4, Profile::Xy).unwrap();
     let dets = [
         det(0.5, 7, 7.1, 0.0),
         det(0.0, 9, 9.0, 0.0),
@@ -101,7 +104,7 @@ fn slots_ordered_by_first_detection_then_track_id() {
 
 #[test]
 fn appearance_vanishing_and_gaps() {
-    let b = WindowBuilder::new(3, 4, false).unwrap();
+    let b = WindowBuilder::new(3, 4, Profile::Xy).unwrap();
     let dets = [
         // Track 1 vanishes after frame 1.
         det(0.0, 1, 1.0, -1.0),
@@ -133,7 +136,7 @@ fn appearance_vanishing_and_gaps() {
 
 #[test]
 fn time_tolerance_and_detections_between_frames() {
-    let b = WindowBuilder::new(2, 3, false).unwrap();
+    let b = WindowBuilder::new(2, 3, Profile::Xy).unwrap();
     let dets = [
         det(0.5 + 5e-7, 1, 1.0, 0.0), // within 1e-6 of frame 1
         det(1.0 - 9e-7, 1, 2.0, 0.0), // within 1e-6 of frame 2
@@ -158,7 +161,7 @@ fn time_tolerance_and_detections_between_frames() {
 
 #[test]
 fn agents_beyond_n_max_are_dropped_in_slot_order() {
-    let b = WindowBuilder::new(2, 3, false).unwrap();
+    let b = WindowBuilder::new(2, 3, Profile::Xy).unwrap();
     let dets = [
         det(0.0, 4, 4.0, 0.0),
         det(0.5, 2, 2.0, 0.0),
@@ -179,8 +182,8 @@ fn agents_beyond_n_max_are_dropped_in_slot_order() {
 
 #[test]
 fn build_latest_uses_the_last_distinct_times() {
-    let b = WindowBuilder::new(2, 3, false).unwrap();
-    let dets: Vec<Detection> = (0..6)
+    let b = WindowBuilder::new(2, 3, Profile::Xy).unwrap();
+    let dets: Vec<TimedDetection> = (0..6)
         .map(|i| det(10.0 + i as f64 * 0.5, 1, i as f32, 0.0))
         .collect();
     let w = b.build_latest(&dets).unwrap();
@@ -193,7 +196,7 @@ fn build_latest_uses_the_last_distinct_times() {
 
 #[test]
 fn build_latest_with_fewer_frames_fills_the_last_ones() {
-    let b = WindowBuilder::new(3, 4, false).unwrap();
+    let b = WindowBuilder::new(3, 4, Profile::Xy).unwrap();
     let dets = [
         det(10.5, 2, 2.5, 0.0),
         det(10.0, 1, 1.0, 0.0),
@@ -225,7 +228,7 @@ fn build_latest_with_fewer_frames_fills_the_last_ones() {
 
 #[test]
 fn pose_features_from_given_speed_and_yaw() {
-    let b = WindowBuilder::new(3, 2, true).unwrap();
+    let b = WindowBuilder::new(3, 2, Profile::Pose).unwrap();
     let h = 0.5f32.sqrt();
     let dets = [
         posed(0.0, 1, 1.0, 2.0, Some(1.25), Some(0.0)),
@@ -247,7 +250,7 @@ fn pose_features_from_given_speed_and_yaw() {
 
 #[test]
 fn quaternion_of_yaw_half_pi() {
-    let b = WindowBuilder::new(1, 1, true).unwrap();
+    let b = WindowBuilder::new(1, 1, Profile::Pose).unwrap();
     let w = b
         .build(&[posed(0.0, 1, 0.0, 0.0, None, Some(FRAC_PI_2))], &[0.0])
         .unwrap();
@@ -268,7 +271,7 @@ fn quaternion_of_yaw_half_pi() {
 
 #[test]
 fn pose_features_from_finite_differences() {
-    let b = WindowBuilder::new(6, 4, true).unwrap();
+    let b = WindowBuilder::new(6, 4, Profile::Pose).unwrap();
     let dets = [
         // Track 1: moves by (3, 4) in 0.5 s, missed at frame 2, stands
         // still at frame 3 (backward difference over 1.0 s is zero).
@@ -321,7 +324,7 @@ fn pose_features_from_finite_differences() {
 
 #[test]
 fn non_finite_values_are_listed_per_detection() {
-    let b = WindowBuilder::new(4, 2, true).unwrap();
+    let b = WindowBuilder::new(4, 2, Profile::Pose).unwrap();
     let dets = [
         det(0.0, 10, 0.0, 0.0),
         det(f64::NAN, 11, 0.0, 0.0),
@@ -345,7 +348,7 @@ fn non_finite_values_are_listed_per_detection() {
         ]
     );
     // The xy profile checks v and yaw too.
-    let xy = WindowBuilder::new(4, 2, false).unwrap();
+    let xy = WindowBuilder::new(4, 2, Profile::Xy).unwrap();
     let p = problems(xy.build(&dets[4..6], &frames(2)).unwrap_err());
     assert_eq!(p.len(), 2);
     assert!(p[0].starts_with("detection 0 (track 14)"), "{p:?}");
@@ -354,7 +357,7 @@ fn non_finite_values_are_listed_per_detection() {
 
 #[test]
 fn duplicates_in_one_frame_are_errors() {
-    let b = WindowBuilder::new(1, 3, false).unwrap();
+    let b = WindowBuilder::new(1, 3, Profile::Xy).unwrap();
     let dets = [
         det(0.5, 7, 0.0, 0.0),
         det(0.0, 2, 0.0, 0.0),
@@ -387,7 +390,7 @@ fn duplicates_in_one_frame_are_errors() {
 
 #[test]
 fn bad_frame_times_are_errors() {
-    let b = WindowBuilder::new(2, 3, false).unwrap();
+    let b = WindowBuilder::new(2, 3, Profile::Xy).unwrap();
     let d = [det(0.0, 1, 0.0, 0.0)];
     let p = problems(b.build(&d, &[0.0, 0.5]).unwrap_err());
     assert_eq!(p, ["frame_times has 2 values, t_obs is 3"]);
@@ -423,7 +426,7 @@ fn bad_frame_times_are_errors() {
 
 #[test]
 fn bad_builder_settings_are_errors() {
-    let p = problems(WindowBuilder::new(0, 0, false).unwrap_err());
+    let p = problems(WindowBuilder::new(0, 0, Profile::Xy).unwrap_err());
     assert_eq!(
         p,
         [
@@ -431,7 +434,7 @@ fn bad_builder_settings_are_errors() {
             "t_obs must be at least 1, got 0"
         ]
     );
-    let mut b = WindowBuilder::new(1, 1, false).unwrap();
+    let mut b = WindowBuilder::new(1, 1, Profile::Xy).unwrap();
     assert_eq!(b.time_tolerance, 1e-6);
     b.time_tolerance = -1.0;
     let p = problems(b.build(&[], &[0.0]).unwrap_err());
@@ -447,7 +450,7 @@ fn bad_builder_settings_are_errors() {
 
 #[test]
 fn build_into_reuses_vectors_and_matches_build() {
-    let b = WindowBuilder::new(3, 4, true).unwrap();
+    let b = WindowBuilder::new(3, 4, Profile::Pose).unwrap();
     let scene_a = [
         det(0.0, 1, 0.0, 0.0),
         det(0.5, 1, 1.0, 0.0),
@@ -500,8 +503,12 @@ fn input_order_does_not_change_the_window() {
     for scene in 0..40 {
         let t_obs = 1 + rng.below(8);
         let n_max = 1 + rng.below(6);
-        let pose = scene % 2 == 0;
-        let b = WindowBuilder::new(n_max, t_obs, pose).unwrap();
+        let profile = if scene % 2 == 0 {
+            Profile::Pose
+        } else {
+            Profile::Xy
+        };
+        let b = WindowBuilder::new(n_max, t_obs, profile).unwrap();
         let times: Vec<f64> = (0..t_obs).map(|i| 100.0 + i as f64 * 0.4).collect();
         let n_tracks = rng.below(12) as u64;
         let mut dets = Vec::new();

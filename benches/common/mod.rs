@@ -18,11 +18,12 @@ use streetcross::kernels::isa::Isa;
 use streetcross::nets::attenet::Attenet;
 use streetcross::nets::config::{
     ArcpConfig, AttenetConfig, DEFAULT_HEADING_MIN_STEP, DEFAULT_NEIGHBOURS, DEFAULT_SIGMA_FLOOR,
-    Frame, FusionPool, IaTcnnConfig, Modalities, Origin, Profile, ResidualBase, Variant,
+    Frame, FusionPool, IaTcnnConfig, Modalities, Origin, ResidualBase, Variant,
 };
 use streetcross::nets::ia_tcnn::IaTcnn;
 use streetcross::nets::random_weights;
-use streetcross::nets::tracker::{FrameDetection, TrackerWindow};
+use streetcross::scene::tracker::TrackerWindow;
+use streetcross::scene::{AgentClass, Detection, Profile};
 
 #[path = "../../tests/common/splitmix.rs"]
 mod splitmix;
@@ -497,9 +498,9 @@ pub fn push_walking_agents(
             *yaw += rng.uniform(-0.15, 0.15);
             *x += *speed * FRAME_DT * yaw.cos();
             *y += *speed * FRAME_DT * yaw.sin();
-            seen.push(FrameDetection {
+            seen.push(Detection {
                 track_id: 100 + id as u64,
-                class: 0,
+                class: AgentClass::Pedestrian,
                 x: *x,
                 y: *y,
                 v: Some(*speed),
@@ -527,7 +528,7 @@ pub fn random_rgb(width: usize, height: usize, seed: u64) -> Rgb {
 
 /// A built track window and the decision time that makes it fresh.
 pub struct WindowAt {
-    pub window: streetcross::nets::window::Window,
+    pub window: streetcross::scene::window::Window,
     pub now: f64,
 }
 

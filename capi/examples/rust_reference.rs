@@ -22,8 +22,8 @@ use streetcross::io::tensor_file::read_tensors;
 use streetcross::io::tracks::read_csv;
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::ia_tcnn::{IaTcnn, Prediction};
-use streetcross::nets::tracker::FrameDetection;
 use streetcross::ros2;
+use streetcross::scene::Detection;
 
 const WEIGHTS: &str = "tests/golden/arcp_avg.safetensors";
 const TRACKS: &str = "examples/data/street_scene.csv";
@@ -67,11 +67,11 @@ fn run() -> streetcross::Result<()> {
     let table = read_csv(&root.join(TRACKS))?;
     // Frames in file order of their first row, grouped by time, as the
     // C programs read the file.
-    let mut frames: Vec<(f64, Vec<FrameDetection>)> = Vec::new();
+    let mut frames: Vec<(f64, Vec<Detection>)> = Vec::new();
     for r in &table.rows {
         match frames.last_mut() {
-            Some((t, dets)) if *t == r.t => dets.push(r.frame_detection()),
-            _ => frames.push((r.t, vec![r.frame_detection()])),
+            Some((t, dets)) if *t == r.t => dets.push(r.detection),
+            _ => frames.push((r.t, vec![r.detection])),
         }
     }
     let mut d = Decision::default();
@@ -82,7 +82,7 @@ fn run() -> streetcross::Result<()> {
         let labels: Vec<u8> = tracks
             .slot_classes()
             .iter()
-            .map(|c| c.map_or(ros2::label::UNKNOWN, ros2::label_of_class_code))
+            .map(|c| c.map_or(ros2::label::UNKNOWN, ros2::agent_label))
             .collect();
         let window = tracks.window()?;
         let _ = writeln!(

@@ -24,6 +24,7 @@ use std::time::Duration;
 
 use streetcross::Isa;
 use streetcross::crossing::{CrossingPredictor, Decision, LightState, Mode, Reason, Safety};
+use streetcross::error::Problems;
 use streetcross::io::image::{PixelOrder, Preprocess, Rgb, Roi};
 use streetcross::io::weights::WeightFile;
 use streetcross::kernels::ThreadPool;
@@ -31,8 +32,9 @@ use streetcross::nets::Network;
 use streetcross::nets::arcp::{Arcp, ArcpInputs, ArcpWorkspace};
 use streetcross::nets::attenet::{Attenet, AttenetWorkspace};
 use streetcross::nets::ia_tcnn::{IaTcnn, IaTcnnWorkspace};
-use streetcross::nets::tracker::{FrameDetection, TrackerWindow};
 use streetcross::ros2;
+use streetcross::scene::tracker::TrackerWindow;
+use streetcross::scene::{AgentClass, Detection};
 
 /// The ABI version of this header and library; it changes whenever a
 /// struct's layout or a function's signature does. Compare with
@@ -266,11 +268,11 @@ struct Robot {
     /// The decision's frame time step and slot labels, for ROS 2 output.
     time_step: Option<f64>,
     labels: Vec<u8>,
-    window: streetcross::nets::window::Window,
+    window: streetcross::scene::window::Window,
     camera: Rgb,
     rgba_packed: Vec<u8>,
     /// The pushed frame, converted.
-    frame: Vec<FrameDetection>,
+    frame: Vec<Detection>,
 }
 
 /// Buffers of the networks run alone, made on first use.
@@ -292,8 +294,8 @@ struct Alone {
 pub struct sc_detection {
     /// Tracker id; at most once per frame.
     pub track_id: u64,
-    /// The caller's class code, carried, not interpreted (the ROS 2 output
-    /// reads 0..3 as pedestrian, cyclist, car, other).
+    /// The agent's class: 0 pedestrian, 1 cyclist, 2 car, 3 other (the
+    /// ROS 2 output's labels); any other code refuses the frame.
     pub class_code: u32,
     /// `SC_DETECTION_HAS_V` | `SC_DETECTION_HAS_YAW`.
     pub flags: u32,
@@ -1130,7 +1132,18 @@ pub unsafe extern "C" fn sc_tracker_push(
         // Converted into a buffer the session keeps: no allocation once it
         // has held the largest frame.
         robot.frame.clear();
-        robot.frame.extend(detections.iter().map(frame_detection));
+        let mut problems = Problems::new();
+        for (i, d) in detections.iter().enumerate() {
+            match engine_detection(d) {
+                Ok(detection) => robot.frame.push(detection),
+                Err(e) => problems.push(format!(
+                    "detection {i} (track {}): {}",
+                    d.track_id,
+                    e.problems().join("; ")
+                )),
+            }
+        }
+        problems.into_result("detections")?;
         let tracker = robot.tracker.as_mut().ok_or_else(no_tracker)?;
         let pushed = tracker.push_frame(t, &robot.frame)?;
         // SAFETY: the caller's contract for `report`.
@@ -1147,15 +1160,16 @@ pub unsafe extern "C" fn sc_tracker_push(
     })
 }
 
-fn frame_detection(d: &sc_detection) -> FrameDetection {
-    FrameDetection {
+/// The engine's detection of a C one; an unknown class code is an error.
+fn engine_detection(d: &sc_detection) -> streetcross::Result<Detection> {
+    Ok(Detection {
         track_id: d.track_id,
-        class: d.class_code,
+        class: AgentClass::from_code(d.class_code)?,
         x: d.x,
         y: d.y,
         v: (d.flags & SC_DETECTION_HAS_V != 0).then_some(d.v),
         yaw: (d.flags & SC_DETECTION_HAS_YAW != 0).then_some(d.yaw),
-    }
+    })
 }
 
 /// Forgets every stored frame (after a tracker reset or a clock jump).
@@ -1354,7 +1368,7 @@ pub unsafe extern "C" fn sc_decide(
             Some(img) => fill_rgb(img, &mut robot.camera, &mut robot.rgba_packed).map(|()| true),
             None => Ok(false),
         };
-        let empty = streetcross::nets::window::Window::default();
+        let empty = streetcross::scene::window::Window::default();
         let (window, window_error) = match robot.tracker.as_mut().map(|t| t.window()) {
             Some(Ok(w)) => (w, None),
             Some(Err(e)) => (&empty, Some(e)),
@@ -1379,7 +1393,7 @@ pub unsafe extern "C" fn sc_decide(
             robot.labels.extend(
                 t.slot_classes()
                     .iter()
-                    .map(|c| c.map_or(ros2::label::UNKNOWN, ros2::label_of_class_code)),
+                    .map(|c| c.map_or(ros2::label::UNKNOWN, ros2::agent_label)),
             );
         }
         robot.decided = true;
@@ -1400,8 +1414,8 @@ fn fail_safe(d: &mut Decision, e: streetcross::Error) {
 
 /// Copies the window a decision was made on, reusing `dst`'s buffers.
 fn copy_window(
-    dst: &mut streetcross::nets::window::Window,
-    src: &streetcross::nets::window::Window,
+    dst: &mut streetcross::scene::window::Window,
+    src: &streetcross::scene::window::Window,
 ) {
     dst.n_max = src.n_max;
     dst.t_obs = src.t_obs;

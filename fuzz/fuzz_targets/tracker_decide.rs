@@ -17,7 +17,8 @@ use streetcross::crossing::{CrossingPredictor, Decision, Reason, Safety, Verdict
 use streetcross::io::image::Rgb;
 use streetcross::io::tensor_file::{read_tensors_from_bytes, tensors_to_bytes};
 use streetcross::io::weights::WeightFile;
-use streetcross::nets::tracker::{FrameDetection, TrackerWindow};
+use streetcross::scene::tracker::TrackerWindow;
+use streetcross::scene::{AgentClass, Detection};
 
 static MODEL: &[u8] = include_bytes!("../../tests/golden/arcp_avg.safetensors");
 
@@ -108,9 +109,9 @@ fuzz_target!(|data: &[u8]| {
                 };
                 let v = if opt & 1 != 0 { input.f32() } else { None };
                 let yaw = if opt & 2 != 0 { input.f32() } else { None };
-                frame.push(FrameDetection {
+                frame.push(Detection {
                     track_id: u64::from(id),
-                    class: u32::from(opt),
+                    class: AgentClass::ALL[usize::from(opt >> 2) % 4],
                     x,
                     y,
                     v,

@@ -26,9 +26,10 @@ use streetcross::nets::Network;
 use streetcross::nets::arcp::{Arcp, ArcpInputs};
 use streetcross::nets::attenet::Attenet;
 use streetcross::nets::ia_tcnn::{IaTcnn, Prediction};
-use streetcross::nets::tracker::{FrameDetection, TrackerWindow};
-use streetcross::nets::window::Window;
 use streetcross::ros2;
+use streetcross::scene::tracker::TrackerWindow;
+use streetcross::scene::window::Window;
+use streetcross::scene::{AgentClass, Detection};
 
 create_exception!(
     _native,
@@ -209,7 +210,7 @@ struct Inner {
 struct Robot {
     predictor: CrossingPredictor,
     tracker: Option<TrackerWindow>,
-    frame: Vec<FrameDetection>,
+    frame: Vec<Detection>,
 }
 
 impl Inner {
@@ -374,9 +375,9 @@ impl Session {
     }
 
     /// Adds a tracker frame at `t` (seconds, increasing): `track_ids [n]`,
-    /// `xy [n, 2]` metres, optional `classes [n]` (codes carried, not
-    /// interpreted; 0..3 read as pedestrian, cyclist, car, other by the
-    /// ROS 2 output), `v [n]` and `yaw [n]` (NaN: unknown). Returns
+    /// `xy [n, 2]` metres, optional `classes [n]` (0 pedestrian, the
+    /// default, 1 cyclist, 2 car, 3 other; another code raises), `v [n]`
+    /// and `yaw [n]` (NaN: unknown). Returns
     /// `(accepted, over_capacity)`; a refused frame raises and leaves the
     /// window unchanged.
     #[pyo3(signature = (t, track_ids, xy, classes=None, v=None, yaw=None))]
@@ -406,12 +407,25 @@ impl Session {
                 lengths[3]
             )));
         }
+        let mut problems = Vec::new();
+        let classes: Vec<AgentClass> = (0..n)
+            .map(|i| {
+                let code = classes.as_ref().map_or(0, |c| c[i]);
+                AgentClass::from_code(code).unwrap_or_else(|e| {
+                    problems.push(format!("classes[{i}]: {}", e.problems().join("; ")));
+                    AgentClass::Other
+                })
+            })
+            .collect();
+        if !problems.is_empty() {
+            return Err(invalid(problems.join("\n")));
+        }
         let mut inner = self.lock()?;
         let robot = robot(&mut inner)?;
         robot.frame.clear();
-        robot.frame.extend((0..n).map(|i| FrameDetection {
+        robot.frame.extend((0..n).map(|i| Detection {
             track_id: track_ids[i],
-            class: classes.as_ref().map_or(0, |c| c[i]),
+            class: classes[i],
             x: xy[i][0],
             y: xy[i][1],
             v: optional_f32(&v, i),
@@ -494,7 +508,7 @@ impl Session {
                         .map(|t| {
                             t.slot_classes()
                                 .iter()
-                                .map(|c| c.map_or(ros2::label::UNKNOWN, ros2::label_of_class_code))
+                                .map(|c| c.map_or(ros2::label::UNKNOWN, ros2::agent_label))
                                 .collect()
                         })
                         .unwrap_or_default();

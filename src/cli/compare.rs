@@ -6,8 +6,8 @@ use std::path::Path;
 use super::args::Args;
 use super::error::{CliError, Result};
 use streetcross::Error;
-use streetcross::io::tensor_file::read_tensors;
 use streetcross::io::tensor::Tensor;
+use streetcross::io::tensor_file::read_tensors;
 
 /// SPEC's fp32 golden tolerance.
 pub const DEFAULT_TOL: f32 = 1e-4;

@@ -24,8 +24,8 @@ use streetcross::eval::{self, EvalWindow, FRAME_DT, SCENES, T_OBS, T_PRED};
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::Network;
 use streetcross::nets::baselines::ConstantVelocity;
-use streetcross::scene::Profile;
 use streetcross::nets::ia_tcnn::{IaTcnn, Prediction};
+use streetcross::scene::Profile;
 use streetcross::scene::TimedDetection;
 use streetcross::scene::window::{Window, WindowBuilder};
 

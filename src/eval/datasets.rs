@@ -633,10 +633,7 @@ pub fn dut_clip_windows(
 /// `t = frame / 23.976`, and `v`, `yaw` by the feature rule ([module
 /// docs](self), "Pose features"). For windows that end where no full
 /// 20-sample window exists (the crossing benchmark's ticks).
-pub fn dut_observed(
-    table: &TrackTable,
-    ticks: &[Vec<u64>],
-) -> Result<Vec<Vec<TimedDetection>>> {
+pub fn dut_observed(table: &TrackTable, ticks: &[Vec<u64>]) -> Result<Vec<Vec<TimedDetection>>> {
     let index = TrackIndex::new(table, DUT_FPS)?;
     let at = |f: u64| f as f64 / DUT_FPS;
     Ok(ticks
@@ -840,7 +837,10 @@ impl<'a> TrackIndex<'a> {
     ) -> Option<DatasetWindow> {
         let (obs, fut) = seq.split_at(p.t_obs);
         let rows = self.rows_in(obs);
-        let mut ids: Vec<u64> = rows.iter().map(|&i| self.rows[i].detection.track_id).collect();
+        let mut ids: Vec<u64> = rows
+            .iter()
+            .map(|&i| self.rows[i].detection.track_id)
+            .collect();
         ids.sort_unstable();
         ids.dedup();
         let agents: Vec<AgentTruth> = ids
@@ -1554,7 +1554,13 @@ pub fn write_scenario_export(
             "no windows to export",
         ));
     }
-    let e = window_tensors(Profile::Xy, SCENARIOS_T_OBS, SCENARIOS_T_PRED, windows, n_max)?;
+    let e = window_tensors(
+        Profile::Xy,
+        SCENARIOS_T_OBS,
+        SCENARIOS_T_PRED,
+        windows,
+        n_max,
+    )?;
     let dt = set.info.dt_tracks;
     let keys: Vec<&str> = windows.iter().map(|w| w.key.as_str()).collect();
     let meta: HashMap<String, String> = [

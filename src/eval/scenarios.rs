@@ -50,9 +50,9 @@ use crate::io::tracks::{TrackTable, read_csv};
 use crate::kernels::ThreadPool;
 use crate::nets::attenet::Attenet;
 use crate::nets::config::{FeatureConfig, IaTcnnConfig};
-use crate::scene::Profile;
 use crate::nets::forest::{self, Forest};
 use crate::nets::ncp::Ncp;
+use crate::scene::Profile;
 use crate::scene::window::{Window, WindowBuilder};
 use crate::scene::{AgentClass, TimedDetection};
 

@@ -18,9 +18,9 @@ use crate::kernels::tile::Activation;
 use crate::kernels::vmath;
 use crate::nets::attenet::{Attenet, AttenetWorkspace, LightState};
 use crate::nets::config::{NcpConfig, NetworkConfig};
-use crate::scene::Profile;
 use crate::nets::ia_tcnn::{IaTcnn, IaTcnnWorkspace, Prediction, Trace};
 use crate::nets::layers::{build_from_file, take_linear};
+use crate::scene::Profile;
 
 /// A loaded NCP with its sub-networks, packed for one kernel path.
 #[derive(Debug)]

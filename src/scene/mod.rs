@@ -83,9 +83,7 @@ impl AgentClass {
             .ok_or_else(|| {
                 Error::invalid(
                     "class code",
-                    format!(
-                        "{code} is not a class code: 0 pedestrian, 1 cyclist, 2 car, 3 other"
-                    ),
+                    format!("{code} is not a class code: 0 pedestrian, 1 cyclist, 2 car, 3 other"),
                 )
             })
     }

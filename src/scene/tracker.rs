@@ -324,12 +324,7 @@ impl TrackerWindow {
     /// ones, and each over-capacity detection repeating a kept track.
     /// Over-capacity detections are not compared among themselves (they are
     /// not stored), which keeps the check allocation-free.
-    fn check_duplicates(
-        &mut self,
-        detections: &[Detection],
-        kept: usize,
-        problems: &mut Problems,
-    ) {
+    fn check_duplicates(&mut self, detections: &[Detection], kept: usize, problems: &mut Problems) {
         let seen = &mut self.seen;
         seen.clear();
         seen.extend(
@@ -371,7 +366,11 @@ impl TrackerWindow {
             let t = self.times[r];
             let frame = &self.ring[r * cap..r * cap + self.counts[r]];
             let age = self.stored - 1 - k;
-            self.flat.extend(frame.iter().map(|&detection| TimedDetection { t, detection }));
+            self.flat.extend(
+                frame
+                    .iter()
+                    .map(|&detection| TimedDetection { t, detection }),
+            );
             self.classes
                 .extend(frame.iter().map(|d| (d.track_id, age, d.class)));
         }

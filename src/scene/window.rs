@@ -258,7 +258,12 @@ impl WindowBuilder {
     }
 
     /// The whole build; `out` may be left half-written on error.
-    fn fill(&self, detections: &[TimedDetection], frame_times: &[f64], out: &mut Window) -> Result<()> {
+    fn fill(
+        &self,
+        detections: &[TimedDetection],
+        frame_times: &[f64],
+        out: &mut Window,
+    ) -> Result<()> {
         let mut problems = Problems::new();
         self.check_shape(&mut problems);
         self.check_frame_times(frame_times, &mut problems);

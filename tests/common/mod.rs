@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use std::process::{Command, Output};
 
 use streetcross::Isa;
-use streetcross::io::weights::Tensor;
+use streetcross::io::tensor::Tensor;
 use streetcross::kernels::conv2d::ImageLayout;
 use streetcross::kernels::reference::conv2d::Image;
 
