@@ -16,11 +16,10 @@ use streetcross::eval::datasets::{Split, scenario_windows};
 use streetcross::eval::scenarios::{Kind, LightProbs, ScenarioSet, SimLabel, SimLight};
 use streetcross::io::tensor_file::read_tensors;
 use streetcross::nets::attenet::Attenet;
-use streetcross::nets::baselines::Corridor;
 use streetcross::nets::config::FeatureConfig;
 use streetcross::nets::forest::{self, Forest};
 use streetcross::scene::window::WindowBuilder;
-use streetcross::scene::{AgentClass, Profile};
+use streetcross::scene::{AgentClass, Corridor, Profile};
 
 const FIXTURE: &str = "tests/data/scenarios_fixture";
 

@@ -49,7 +49,7 @@
 //! and keeps about 1 m between the bodies of a person and the robot
 //! (the outer end of the personal distance of proxemics). Corridor `width`
 //! [`DEFAULT_CORRIDOR_WIDTH`] 2 m, as the corridor of `CV+TLR`
-//! ([`crate::nets::baselines::Corridor`]). Limit: a car's nose is about
+//! ([`crate::scene::Corridor`]). Limit: a car's nose is about
 //! 2.3 m ahead of its centre, so a car that stops for the robot with its
 //! nose more than 0.8 m into the corridor is not seen as a conflict.
 //!

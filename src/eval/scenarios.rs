@@ -1405,7 +1405,7 @@ fn modalities_name(m: &crate::nets::config::Modalities) -> &'static str {
 /// along `[x, x + length]`, across `y -+ width / 2`. Only a corridor
 /// heading along +x (every simulated episode's: the robot at the origin
 /// facing +x) is such a rectangle; another heading is an error.
-pub fn feature_corridor(c: &Corridor) -> Result<crate::nets::baselines::Corridor> {
+pub fn feature_corridor(c: &Corridor) -> Result<crate::scene::Corridor> {
     if c.heading != 0.0 {
         return Err(Error::invalid(
             "forest features",
@@ -1417,7 +1417,7 @@ pub fn feature_corridor(c: &Corridor) -> Result<crate::nets::baselines::Corridor
         ));
     }
     let half = c.width / 2.0;
-    Ok(crate::nets::baselines::Corridor {
+    Ok(crate::scene::Corridor {
         x_min: c.x as f32,
         x_max: (c.x + c.length) as f32,
         y_min: (c.y - half) as f32,

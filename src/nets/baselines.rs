@@ -16,8 +16,8 @@
 
 use crate::error::{Error, Result};
 use crate::nets::ia_tcnn::Prediction;
-use crate::scene::Profile;
 use crate::scene::window::Window;
+use crate::scene::{Corridor, Profile};
 
 /// How a CV prediction's uncertainty grows with look-ahead time `t`:
 /// `sigma(t) = at_zero + per_second * t` (metres; m/s for speed).
@@ -350,38 +350,6 @@ pub fn turn_about(origin: [f32; 2], path: &[[f32; 2]], angle: f64, out: &mut [[f
     for (m, o) in path.iter().zip(out.iter_mut()) {
         let (dx, dy) = (f64::from(m[0]) - ox, f64::from(m[1]) - oy);
         *o = [ox + c * dx - s * dy, oy + s * dx + c * dy];
-    }
-}
-
-/// The crossing corridor: a rectangle in the robot's frame (metres).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Corridor {
-    /// Lower x bound.
-    pub x_min: f32,
-    /// Upper x bound.
-    pub x_max: f32,
-    /// Lower y bound.
-    pub y_min: f32,
-    /// Upper y bound.
-    pub y_max: f32,
-}
-
-impl Corridor {
-    /// Whether `(x, y)` is inside (bounds included).
-    pub fn contains(&self, x: f32, y: f32) -> bool {
-        (self.x_min..=self.x_max).contains(&x) && (self.y_min..=self.y_max).contains(&y)
-    }
-}
-
-impl Default for Corridor {
-    /// A 2 m wide strip straight ahead (+x), 12 m long: one street.
-    fn default() -> Self {
-        Corridor {
-            x_min: 0.0,
-            x_max: 12.0,
-            y_min: -1.0,
-            y_max: 1.0,
-        }
     }
 }
 

@@ -818,8 +818,8 @@ pub struct FeatureConfig {
     /// (default 1.5).
     pub margin: f32,
     /// The crossing corridor in the robot frame (default
-    /// [`Corridor::default`](crate::nets::baselines::Corridor)).
-    pub corridor: crate::nets::baselines::Corridor,
+    /// [`Corridor::default`](crate::scene::Corridor)).
+    pub corridor: crate::scene::Corridor,
     /// Light probabilities in the vector, L (default 4; 0 for no light).
     pub light_classes: usize,
 }
@@ -830,7 +830,7 @@ impl Default for FeatureConfig {
             objects: 8,
             horizon: 10.0,
             margin: 1.5,
-            corridor: crate::nets::baselines::Corridor::default(),
+            corridor: crate::scene::Corridor::default(),
             light_classes: 4,
         }
     }
@@ -905,7 +905,7 @@ impl FeatureConfig {
                     (x_min, x_max, y_min, y_max)
                 {
                     if x_min < x_max && y_min < y_max {
-                        corridor = Some(crate::nets::baselines::Corridor {
+                        corridor = Some(crate::scene::Corridor {
                             x_min,
                             x_max,
                             y_min,

@@ -18,11 +18,10 @@
 use crate::error::{Error, Problems, Result};
 use crate::io::weights::{TensorTaker, WeightFile};
 use crate::kernels::isa::Isa;
-use crate::nets::baselines::Corridor;
 use crate::nets::config::{FeatureConfig, ForestConfig, NetworkConfig};
 use crate::nets::layers::build_from_file;
-use crate::scene::AgentClass;
 use crate::scene::window::Window;
+use crate::scene::{AgentClass, Corridor};
 
 /// Values per tick before the objects: L light probabilities, then these.
 pub const TICK_VALUES: usize = 3;

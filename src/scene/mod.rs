@@ -1,7 +1,8 @@
 //! The scene the robot's tracker sees, below the networks: tracked
 //! detections with their agent class ([`Detection`], [`TimedDetection`]),
-//! the feature [`Profile`] of the tracks, the observation [`window`] and the
-//! streaming [`tracker`] that fills it.
+//! the feature [`Profile`] of the tracks, the robot's crossing
+//! [`Corridor`], the observation [`window`] and the streaming [`tracker`]
+//! that fills it.
 //!
 //! This layer knows nothing of files or networks: it uses only
 //! [`crate::error`] and std; `io` reads files into it and `nets` reads
@@ -110,6 +111,38 @@ pub struct Detection {
     pub v: Option<f32>,
     /// Heading in radians, if known; derived from positions when `None`.
     pub yaw: Option<f32>,
+}
+
+/// The crossing corridor: a rectangle in the robot's frame (metres).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Corridor {
+    /// Lower x bound.
+    pub x_min: f32,
+    /// Upper x bound.
+    pub x_max: f32,
+    /// Lower y bound.
+    pub y_min: f32,
+    /// Upper y bound.
+    pub y_max: f32,
+}
+
+impl Corridor {
+    /// Whether `(x, y)` is inside (bounds included).
+    pub fn contains(&self, x: f32, y: f32) -> bool {
+        (self.x_min..=self.x_max).contains(&x) && (self.y_min..=self.y_max).contains(&y)
+    }
+}
+
+impl Default for Corridor {
+    /// A 2 m wide strip straight ahead (+x), 12 m long: one street.
+    fn default() -> Self {
+        Corridor {
+            x_min: 0.0,
+            x_max: 12.0,
+            y_min: -1.0,
+            y_max: 1.0,
+        }
+    }
 }
 
 /// A [`Detection`] with the time it was made: a row of a track file, an
