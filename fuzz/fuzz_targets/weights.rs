@@ -11,8 +11,8 @@ use std::sync::OnceLock;
 
 use libfuzzer_sys::fuzz_target;
 use streetcross::Isa;
-use streetcross::io::tensor_file::{read_tensors_from_bytes, tensors_to_bytes};
 use streetcross::io::tensor::Tensor;
+use streetcross::io::tensor_file::{read_tensors_from_bytes, tensors_to_bytes};
 use streetcross::io::weights::WeightFile;
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::Network;
