@@ -21,7 +21,8 @@ use streetcross::io::tracks::{SOCIAL_GAN_FPS, parse_social_gan};
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::baselines::ConstantVelocity;
 use streetcross::nets::ia_tcnn::{IaTcnn, Prediction};
-use streetcross::nets::window::{Detection, Window, WindowBuilder};
+use streetcross::scene::Profile;
+use streetcross::scene::window::{Window, WindowBuilder};
 
 fn data_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("data/eth_ucy")
@@ -117,7 +118,7 @@ fn hand_made_table_windows_and_scoring() {
     assert_eq!(w[1].observed_times(), &t[..T_OBS]);
 
     // Every agent of the observed frames feeds the input, scored or not.
-    let mut fed: Vec<u64> = w[0].observed.iter().map(|d| d.track_id).collect();
+    let mut fed: Vec<u64> = w[0].observed.iter().map(|d| d.detection.track_id).collect();
     fed.sort_unstable();
     fed.dedup();
     assert_eq!(fed, [1, 2, 3, 4, 5]);
@@ -213,13 +214,17 @@ impl Predictor for StandStill {
         1
     }
 
-    fn builder(&self, _observed: &[Detection], t_obs: usize) -> streetcross::Result<WindowBuilder> {
-        WindowBuilder::new(8, t_obs, false)
+    fn builder(
+        &self,
+        _observed: &[streetcross::scene::TimedDetection],
+        t_obs: usize,
+    ) -> streetcross::Result<WindowBuilder> {
+        WindowBuilder::new(8, t_obs, Profile::Xy)
     }
 
     fn predict(&mut self, windows: &[Window]) -> streetcross::Result<&Prediction> {
         let w = &windows[0];
-        let mut out = ConstantVelocity::new(T_PRED, FRAME_DT)?.output(w.n_max, false);
+        let mut out = ConstantVelocity::new(T_PRED, FRAME_DT)?.output(w.n_max, Profile::Xy);
         for slot in 0..w.n_max {
             if let Some(last) = (0..w.t_obs).rev().find(|&t| w.valid(slot, t)) {
                 let f = w.feature(slot, last);
@@ -302,7 +307,7 @@ fn batched_ia_tcnn_matches_one_window_at_a_time() {
     assert_eq!((r.windows, r.model.as_str()), (70, "ia_tcnn"));
 
     let c = net.config();
-    let builder = WindowBuilder::new(c.n_max, T_OBS, false).unwrap();
+    let builder = WindowBuilder::new(c.n_max, T_OBS, Profile::Xy).unwrap();
     let pool = ThreadPool::new(1).unwrap();
     let mut ws = net.workspace(1);
     let (mut sum, mut n, mut dropped) = (0.0, 0, 0);

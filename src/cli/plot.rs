@@ -24,9 +24,10 @@ use streetcross::eval::eth_ucy::{self, FRAME_DT, SCENES, T_OBS, T_PRED};
 use streetcross::eval::trajectory::{Model, TrajectoryWindow};
 use streetcross::nets::Network;
 use streetcross::nets::baselines::ConstantVelocity;
-use streetcross::nets::config::Profile;
 use streetcross::nets::ia_tcnn::{IaTcnn, Prediction};
-use streetcross::nets::window::{Detection, Window};
+use streetcross::scene::Profile;
+use streetcross::scene::TimedDetection;
+use streetcross::scene::window::Window;
 
 /// Width of the PNG in pixels.
 pub const WIDTH: u32 = 1200;
@@ -320,7 +321,7 @@ fn scene_figure(
 /// The constant-velocity means of every observed agent, each from its last
 /// observed position (`--with-cv`).
 fn cv_lines(
-    detections: &[Detection],
+    detections: &[TimedDetection],
     frames: &[f64],
     dt: f32,
     observed: &BTreeMap<u64, Vec<(f64, f64)>>,
@@ -360,9 +361,10 @@ fn tracks_figure(
     let frames = &table.frames_up_to(at, t_obs)?;
     let (first, now) = (frames[0], frames[frames.len() - 1]);
     let dt = (now - first) / (frames.len() - 1) as f64;
-    let detections: Vec<Detection> = table
-        .detections()
-        .into_iter()
+    let detections: Vec<TimedDetection> = table
+        .rows
+        .iter()
+        .copied()
         .filter(|d| d.t >= first && d.t <= now)
         .collect();
     let (built, pred) = predict(model, &detections, frames, dt as f32, threads)?;
@@ -400,7 +402,7 @@ fn tracks_figure(
 /// latest ones, extrapolated as the robot's window would be.
 fn predict(
     model: &PlotModel,
-    detections: &[Detection],
+    detections: &[TimedDetection],
     frames: &[f64],
     dt: f32,
     threads: usize,
@@ -409,7 +411,7 @@ fn predict(
         PlotModel::Cv => Model::Cv(ConstantVelocity::new(T_PRED, dt)?),
         PlotModel::Net { net, .. } => Model::IaTcnn(net),
     };
-    let mut predictor = model.predictor(false, threads, 1)?;
+    let mut predictor = model.predictor(Profile::Xy, threads, 1)?;
     let builder = predictor.builder(detections, frames.len())?;
     let built = if frames.len() == builder.t_obs {
         builder.build(detections, frames)?
@@ -421,11 +423,13 @@ fn predict(
 }
 
 /// Every agent's observed positions in time order, by track id.
-fn paths(detections: &[Detection]) -> BTreeMap<u64, Vec<(f64, f64)>> {
-    let mut rows: Vec<&Detection> = detections.iter().collect();
-    rows.sort_by(|a, b| a.track_id.cmp(&b.track_id).then(a.t.total_cmp(&b.t)));
+fn paths(detections: &[TimedDetection]) -> BTreeMap<u64, Vec<(f64, f64)>> {
+    let mut rows: Vec<&TimedDetection> = detections.iter().collect();
+    rows.sort_by(|a, b| {
+        (a.detection.track_id.cmp(&b.detection.track_id)).then(a.t.total_cmp(&b.t))
+    });
     let mut out: BTreeMap<u64, Vec<(f64, f64)>> = BTreeMap::new();
-    for d in rows {
+    for TimedDetection { detection: d, .. } in rows {
         out.entry(d.track_id)
             .or_default()
             .push((f64::from(d.x), f64::from(d.y)));

@@ -63,7 +63,7 @@ use crate::eval::trajectory::{
     self, AgentTruth, CvFit, EvalSpec, Evaluated, Model, State, TrajectoryResult, TrajectoryWindow,
 };
 use crate::io::tracks::{TrackTable, most_common_step, read_social_gan};
-use crate::nets::config::Profile;
+use crate::scene::Profile;
 
 /// The five leave-one-scene-out test scenes, in the usual table order.
 pub const SCENES: [&str; 5] = ["eth", "hotel", "univ", "zara1", "zara2"];
@@ -130,7 +130,9 @@ pub fn windows_of(table: &TrackTable, split: Split) -> Vec<TrajectoryWindow> {
         seen.clear();
         for (f, frame) in by_frame.iter().enumerate().skip(start).take(WINDOW_FRAMES) {
             for &i in frame {
-                let e = seen.entry(rows[i].track_id).or_insert((0, usize::MAX));
+                let e = seen
+                    .entry(rows[i].detection.track_id)
+                    .or_insert((0, usize::MAX));
                 if e.1 != f {
                     *e = (e.0 + 1, f);
                 }
@@ -143,24 +145,27 @@ pub fn windows_of(table: &TrackTable, split: Split) -> Vec<TrajectoryWindow> {
         let mut obs: Vec<usize> = by_frame[start..start + T_OBS].concat();
         obs.sort_unstable();
         // Every agent of the observed frames, by id, with its first class.
-        let mut ids: Vec<(u64, usize)> = obs.iter().map(|&i| (rows[i].track_id, i)).collect();
+        let mut ids: Vec<(u64, usize)> = obs
+            .iter()
+            .map(|&i| (rows[i].detection.track_id, i))
+            .collect();
         ids.sort_unstable();
         ids.dedup_by_key(|e| e.0);
         let agents = ids
             .into_iter()
             .map(|(id, first)| AgentTruth {
                 track_id: id,
-                class: rows[first].class,
+                class: rows[first].detection.class,
                 scored: seen.get(&id).is_some_and(|(n, _)| *n == WINDOW_FRAMES),
                 future: (start + T_OBS..start + WINDOW_FRAMES)
                     .map(|f| {
                         by_frame[f]
                             .iter()
                             .map(|&i| &rows[i])
-                            .find(|r| r.track_id == id)
+                            .find(|r| r.detection.track_id == id)
                             .map(|r| State {
-                                x: r.x,
-                                y: r.y,
+                                x: r.detection.x,
+                                y: r.detection.y,
                                 v: 0.0,
                                 yaw: 0.0,
                             })
@@ -173,7 +178,7 @@ pub fn windows_of(table: &TrackTable, split: Split) -> Vec<TrajectoryWindow> {
             key: format!("{file} frame index {start}"),
             t_obs: T_OBS,
             frame_times: times[start..start + WINDOW_FRAMES].to_vec(),
-            observed: obs.iter().map(|&i| rows[i].detection()).collect(),
+            observed: obs.iter().map(|&i| rows[i]).collect(),
             agents,
         });
     }

@@ -19,7 +19,7 @@
 //! `ticks.csv` with the episode's corridor, the true light, the photo and
 //! the kind. A tick observes the tracker's last `t_obs` frames up to it
 //! (`tracks.csv`, times on the `dt_tracks` grid), the window the robot's
-//! [`crate::nets::tracker::TrackerWindow`] would hold. The label is the
+//! [`crate::scene::tracker::TrackerWindow`] would hold. The label is the
 //! engine's own: [`CrossingRule::label`] on `truth.csv` with the rule of
 //! `dataset.json`; [`ScenarioSet::label_mismatches`] lists every tick where
 //! it differs from the simulator's `ticks.csv`.
@@ -51,13 +51,15 @@ use crate::eval::datasets::{
 };
 use crate::eval::trajectory::TrajectoryWindow;
 use crate::io::image::{Preprocess, decode_file};
-use crate::io::tracks::{AgentClass, TrackTable, read_csv};
+use crate::io::tracks::{TrackTable, read_csv};
 use crate::kernels::ThreadPool;
 use crate::nets::attenet::Attenet;
-use crate::nets::config::{FeatureConfig, IaTcnnConfig, Profile};
+use crate::nets::config::{FeatureConfig, IaTcnnConfig};
 use crate::nets::forest::{self, Forest};
 use crate::nets::ncp::Ncp;
-use crate::nets::window::{Detection, Window, WindowBuilder};
+use crate::scene::Profile;
+use crate::scene::window::{Window, WindowBuilder};
+use crate::scene::{AgentClass, TimedDetection};
 
 /// `format` of `dataset.json`.
 pub const FORMAT: &str = "streetcross-scenarios";
@@ -453,7 +455,7 @@ impl ScenarioSet {
             rule: self.info.rule,
             dt,
             t_obs,
-            pose: false,
+            profile: Profile::Xy,
             scenes: Vec::with_capacity(self.episodes.len()),
             ticks: Vec::new(),
         };
@@ -464,7 +466,7 @@ impl ScenarioSet {
                 let first = st.frame as i64 - t_obs as i64 + 1;
                 let frames: Vec<i64> = (first..=st.frame as i64).collect();
                 let frame_times: Vec<f64> = frames.iter().map(|&k| k as f64 * dt).collect();
-                let observed: Vec<(Detection, AgentClass)> = frames
+                let observed: Vec<TimedDetection> = frames
                     .iter()
                     .filter(|&&k| k >= 0)
                     .filter_map(|&k| by_frame.get(&(k as u64)))
@@ -478,11 +480,11 @@ impl ScenarioSet {
                     t: st.frame as f64 * dt,
                     light: st.light.state(),
                     frame_times,
-                    observed: observed.iter().map(|(d, _)| *d).collect(),
+                    tracker_classes: Some(tracker_classes(&observed)),
+                    observed,
                     label: None,
                     image: st.image.as_ref().map(|p| self.root.join(p)),
                     kind: Some(ep.kind.name().to_owned()),
-                    tracker_classes: Some(tracker_classes(&observed)),
                 });
             }
         }
@@ -521,24 +523,23 @@ impl ScenarioSet {
     }
 }
 
-/// Detections of each tracker frame (`round(t / dt)`), with their class.
-fn frames_of(tracks: &TrackTable, dt: f64) -> HashMap<u64, Vec<(Detection, AgentClass)>> {
-    let mut out: HashMap<u64, Vec<(Detection, AgentClass)>> = HashMap::new();
+/// Detections of each tracker frame (`round(t / dt)`), at the frame's time.
+fn frames_of(tracks: &TrackTable, dt: f64) -> HashMap<u64, Vec<TimedDetection>> {
+    let mut out: HashMap<u64, Vec<TimedDetection>> = HashMap::new();
     for r in &tracks.rows {
         let k = (r.t / dt).round() as u64;
-        let mut d = r.detection();
-        d.t = k as f64 * dt;
-        out.entry(k).or_default().push((d, r.class));
+        let t = k as f64 * dt;
+        out.entry(k).or_default().push(TimedDetection { t, ..*r });
     }
     out
 }
 
 /// The tracker's class of each observed track, by ascending id: its
 /// newest detection's.
-fn tracker_classes(observed: &[(Detection, AgentClass)]) -> Vec<(u64, AgentClass)> {
+fn tracker_classes(observed: &[TimedDetection]) -> Vec<(u64, AgentClass)> {
     let mut newest: Vec<(u64, f64, AgentClass)> = observed
         .iter()
-        .map(|(d, c)| (d.track_id, d.t, *c))
+        .map(|r| (r.detection.track_id, r.t, r.detection.class))
         .collect();
     newest.sort_by(|a, b| a.0.cmp(&b.0).then(b.1.total_cmp(&a.1)));
     newest.dedup_by_key(|n| n.0);
@@ -744,7 +745,7 @@ fn check_grid(tracks: &TrackTable, dt: f64, path: &Path) -> Result<()> {
         .map(|r| {
             format!(
                 "t = {} s (track {}) is off the tracker grid k * {dt} s",
-                r.t, r.track_id
+                r.t, r.detection.track_id
             )
         })
         .collect();
@@ -1286,7 +1287,7 @@ impl CrossingMethod for ForestDecision<'_> {
 
 /// The window builder of an IA-TCNN config (slots, frames, profile).
 pub fn window_builder(c: &IaTcnnConfig) -> Result<WindowBuilder> {
-    WindowBuilder::new(c.n_max, c.t_obs, c.profile == Profile::Pose)
+    WindowBuilder::new(c.n_max, c.t_obs, c.profile)
 }
 
 /// Relative difference between a model's `frame_interval` and a
@@ -1318,7 +1319,7 @@ pub fn check_motion_model(what: &str, c: &IaTcnnConfig, bench: &Benchmark) -> Re
             bench.dt
         ));
     }
-    if bench.pose && c.profile != Profile::Pose {
+    if bench.profile == Profile::Pose && c.profile != Profile::Pose {
         problems.push(format!(
             "the model reads the {} profile, the benchmark's detections are pose (they carry \
              measured speed and heading)",
@@ -1409,7 +1410,7 @@ fn modalities_name(m: &crate::nets::config::Modalities) -> &'static str {
 /// along `[x, x + length]`, across `y -+ width / 2`. Only a corridor
 /// heading along +x (every simulated episode's: the robot at the origin
 /// facing +x) is such a rectangle; another heading is an error.
-pub fn feature_corridor(c: &Corridor) -> Result<crate::nets::baselines::Corridor> {
+pub fn feature_corridor(c: &Corridor) -> Result<crate::scene::Corridor> {
     if c.heading != 0.0 {
         return Err(Error::invalid(
             "forest features",
@@ -1421,7 +1422,7 @@ pub fn feature_corridor(c: &Corridor) -> Result<crate::nets::baselines::Corridor
         ));
     }
     let half = c.width / 2.0;
-    Ok(crate::nets::baselines::Corridor {
+    Ok(crate::scene::Corridor {
         x_min: c.x as f32,
         x_max: (c.x + c.length) as f32,
         y_min: (c.y - half) as f32,
@@ -1720,7 +1721,7 @@ pub fn scenario_windows(set: &ScenarioSet) -> Result<Vec<TrajectoryWindow>> {
     let fps = 1.0 / dt;
     let shape = WindowShape {
         t_obs: SCENARIOS_T_OBS,
-        pose: false,
+        profile: Profile::Xy,
         min_scored: MIN_SCORED,
     };
     let n = SCENARIOS_T_OBS + SCENARIOS_T_PRED;
@@ -1758,7 +1759,13 @@ pub fn write_scenario_export(
             "no windows to export",
         ));
     }
-    let e = window_tensors(false, SCENARIOS_T_OBS, SCENARIOS_T_PRED, windows, n_max)?;
+    let e = window_tensors(
+        Profile::Xy,
+        SCENARIOS_T_OBS,
+        SCENARIOS_T_PRED,
+        windows,
+        n_max,
+    )?;
     let dt = set.info.dt_tracks;
     let about = WindowFileProtocol {
         dataset: "scenarios",

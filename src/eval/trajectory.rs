@@ -21,12 +21,12 @@
 use crate::error::{Error, Result};
 use crate::eval::data::{Dataset, Split};
 use crate::eval::prob::{Forecast, ForecastKind, ProbMetrics, ProbSums, agent_stream};
-use crate::io::tracks::AgentClass;
 use crate::kernels::ThreadPool;
 use crate::nets::baselines::{ConstantVelocity, CvGauss, CvS, hold_observed_speed_heading};
-use crate::nets::config::Profile;
 use crate::nets::ia_tcnn::{IaTcnn, IaTcnnWorkspace, Prediction};
-use crate::nets::window::{Detection, Window, WindowBuilder};
+use crate::scene::Profile;
+use crate::scene::window::{Window, WindowBuilder};
+use crate::scene::{AgentClass, TimedDetection};
 use std::fmt;
 
 /// Windows per IA-TCNN forward pass (and between two progress calls).
@@ -50,8 +50,8 @@ pub struct State {
 
 impl State {
     /// The state as features: `(x, y)` or `(x, y, v, qw, qz)`.
-    pub fn features(&self, pose: bool) -> Vec<f32> {
-        if pose {
+    pub fn features(&self, profile: Profile) -> Vec<f32> {
+        if profile == Profile::Pose {
             let half = f64::from(self.yaw) / 2.0;
             vec![self.x, self.y, self.v, half.cos() as f32, half.sin() as f32]
         } else {
@@ -96,7 +96,7 @@ pub struct TrajectoryWindow {
     pub frame_times: Vec<f64>,
     /// Every row of the observed samples, in file order; for `pose` with
     /// `v` and `yaw` set by the protocol's feature rule.
-    pub observed: Vec<Detection>,
+    pub observed: Vec<TimedDetection>,
     /// Every agent of `observed`, by ascending track id.
     pub agents: Vec<AgentTruth>,
 }
@@ -257,12 +257,12 @@ impl<'a> Model<'a> {
         }
     }
 
-    /// The predictor of this model for windows of the `pose` profile or
-    /// not (a network keeps its own profile), to run over `windows`
-    /// windows (a network's batch is [`BATCH`] at most) on `threads`.
+    /// The predictor of this model for windows of `profile` (a network
+    /// keeps its own profile), to run over `windows` windows (a network's
+    /// batch is [`BATCH`] at most) on `threads`.
     pub fn predictor(
         self,
-        pose: bool,
+        profile: Profile,
         threads: usize,
         windows: usize,
     ) -> Result<Box<dyn Predictor + 'a>> {
@@ -270,7 +270,7 @@ impl<'a> Model<'a> {
             Model::IaTcnn(net) => Box::new(NetPredictor::new(net, threads, windows)?),
             baseline => Box::new(BaselinePredictor {
                 model: baseline,
-                pose,
+                profile,
                 out: Prediction::default(),
             }),
         })
@@ -298,7 +298,7 @@ pub trait Predictor {
 
     /// The builder of the window of `observed` detections over `t_obs`
     /// frames: a network's `N_max` slots, a baseline's one per agent.
-    fn builder(&self, observed: &[Detection], t_obs: usize) -> Result<WindowBuilder>;
+    fn builder(&self, observed: &[TimedDetection], t_obs: usize) -> Result<WindowBuilder>;
 
     /// Predicts `windows` (at most [`Predictor::batch`], built by
     /// [`Predictor::builder`]): scene `b` of the prediction is window `b`.
@@ -310,7 +310,7 @@ pub trait Predictor {
 /// ([`hold_observed_speed_heading`]).
 struct BaselinePredictor<'a> {
     model: Model<'a>,
-    pose: bool,
+    profile: Profile,
     out: Prediction,
 }
 
@@ -351,8 +351,8 @@ impl Predictor for BaselinePredictor<'_> {
         1
     }
 
-    fn builder(&self, observed: &[Detection], t_obs: usize) -> Result<WindowBuilder> {
-        WindowBuilder::new(distinct_tracks(observed).max(1), t_obs, self.pose)
+    fn builder(&self, observed: &[TimedDetection], t_obs: usize) -> Result<WindowBuilder> {
+        WindowBuilder::new(distinct_tracks(observed).max(1), t_obs, self.profile)
     }
 
     fn predict(&mut self, windows: &[Window]) -> Result<&Prediction> {
@@ -365,18 +365,18 @@ impl Predictor for BaselinePredictor<'_> {
                 ),
             ));
         };
-        let (n, pose, out) = (window.n_max, self.pose, &mut self.out);
+        let (n, profile, out) = (window.n_max, self.profile, &mut self.out);
         match &self.model {
             Model::Cv(cv) | Model::CvK(cv) => {
-                *out = cv.output(n, pose);
+                *out = cv.output(n, profile);
                 cv.predict(window, out)?;
             }
             Model::CvGauss(g) => {
-                *out = g.cv.output(n, pose);
+                *out = g.cv.output(n, profile);
                 g.predict(window, out)?;
             }
             Model::CvS(s) => {
-                *out = s.cv.output(n, pose);
+                *out = s.cv.output(n, profile);
                 s.predict(window, out)?;
             }
             Model::IaTcnn(_) => {
@@ -386,7 +386,7 @@ impl Predictor for BaselinePredictor<'_> {
                 ));
             }
         }
-        if self.pose {
+        if self.profile == Profile::Pose {
             hold_observed_speed_heading(window, &mut self.out);
         }
         Ok(&self.out)
@@ -456,9 +456,9 @@ impl Predictor for NetPredictor<'_> {
         self.batch
     }
 
-    fn builder(&self, _observed: &[Detection], _t_obs: usize) -> Result<WindowBuilder> {
+    fn builder(&self, _observed: &[TimedDetection], _t_obs: usize) -> Result<WindowBuilder> {
         let c = self.net.config();
-        WindowBuilder::new(c.n_max, c.t_obs, c.profile == Profile::Pose)
+        WindowBuilder::new(c.n_max, c.t_obs, c.profile)
     }
 
     fn predict(&mut self, windows: &[Window]) -> Result<&Prediction> {
@@ -481,8 +481,8 @@ impl Predictor for NetPredictor<'_> {
 }
 
 /// The number of distinct track ids among `detections`.
-fn distinct_tracks(detections: &[Detection]) -> usize {
-    let mut ids: Vec<u64> = detections.iter().map(|d| d.track_id).collect();
+fn distinct_tracks(detections: &[TimedDetection]) -> usize {
+    let mut ids: Vec<u64> = detections.iter().map(|d| d.detection.track_id).collect();
     ids.sort_unstable();
     ids.dedup();
     ids.len()
@@ -496,7 +496,7 @@ fn distinct_tracks(detections: &[Detection]) -> usize {
 pub fn predict_windows<W>(
     predictor: &mut dyn Predictor,
     items: &[W],
-    observed: impl Fn(&W) -> (&[Detection], &[f64]),
+    observed: impl Fn(&W) -> (&[TimedDetection], &[f64]),
     mut score: impl FnMut(usize, &W, &Window, &Prediction, usize) -> Result<()>,
     mut progress: impl FnMut(usize, usize),
 ) -> Result<()> {
@@ -613,8 +613,7 @@ pub fn evaluate(
     threads: usize,
     progress: impl FnMut(usize, usize),
 ) -> Result<TrajectoryResult> {
-    let pose = spec.profile == Profile::Pose;
-    let mut predictor = model.predictor(pose, threads, windows.len())?;
+    let mut predictor = model.predictor(spec.profile, threads, windows.len())?;
     evaluate_with(spec, windows, predictor.as_mut(), progress)
 }
 
@@ -892,7 +891,7 @@ pub fn fit_cv(windows: &[TrajectoryWindow], t_pred: usize, dt: f64, what: &str) 
     let mut xy = vec![[0.0f32; 2]; t_pred];
     for (ki, sum) in ade.iter_mut().enumerate() {
         let model = Model::CvK(cv.with_velocity_steps(ki + 1)?);
-        let mut predictor = model.predictor(false, 1, windows.len())?;
+        let mut predictor = model.predictor(Profile::Xy, 1, windows.len())?;
         predict_windows(
             predictor.as_mut(),
             windows,
