@@ -52,7 +52,8 @@
 //! Interaction-aware Motion Prediction for Autonomous Street Crossing*:
 //! IA-TCNN (trajectories of every tracked agent), AtteNet (traffic-light
 //! state) and ARCP (their fusion into Cross / Don't cross). The contract for
-//! what each computes is `SPEC.md` of the project.
+//! what each computes, with the tensor names and config fields, is
+//! `docs/contract.md` in the repository.
 //!
 //! ## Predicting trajectories alone
 //!

@@ -9,7 +9,7 @@ use streetcross::Error;
 use streetcross::io::tensor_file::read_tensors;
 use streetcross::io::weights::Tensor;
 
-/// SPEC's fp32 golden tolerance.
+/// The fp32 golden tolerance (`docs/contract.md#golden-files-and-tolerance`).
 pub const DEFAULT_TOL: f32 = 1e-4;
 
 pub fn compare(mut args: Args) -> Result<()> {

@@ -808,7 +808,7 @@ struct ScenarioOptions {
 /// Where `cv-rule` and `ia_tcnn` take the light from on simulated data.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum LightSource {
-    /// AtteNet on the tick's photo (SPEC's CV+TLR).
+    /// AtteNet on the tick's photo (`CV+TLR`, `docs/contract.md#baselines`).
     Attenet,
     /// The simulator's true state.
     Truth,

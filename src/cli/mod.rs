@@ -78,7 +78,8 @@ const RUN_HELP: &str = "\
 Usage: streetcross run --weights W --input X --output Y [options]
 
 Runs the network in weight file W on the named f32 tensors of X (batch first)
-and writes its outputs to Y, both safetensors (SPEC section 4):
+and writes its outputs to Y, both safetensors (tensors and shapes:
+docs/contract.md#the-run-command):
   ia_tcnn  in:  window [B, N_max, T_obs, F], mask [B, N_max, T_obs]
            out: mean, sigma [B, N_max, T_pred, 2|3], rho, p_valid [B, N_max, T_pred],
                 quat [B, N_max, T_pred, 2] (pose profile)
@@ -299,8 +300,9 @@ Methods (--model):
            with --data weights/crossing/ia_tcnn), optionally grown by k sigma
            (--sigma-k), fed to the same rule
   With --data, cv-rule and ia_tcnn read the light with AtteNet from the tick's
-  photo (SPEC's CV+TLR; --attenet W, default weights/attenet/lights.safetensors;
-  no photo: no light) or take the true one (--light truth).
+  photo (CV+TLR, docs/contract.md#baselines; --attenet W, default
+  weights/attenet/lights.safetensors; no photo: no light) or take the true one
+  (--light truth).
   arcp     (--data, --dataset dut) ARCP as the robot runs it (--weights W, any
            modalities: TLR+MP, TLR, MP; on DUT an MP file such as
            weights/dut/arcp_mp.safetensors): each tick through
@@ -368,7 +370,8 @@ Usage: streetcross export-windows --dataset lcas|dut --split train|val|test --ou
                                   [--n-max N]
 
 Writes the windows of one split, exactly as eval-trajectories builds them, as f32
-tensors (W windows, slots in SPEC order, caller's frame, not normalised):
+tensors (W windows, slots in the order of docs/contract.md#window,
+caller's frame, not normalised):
   window [W, N_max, T_obs, F], mask [W, N_max, T_obs],
   future [W, N_max, T_pred, F] (true features at the predicted steps),
   future_mask [W, N_max, T_pred], scored [W, N_max] (0/1),
@@ -425,7 +428,8 @@ Usage: streetcross compare GOT WANT [--tol T]
 
 Compares every tensor of WANT with the same-named tensor of GOT: shape, the
 largest absolute difference, and whether |got-want| <= T*max(1,|want|) holds
-(default T = 1e-4, SPEC's fp32 golden tolerance). Exits 1 if any tensor fails
+(default T = 1e-4, the fp32 golden tolerance of
+docs/contract.md#golden-files-and-tolerance). Exits 1 if any tensor fails
 or is missing.";
 
 /// Entry point: parse, dispatch, print errors, pick the exit code.

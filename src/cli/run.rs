@@ -1,4 +1,4 @@
-//! `streetcross run`: a network on named tensors, per SPEC section 4.
+//! `streetcross run`: a network on named tensors (`docs/contract.md#the-run-command`).
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;

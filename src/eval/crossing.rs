@@ -9,7 +9,7 @@
 //! `t0` it would cross at `speed`, taking `D = length / speed` seconds. The
 //! tick is **safe** iff all of these hold:
 //! 1. **Light.** There is no light (DUT's crosswalk is unsignalised), or it
-//!    shows green or is off. Off counts as unsignalised, as SPEC's `CV+TLR`
+//!    shows green or is off. Off counts as unsignalised, as the `CV+TLR`
 //!    rule reads it; red, yellow and unknown classes forbid crossing.
 //! 2. **Corridor.** No vehicle (car), cyclist or agent of an unknown class
 //!    (treated as a vehicle: fail-safe) is inside the corridor grown by

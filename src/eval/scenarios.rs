@@ -884,7 +884,7 @@ impl<'a> LightReader<'a> {
     }
 }
 
-/// SPEC's `CV+TLR` and its IA-TCNN twin: the light as AtteNet reads the
+/// `CV+TLR` (`docs/contract.md#baselines`) and its IA-TCNN twin: the light as AtteNet reads the
 /// tick's photo (none without one: unsignalised), then `inner` (a
 /// prediction-then-rule method) on the tick with that light in place of
 /// the true one.
