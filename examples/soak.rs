@@ -27,6 +27,7 @@ use streetcross::crossing::{CrossingPredictor, Decision, Safety, Verdict};
 use streetcross::io::image::decode_file;
 use streetcross::io::tracks::read_csv;
 use streetcross::nets::tracker::FrameDetection;
+use streetcross::random::SplitMix64;
 
 /// The system allocator, counting allocations while `COUNTING` is set.
 struct Counting;
@@ -97,23 +98,6 @@ fn rss() -> (u64, u64) {
     (field("VmHWM:"), field("VmRSS:"))
 }
 
-/// A small deterministic generator (SplitMix64).
-struct Noise(u64);
-
-impl Noise {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [-1, 1).
-    fn signed(&mut self) -> f32 {
-        (self.next() >> 40) as f32 / (1u64 << 23) as f32 - 1.0
-    }
-}
-
 fn run() -> Result<bool, String> {
     let mut decisions = 1_000_000usize;
     let mut threads = 1usize;
@@ -165,7 +149,7 @@ fn run() -> Result<bool, String> {
         ("missing image", 0),
         ("other don't cross", 0),
     ];
-    let mut noise = Noise(2024);
+    let mut noise = SplitMix64::new(2024);
     let mut refused = 0u64;
 
     println!(
@@ -192,8 +176,8 @@ fn run() -> Result<bool, String> {
         }
         seen.clear();
         seen.extend(detections.iter().map(|d| FrameDetection {
-            x: d.x + 0.05 * noise.signed(),
-            y: d.y + 0.05 * noise.signed(),
+            x: d.x + 0.05 * noise.signed_unit(),
+            y: d.y + 0.05 * noise.signed_unit(),
             ..*d
         }));
         // The tracker drops out for a second now and then: the decision
@@ -205,8 +189,8 @@ fn run() -> Result<bool, String> {
         // The camera: brightness drifts, a few pixels change.
         let gain = 1.0 + 0.1 * ((k as f32) * 0.01).sin();
         for _ in 0..16 {
-            let i = (noise.next() % image.data.len() as u64) as usize;
-            image.data[i] = (original.data[i] * gain + 8.0 * noise.signed()).clamp(0.0, 255.0);
+            let i = (noise.next_u64() % image.data.len() as u64) as usize;
+            image.data[i] = (original.data[i] * gain + 8.0 * noise.signed_unit()).clamp(0.0, 255.0);
         }
         let camera_up = k % 16 != 15;
         let call = Instant::now();

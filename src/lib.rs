@@ -102,6 +102,7 @@ pub mod eval;
 pub mod io;
 pub mod kernels;
 pub mod nets;
+pub mod random;
 pub mod ros2;
 
 pub use error::{Error, Result};

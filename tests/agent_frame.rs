@@ -73,20 +73,20 @@ fn scenes(
             };
             let single = !moving_only && slot == 1;
             let standing = !moving_only && slot == 2;
-            let (mut x, mut y) = (8.0 * rng.unit(), 8.0 * rng.unit());
-            let mut yaw = 3.0 * rng.unit();
+            let (mut x, mut y) = (8.0 * rng.signed_unit(), 8.0 * rng.signed_unit());
+            let mut yaw = 3.0 * rng.signed_unit();
             let speed = if standing {
                 0.0
             } else {
-                0.6 + 0.5 * rng.unit()
+                0.6 + 0.5 * rng.signed_unit()
             };
             for t in 0..t_obs {
-                yaw += 0.2 * rng.unit();
+                yaw += 0.2 * rng.signed_unit();
                 x += speed * 0.4 * yaw.cos();
                 y += speed * 0.4 * yaw.sin();
                 let skip = t < start
                     || (single && t + 1 != t_obs)
-                    || (!moving_only && t > start && t + 1 < t_obs && rng.unit() > 0.8);
+                    || (!moving_only && t > start && t + 1 < t_obs && rng.signed_unit() > 0.8);
                 if skip {
                     continue;
                 }
@@ -320,7 +320,7 @@ fn each_ego_is_the_scene_network_on_its_own_view() {
         let (n, k) = (6, 3);
         let config = agent_config(pose, n, k);
         let (t_obs, f) = (8, if pose { 5 } else { 2 });
-        let mut rng = SplitMix64(if pose { 11 } else { 12 });
+        let mut rng = SplitMix64::new(if pose { 11 } else { 12 });
         let (window, mask) = scenes(pose, 2, n, t_obs, false, &mut rng);
         for isa in isas_to_test() {
             let agent = net_of(&config, isa, 5);
@@ -416,7 +416,7 @@ fn turning_and_shifting_the_inputs_turns_and_shifts_the_outputs() {
         let n = 7;
         let config = agent_config(pose, n, 3);
         let f = if pose { 5 } else { 2 };
-        let mut rng = SplitMix64(21);
+        let mut rng = SplitMix64::new(21);
         // Pose headings come from the yaw, so there every kind of slot
         // turns with the scene; xy only moving agents'.
         let (window, mask) = scenes(pose, 2, n, 8, !pose, &mut rng);
@@ -441,7 +441,7 @@ fn renumbering_the_slots_renumbers_the_outputs() {
         let n = 8;
         let config = agent_config(pose, n, 3);
         let (t_obs, f) = (8, if pose { 5 } else { 2 });
-        let mut rng = SplitMix64(31);
+        let mut rng = SplitMix64::new(31);
         let (window, mask) = scenes(pose, 1, n, t_obs, false, &mut rng);
         let order = [5, 2, 7, 0, 3, 6, 1, 4];
         let mut w2 = window.clone();
@@ -474,7 +474,7 @@ fn without_neighbours_an_agent_sees_only_itself() {
     let n = 5;
     let config = agent_config(false, n, 0);
     let t_obs = 8;
-    let mut rng = SplitMix64(41);
+    let mut rng = SplitMix64::new(41);
     let (window, mask) = scenes(false, 1, n, t_obs, false, &mut rng);
     let pool = ThreadPool::new(2).unwrap();
     for isa in isas_to_test() {
@@ -506,7 +506,7 @@ fn empty_slots_empty_windows_and_batches() {
         let n = 6;
         let config = agent_config(pose, n, 2);
         let (t_obs, f) = (8, if pose { 5 } else { 2 });
-        let mut rng = SplitMix64(51);
+        let mut rng = SplitMix64::new(51);
         let (mut window, mut mask) = scenes(pose, 3, n, t_obs, false, &mut rng);
         // Window 2 has no agent at all.
         mask[2 * n * t_obs..].fill(0.0);
@@ -579,7 +579,7 @@ fn arcp_fuses_an_agent_frame_tcnn() {
         unreachable!()
     };
     let file = random_weights(&config, 17).unwrap();
-    let mut rng = SplitMix64(61);
+    let mut rng = SplitMix64::new(61);
     let (window, mask) = scenes(false, 2, 6, 8, false, &mut rng);
     let pool = ThreadPool::new(2).unwrap();
     for isa in isas_to_test() {

@@ -80,8 +80,8 @@ fn activate(a: Activation, x: f32) -> f32 {
 
 fn run_case(algo: Conv1dAlgorithm, isa: Isa, pool: &ThreadPool, case: &Case, rng: &mut SplitMix64) {
     let s = case.shape;
-    let weight = rng.vec(s.c_out * s.c_in * s.kernel);
-    let bias = rng.vec(s.c_out);
+    let weight = rng.signed_vec(s.c_out * s.c_in * s.kernel);
+    let bias = rng.signed_vec(s.c_out);
     let packed = pack(algo, isa, s, &weight, &bias);
 
     let in_layout = SeqLayout::dense(case.batch, case.len, s.c_in);
@@ -94,14 +94,14 @@ fn run_case(algo: Conv1dAlgorithm, isa: Isa, pool: &ThreadPool, case: &Case, rng
         let mut seq = vec![0.0f32; case.len * s.c_in];
         for t in 0..case.in_valid {
             for c in 0..s.c_in {
-                let v = rng.unit();
+                let v = rng.signed_unit();
                 seq[t * s.c_in + c] = v;
                 input[in_layout.index(b, t, c)] = v;
             }
         }
         dense_inputs.push(seq);
     }
-    let residual: Vec<f32> = rng.vec(res_layout.buffer_len());
+    let residual: Vec<f32> = rng.signed_vec(res_layout.buffer_len());
     // Poison the output so an element the kernel forgets to write shows.
     let mut output = vec![f32::NAN; out_layout.buffer_len()];
     run(
@@ -158,7 +158,7 @@ fn random_shapes_match_the_reference_on_every_path() {
         Activation::Sigmoid,
     ];
     for isa in isas_to_test() {
-        let mut rng = SplitMix64(0x5eed_c0de ^ isa as u64);
+        let mut rng = SplitMix64::new(0x5eed_c0de ^ isa as u64);
         for i in 0..300 {
             let len = rng.range(1, 60);
             let kernel = rng.range(1, 31);
@@ -198,7 +198,7 @@ fn tile_boundaries_match_the_reference() {
     // around each row tile (4, 6, 8), at IA-TCNN's real kernel size.
     let pool = ThreadPool::new(2).unwrap();
     for isa in isas_to_test() {
-        let mut rng = SplitMix64(42);
+        let mut rng = SplitMix64::new(42);
         for c_out in [1, 3, 4, 5, 7, 8, 9, 15, 16, 17, 31, 32, 33, 63, 64, 65, 128] {
             for len in [1, 2, 3, 5, 6, 7, 8, 9, 12, 13, 20] {
                 let case = Case {
@@ -229,7 +229,7 @@ fn linear_layers_match_the_reference() {
     // to the epilogue; with a dead tail it takes the tap-by-tap path.
     let pool = ThreadPool::new(2).unwrap();
     for isa in isas_to_test() {
-        let mut rng = SplitMix64(11);
+        let mut rng = SplitMix64::new(11);
         for (i, activation) in [
             Activation::None,
             Activation::Tanh,
@@ -267,7 +267,7 @@ fn linear_layers_match_the_reference() {
 fn ia_tcnn_layer_shapes_match_the_reference() {
     let pool = ThreadPool::new(2).unwrap();
     for isa in isas_to_test() {
-        let mut rng = SplitMix64(7);
+        let mut rng = SplitMix64::new(7);
         // xy, N_max 64: 192 inputs, 8 observed of 20 steps; then 128 -> 128,
         // the last layer only over the prediction steps. Pose, N_max 40: 240
         // inputs, 25 observed of 50.
@@ -308,20 +308,20 @@ fn output_does_not_depend_on_future_inputs() {
     // the rounding may change.
     let pool = ThreadPool::new(1).unwrap();
     for isa in isas_to_test() {
-        let mut rng = SplitMix64(9);
+        let mut rng = SplitMix64::new(9);
         let shape = Conv1dShape {
             c_in: 5,
             c_out: 19,
             kernel: 30,
             dilation: 2,
         };
-        let (weight, bias) = (rng.vec(19 * 5 * 30), rng.vec(19));
+        let (weight, bias) = (rng.signed_vec(19 * 5 * 30), rng.signed_vec(19));
         let layout = SeqLayout::dense(1, 24, 5);
         let out_layout = SeqLayout::dense(1, 24, 19);
         let mut input = vec![0.0f32; layout.buffer_len()];
         for t in 0..24 {
             for c in 0..5 {
-                input[layout.index(0, t, c)] = rng.unit();
+                input[layout.index(0, t, c)] = rng.signed_unit();
             }
         }
         for algo in Conv1dAlgorithm::ALL {
@@ -444,8 +444,8 @@ fn an_empty_batch_does_nothing() {
         kernel: 4,
         dilation: 2,
     };
-    let mut rng = SplitMix64(3);
-    let (weight, bias) = (rng.vec(5 * 6 * 4), rng.vec(5));
+    let mut rng = SplitMix64::new(3);
+    let (weight, bias) = (rng.signed_vec(5 * 6 * 4), rng.signed_vec(5));
     for algo in Conv1dAlgorithm::ALL {
         for isa in isas_to_test() {
             let packed = pack(algo, isa, shape, &weight, &bias);
@@ -480,7 +480,7 @@ fn an_empty_batch_does_nothing() {
 fn rows_outside_the_valid_input_are_never_read() {
     let pool = ThreadPool::new(1).unwrap();
     for isa in isas_to_test() {
-        let mut rng = SplitMix64(21);
+        let mut rng = SplitMix64::new(21);
         for (kernel, dilation, len, in_valid) in [
             (30, 1, 20, 8),
             (30, 2, 50, 50),
@@ -493,7 +493,7 @@ fn rows_outside_the_valid_input_are_never_read() {
                 kernel,
                 dilation,
             };
-            let (weight, bias) = (rng.vec(37 * 7 * kernel), rng.vec(37));
+            let (weight, bias) = (rng.signed_vec(37 * 7 * kernel), rng.signed_vec(37));
             let padded = SeqLayout {
                 pad: 9,
                 ..SeqLayout::dense(2, len, 7)
@@ -504,7 +504,7 @@ fn rows_outside_the_valid_input_are_never_read() {
             for b in 0..2 {
                 for t in 0..in_valid {
                     for c in 0..7 {
-                        let v = rng.unit();
+                        let v = rng.signed_unit();
                         clean[padded.index(b, t, c)] = v;
                         poisoned[padded.index(b, t, c)] = v;
                     }

@@ -81,8 +81,8 @@ struct Case {
 /// reference.
 fn run_case(isa: Isa, pools: &[ThreadPool], case: &Case, rng: &mut SplitMix64) {
     let s = case.shape;
-    let weight = rng.vec(s.c_out * s.c_in * s.kh * s.kw);
-    let bias = case.bias.then(|| rng.vec(s.c_out));
+    let weight = rng.signed_vec(s.c_out * s.c_in * s.kh * s.kw);
+    let bias = case.bias.then(|| rng.signed_vec(s.c_out));
     let packed = PackedConv2d::pack(isa, s, &weight, bias.as_deref()).unwrap();
     let in_layout = ImageLayout::bordered(case.batch, case.h, case.w, s.c_in, case.in_border);
     let (input, images) = random_images(in_layout, 0.0, 0.0, rng);
@@ -187,7 +187,7 @@ fn random_shapes_match_the_reference_on_every_path() {
     let pools = pools();
     let kernels = [(1, 1), (3, 3), (7, 7), (1, 3), (3, 1)];
     for isa in isas_to_test() {
-        let mut rng = SplitMix64(0xc0_2d5eed ^ isa as u64);
+        let mut rng = SplitMix64::new(0xc0_2d5eed ^ isa as u64);
         let mut cases = 0;
         while cases < 300 {
             let (kh, kw) = kernels[rng.range(0, kernels.len() - 1)];
@@ -227,7 +227,7 @@ fn tile_boundaries_match_the_reference() {
     // (4, 16, 32) and two panels.
     let pools = pools();
     for isa in isas_to_test() {
-        let mut rng = SplitMix64(42);
+        let mut rng = SplitMix64::new(42);
         for stride in [1, 2] {
             for c_out in [1, 3, 4, 5, 7, 8, 9, 15, 16, 17, 31, 32, 33, 63, 64, 65] {
                 for ow in 1..=20 {
@@ -265,7 +265,7 @@ fn resnet50_layer_shapes_match_the_reference() {
         (Conv2dShape::square(3, 64, 7, 2, 3), 32, 3),
     ];
     for isa in isas_to_test() {
-        let mut rng = SplitMix64(50);
+        let mut rng = SplitMix64::new(50);
         for (i, &(shape, size, in_border)) in layers.iter().enumerate() {
             let case = Case {
                 shape,
@@ -453,7 +453,7 @@ fn max_pool_matches_the_reference() {
     // would win the max somewhere on every edge.
     let pools = pools();
     for isa in isas_to_test() {
-        let mut rng = SplitMix64(3);
+        let mut rng = SplitMix64::new(3);
         for h in 1..=9 {
             for w in 1..=9 {
                 for (c, in_border, out_border) in [
@@ -497,7 +497,7 @@ fn max_pool_matches_the_reference() {
 fn global_avg_pool_matches_the_reference() {
     let pools = pools();
     for isa in isas_to_test() {
-        let mut rng = SplitMix64(4);
+        let mut rng = SplitMix64::new(4);
         for (h, w, c, border) in [
             (1, 1, 1, 0),
             (1, 3, 7, 1),
@@ -535,7 +535,7 @@ fn global_avg_pool_matches_the_reference() {
 fn se_residual_matches_a_plain_loop() {
     let pools = pools();
     for isa in isas_to_test() {
-        let mut rng = SplitMix64(5);
+        let mut rng = SplitMix64::new(5);
         for (i, &c) in [1, 3, 7, 8, 9, 17, 33, 69].iter().enumerate() {
             for (j, &activation) in ACTIVATIONS.iter().enumerate() {
                 let write_y = (i + j) % 2 == 0;
@@ -549,9 +549,9 @@ fn se_residual_matches_a_plain_loop() {
                 let (sc, sc_img) = random_images(sl, 0.0, 0.0, &mut rng);
                 // z in (0, 1) as a sigmoid makes it; scale and shift as a
                 // folded batch norm.
-                let z: Vec<f32> = (0..batch * c).map(|_| 0.5 + 0.5 * rng.unit()).collect();
-                let scale: Vec<f32> = (0..c).map(|_| 1.0 + rng.unit()).collect();
-                let shift = rng.vec(c);
+                let z: Vec<f32> = (0..batch * c).map(|_| 0.5 + 0.5 * rng.signed_unit()).collect();
+                let scale: Vec<f32> = (0..c).map(|_| 1.0 + rng.signed_unit()).collect();
+                let shift = rng.signed_vec(c);
 
                 let mut want_y = Vec::new();
                 let mut want_a = Vec::new();

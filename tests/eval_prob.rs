@@ -18,9 +18,7 @@ use streetcross::eval::datasets::{
     self, Dataset, DatasetWindow, LCAS_FILE, Split, TrajnetOptions, evaluate_dataset_windows,
     evaluate_spec_windows, lcas_windows, read_trajnet_windows, trajnet_windows,
 };
-use streetcross::eval::prob::{
-    Forecast, Gaussian2, ProbSums, SAMPLES, SplitMix64, agent_stream, best_of,
-};
+use streetcross::eval::prob::{Forecast, Gaussian2, ProbSums, SAMPLES, agent_stream, best_of};
 use streetcross::eval::{
     self, FRAME_DT, Model, SceneResult, T_PRED, agent_errors, evaluate_windows, fit_cv, load_scene,
     read_scene_file, windows,
@@ -31,6 +29,7 @@ use streetcross::io::tracks::{
 use streetcross::nets::baselines::{ConstantVelocity, CvGauss, CvS};
 use streetcross::nets::ia_tcnn::IaTcnn;
 use streetcross::nets::window::{Detection, WindowBuilder};
+use streetcross::random::SplitMix64;
 
 fn data_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("data/eth_ucy")

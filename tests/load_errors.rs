@@ -809,7 +809,7 @@ fn random_bytes_and_mutations_never_panic() {
             meta(&config_json()),
         ),
     ];
-    let mut rng = SplitMix64(0x005E_ED0F_10AD);
+    let mut rng = SplitMix64::new(0x005E_ED0F_10AD);
     let mut accepted = 0;
     // Refusals that got past the header to a tensor's own checks.
     let mut deep = 0;

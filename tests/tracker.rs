@@ -492,7 +492,7 @@ fn window_is_rebuilt_only_when_frames_change() {
 /// against `WindowBuilder::build` over the same detections and times.
 fn random_scene(seed: u64, n_max: usize, t_obs: usize, pose: bool, cap: usize) {
     const TRACKS: usize = 24;
-    let mut rng = SplitMix64(seed);
+    let mut rng = SplitMix64::new(seed);
     let mut tr = TrackerWindow::new(n_max, t_obs, pose, cap).unwrap();
     let builder = WindowBuilder::new(n_max, t_obs, pose).unwrap();
     let mut history: Vec<(f64, Vec<FrameDetection>)> = Vec::new();

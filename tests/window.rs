@@ -496,7 +496,7 @@ fn build_into_reuses_vectors_and_matches_build() {
 
 #[test]
 fn input_order_does_not_change_the_window() {
-    let mut rng = SplitMix64(0x5eed_2024);
+    let mut rng = SplitMix64::new(0x5eed_2024);
     for scene in 0..40 {
         let t_obs = 1 + rng.below(8);
         let n_max = 1 + rng.below(6);
@@ -511,10 +511,10 @@ fn input_order_does_not_change_the_window() {
             let mut seen = false;
             for (f, &t) in times.iter().enumerate() {
                 if rng.below(3) > 0 {
-                    let v = (rng.below(3) == 0).then(|| rng.unit01() * 2.0);
-                    let yaw = (rng.below(3) == 0).then(|| rng.unit01() * 6.0 - 3.0);
-                    let jitter = (rng.unit01() as f64 - 0.5) * 1e-6;
-                    let (x, y) = (rng.unit01() * 10.0 - 5.0, rng.unit01() * 10.0 - 5.0);
+                    let v = (rng.below(3) == 0).then(|| rng.unit_f32() * 2.0);
+                    let yaw = (rng.below(3) == 0).then(|| rng.unit_f32() * 6.0 - 3.0);
+                    let jitter = (rng.unit_f32() as f64 - 0.5) * 1e-6;
+                    let (x, y) = (rng.unit_f32() * 10.0 - 5.0, rng.unit_f32() * 10.0 - 5.0);
                     dets.push(posed(t + jitter, id, x, y, v, yaw));
                     if !seen {
                         present.push((f, id));

@@ -59,11 +59,11 @@ fn run_case(isa: Isa, pools: &[ThreadPool], case: Case, rng: &mut SplitMix64) ->
     // bias of the size of the outputs.
     let scale = 1.0 / ((9 * case.c_in) as f32).sqrt();
     let weight: Vec<f32> = rng
-        .vec(9 * case.c_in * case.c_out)
+        .signed_vec(9 * case.c_in * case.c_out)
         .iter()
         .map(|w| w * scale)
         .collect();
-    let bias = rng.vec(case.c_out);
+    let bias = rng.signed_vec(case.c_out);
     let packed = PackedWinograd::pack_tiled(isa, case.tile, shape, &weight, Some(&bias)).unwrap();
     let il = ImageLayout::bordered(case.batch, case.h, case.w, case.c_in, case.in_border);
     let ol = ImageLayout::bordered(case.batch, case.h, case.w, case.c_out, case.out_border);
@@ -150,7 +150,7 @@ const TILES: [WinogradTile; 2] = [WinogradTile::F2, WinogradTile::F4];
 fn every_size_around_the_tile_matches_the_reference() {
     let pools = pools();
     for isa in isas_to_test() {
-        let mut rng = SplitMix64(0x3170_9a4d ^ isa as u64);
+        let mut rng = SplitMix64::new(0x3170_9a4d ^ isa as u64);
         let mut worst = [0.0f64; 2];
         for (i, &h) in SIZES.iter().enumerate() {
             for (j, &w) in SIZES.iter().enumerate() {
@@ -187,7 +187,7 @@ fn every_size_around_the_tile_matches_the_reference() {
 fn real_channel_counts_match_the_reference() {
     let pools = pools();
     for isa in isas_to_test() {
-        let mut rng = SplitMix64(0x5eed_0064 ^ isa as u64);
+        let mut rng = SplitMix64::new(0x5eed_0064 ^ isa as u64);
         let mut worst = [0.0f64; 2];
         for (batch, h, w, c) in [
             (1, 14, 14, 64),

@@ -21,12 +21,11 @@ use streetcross::nets::config::{
     Frame, FusionPool, IaTcnnConfig, Modalities, Origin, Profile, ResidualBase, Variant,
 };
 use streetcross::nets::ia_tcnn::IaTcnn;
-use streetcross::nets::random_weights;
+use streetcross::nets::{random_weights, tensor_shapes};
 use streetcross::nets::tracker::{FrameDetection, TrackerWindow};
 
-#[path = "../../tests/common/splitmix.rs"]
-mod splitmix;
-pub use splitmix::SplitMix64;
+pub use streetcross::random::SplitMix64;
+use streetcross::random::mix;
 
 /// Criterion settings for every bench: few samples, short runs.
 pub fn criterion() -> Criterion {
@@ -204,7 +203,7 @@ pub fn random_inputs(
         let mut starts: Vec<usize> = (0..agents)
             .map(|_| match occupancy {
                 Occupancy::Full | Occupancy::Agents(_) => 0,
-                Occupancy::Realistic if rng.unit01() < 0.6 => 0,
+                Occupancy::Realistic if rng.unit_f32() < 0.6 => 0,
                 Occupancy::Realistic => rng.below(t_obs),
             })
             .collect();
@@ -221,7 +220,7 @@ pub fn random_inputs(
                 let missed = matches!(occupancy, Occupancy::Realistic)
                     && t > start
                     && t + 1 < t_obs
-                    && rng.unit01() < 0.05;
+                    && rng.unit_f32() < 0.05;
                 if t < start || missed {
                     continue;
                 }
@@ -270,43 +269,41 @@ pub fn small_attenet_config() -> AttenetConfig {
     attenet_config(0.25, [1, 1, 1, 1], 73, 64)
 }
 
-/// Random AtteNet tensors in PyTorch layout: `(name, shape, values)`.
-struct RandomTensors {
-    rng: SplitMix64,
-    tensors: Vec<Tensor>,
-}
-
-impl RandomTensors {
-    /// Conv or linear weight `[c_out, fan_in...]`, ~U(-1, 1) * sqrt(3 / fan_in) / 2
-    /// (variance 1 / (4 fan_in): each layer shrinks its input, so the
-    /// residual stream stays O(1) over 16 units), plus `{name}.bias` ~U(-0.05, 0.05)
-    /// if `bias`.
-    fn weight(&mut self, name: &str, shape: &[usize], bias: bool) {
-        let fan_in: usize = shape[1..].iter().product();
-        let bound = 0.5 * (3.0 / fan_in as f32).sqrt();
-        let w = self.rng.uniform_vec(shape.iter().product(), bound);
-        self.tensors
-            .push((format!("{name}.weight"), shape.to_vec(), w));
-        if bias {
-            let b = self.rng.uniform_vec(shape[0], 0.05);
-            self.tensors
-                .push((format!("{name}.bias"), vec![shape[0]], b));
-        }
-    }
-
-    /// Batch norm `{prefix}.weight|bias|running_mean|running_var` over `c`:
-    /// weight and running_var ~U(0.5, 1.5), bias and running_mean ~U(-0.1, 0.1).
-    fn batch_norm(&mut self, prefix: &str, c: usize) {
-        for (field, lo, hi) in [
-            ("weight", 0.5, 1.5),
-            ("bias", -0.1, 0.1),
-            ("running_mean", -0.1, 0.1),
-            ("running_var", 0.5, 1.5),
-        ] {
-            let v = (0..c).map(|_| self.rng.uniform(lo, hi)).collect();
-            self.tensors.push((format!("{prefix}.{field}"), vec![c], v));
-        }
-    }
+/// Random tensors, in PyTorch layout, of the names and shapes
+/// [`tensor_shapes`] lists for a network, each drawn from its own stream
+/// (from `seed` and its name, so the values do not depend on the order the
+/// network reads them in), with variance 1 / (4 fan_in) for conv and linear
+/// weights (each layer shrinks its input, so AtteNet's residual stream stays
+/// O(1) over 16 units and ARCP's logits stay O(1)):
+/// - a batch norm's `weight` and `running_var` ~U(0.5, 1.5), its `bias` and
+///   `running_mean` ~U(-0.1, 0.1);
+/// - a conv or linear weight `[c_out, fan_in...]` ~U(-1, 1) * sqrt(3 / fan_in) / 2,
+///   its bias ~U(-0.05, 0.05).
+fn scaled_random_tensors(shapes: Vec<(String, Vec<usize>)>, seed: u64) -> Vec<Tensor> {
+    shapes
+        .into_iter()
+        .map(|(name, shape)| {
+            let name_hash = name.bytes().fold(seed, |h, b| mix(h ^ u64::from(b)));
+            let rng = &mut SplitMix64::new(name_hash);
+            let n: usize = shape.iter().product();
+            let (layer, field) = name.rsplit_once('.').unwrap_or(("", name.as_str()));
+            let batch_norm = layer.rsplit('.').next().is_some_and(|l| l.starts_with("bn"));
+            let values = match field {
+                "weight" | "running_var" if batch_norm => {
+                    (0..n).map(|_| rng.uniform(0.5, 1.5)).collect()
+                }
+                "bias" | "running_mean" if batch_norm => {
+                    (0..n).map(|_| rng.uniform(-0.1, 0.1)).collect()
+                }
+                "bias" => rng.uniform_vec(n, 0.05),
+                _ => {
+                    let fan_in: usize = shape[1..].iter().product();
+                    rng.uniform_vec(n, 0.5 * (3.0 / fan_in as f32).sqrt())
+                }
+            };
+            (name, shape, values)
+        })
+        .collect()
 }
 
 /// A safetensors file in memory: `tensors` with `config` in the metadata.
@@ -340,41 +337,11 @@ pub fn random_attenet_bytes(config: &AttenetConfig, seed: u64) -> Vec<u8> {
     safetensors_bytes(&attenet_tensors(config, seed), config.to_json())
 }
 
-/// Random AtteNet tensors of `config` (the names of
-/// `docs/contract.md#tensor-names`, no prefix).
+/// Random AtteNet tensors of `config` ([`scaled_random_tensors`] of the
+/// names the network asks for, no prefix).
 fn attenet_tensors(config: &AttenetConfig, seed: u64) -> Vec<Tensor> {
-    let mut t = RandomTensors {
-        rng: SplitMix64::new(seed),
-        tensors: Vec::new(),
-    };
-    let stem_c = config.stem_channels();
-    t.weight("stem.conv", &[stem_c, 3, 7, 7], false);
-    t.batch_norm("stem.bn", stem_c);
-    let mut c_in = stem_c;
-    for (s, &count) in config.units.iter().enumerate() {
-        let p = config.planes(s);
-        let c_out = 4 * p;
-        let h = config.se_hidden(c_out);
-        for u in 0..count {
-            let stride = if u == 0 && s > 0 { 2 } else { 1 };
-            let name = format!("stages.{s}.{u}");
-            t.batch_norm(&format!("{name}.bn1"), c_in);
-            t.weight(&format!("{name}.conv1"), &[p, c_in, 1, 1], false);
-            t.batch_norm(&format!("{name}.bn2"), p);
-            t.weight(&format!("{name}.conv2"), &[p, p, 3, 3], false);
-            t.batch_norm(&format!("{name}.bn3"), p);
-            t.weight(&format!("{name}.conv3"), &[c_out, p, 1, 1], false);
-            t.weight(&format!("{name}.se.fc1"), &[h, c_out, 1, 1], true);
-            t.weight(&format!("{name}.se.fc2"), &[c_out, h, 1, 1], true);
-            if c_in != c_out || stride != 1 {
-                t.weight(&format!("{name}.shortcut"), &[c_out, c_in, 1, 1], false);
-            }
-            c_in = c_out;
-        }
-    }
-    t.batch_norm("bn_final", c_in);
-    t.weight("fc", &[config.classes.len(), c_in], true);
-    t.tensors
+    let shapes = tensor_shapes(&config.to_json()).expect("bench configs are valid");
+    scaled_random_tensors(shapes, seed)
 }
 
 /// A random-weight AtteNet of `config`, loaded through the weight file
@@ -410,29 +377,12 @@ pub fn arcp_config(pool: FusionPool) -> ArcpConfig {
     }
 }
 
-/// `(H, W, C)` of AtteNet's F5 map: five halvings (stem conv, max pool and
-/// the stride-2 first units of stages 1 to 3), each `ceil(n / 2)` with the
-/// nets' padding, and `4 * planes(3)` channels.
-pub fn f5_shape(config: &AttenetConfig) -> (usize, usize, usize) {
-    let side = (0..5).fold(config.size, |n, _| n.div_ceil(2));
-    (side, side, 4 * config.planes(3))
-}
-
-/// Values per slot and prediction step in the IA-TCNN's fusion input G
-/// (the normalised Gaussian's parameters times p_valid).
-fn gaussian_values(profile: Profile) -> usize {
-    match profile {
-        Profile::Xy => 5,
-        Profile::Pose => 7,
-    }
-}
-
 /// A safetensors file in memory holding a random-weight ARCP of
 /// [`arcp_config`]`(pool)`: the IA-TCNN under `tcnn.`, AtteNet under
 /// `attenet.` (the same random weights as [`random_net`] and
-/// [`random_attenet_bytes`] with `seed`), and `fusion.motion`,
-/// `fusion.fc1`, `fusion.fc2` with variance 1 / (4 fan_in) so that the
-/// logits stay O(1); the ARCP config in the metadata. The flatten
+/// [`random_attenet_bytes`] with `seed` and `seed + 1`), and the
+/// `fusion.` layers ARCP asks for from [`scaled_random_tensors`] (`seed +
+/// 2`), so that the logits stay O(1); the ARCP config in the metadata. The flatten
 /// classifier alone is 512 x 7*7*2080 weights, ~200 MB.
 pub fn random_arcp_bytes(pool: FusionPool, seed: u64) -> Vec<u8> {
     let config = arcp_config(pool);
@@ -446,25 +396,18 @@ pub fn random_arcp_bytes(pool: FusionPool, seed: u64) -> Vec<u8> {
             .map(move |(name, shape, v)| (format!("{prefix}{name}"), shape, v))
             .collect::<Vec<_>>()
     };
-    let mut t = RandomTensors {
-        rng: SplitMix64::new(seed.wrapping_add(2)),
-        tensors: prefixed("tcnn.", ia_tcnn_tensors(tcnn, seed)),
-    };
-    t.tensors.extend(prefixed(
+    let mut tensors = prefixed("tcnn.", ia_tcnn_tensors(tcnn, seed));
+    tensors.extend(prefixed(
         "attenet.",
         attenet_tensors(attenet, seed.wrapping_add(1)),
     ));
-    let (h, w, c5) = f5_shape(attenet);
-    let c_m = config.motion_channels;
-    let g = tcnn.n_max * tcnn.t_pred * gaussian_values(tcnn.profile);
-    t.weight("fusion.motion", &[h * w * c_m, g], true);
-    let fc_in = match pool {
-        FusionPool::Avg => c5 + c_m,
-        FusionPool::Flatten => h * w * (c5 + c_m),
-    };
-    t.weight("fusion.fc1", &[512, fc_in], true);
-    t.weight("fusion.fc2", &[2, 512], true);
-    safetensors_bytes(&t.tensors, config.to_json())
+    let fusion = tensor_shapes(&config.to_json())
+        .expect("bench configs are valid")
+        .into_iter()
+        .filter(|(name, _)| name.starts_with("fusion."))
+        .collect();
+    tensors.extend(scaled_random_tensors(fusion, seed.wrapping_add(2)));
+    safetensors_bytes(&tensors, config.to_json())
 }
 
 /// Pushes `frames` frames, `FRAME_DT` apart and ending at t = 0, of

@@ -33,53 +33,14 @@
 //! windows are scored, and two runs give the same numbers bit for bit.
 
 use crate::nets::baselines::turn_about;
+use crate::random::SplitMix64;
+use crate::random::mix;
 
 /// Trajectories drawn per agent for `minADE_20` / `minFDE_20`.
 pub const SAMPLES: usize = 20;
 
 /// The seed every agent's stream derives from ([`agent_stream`]).
 pub const SAMPLE_SEED: u64 = 0x5354_5245_4554_0020;
-
-/// The SplitMix64 generator: a 64-bit counter passed through a mixing
-/// function. Small, fast and fully deterministic.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct SplitMix64 {
-    state: u64,
-}
-
-/// SplitMix64's output function (also a good 64-bit hash).
-fn mix(mut z: u64) -> u64 {
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
-impl SplitMix64 {
-    /// A generator starting from `seed`.
-    pub fn new(seed: u64) -> Self {
-        SplitMix64 { state: seed }
-    }
-
-    /// The next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        mix(self.state)
-    }
-
-    /// A uniform draw in `(0, 1]` (53 random bits).
-    pub fn uniform_open0(&mut self) -> f64 {
-        ((self.next_u64() >> 11) + 1) as f64 * (1.0 / (1u64 << 53) as f64)
-    }
-
-    /// Two independent standard normal draws (Box-Muller, one pair of
-    /// uniforms).
-    pub fn normal_pair(&mut self) -> (f64, f64) {
-        let r = (-2.0 * self.uniform_open0().ln()).sqrt();
-        let angle = std::f64::consts::TAU * self.uniform_open0();
-        let (s, c) = angle.sin_cos();
-        (r * c, r * s)
-    }
-}
 
 /// The stream of the agent `track_id` in window `window` (its index in
 /// the evaluated window list), from [`SAMPLE_SEED`].

@@ -24,6 +24,7 @@ use crate::nets::config::NetworkConfig;
 use crate::nets::forest::Forest;
 use crate::nets::ia_tcnn::IaTcnn;
 use crate::nets::ncp::Ncp;
+use crate::random::SplitMix64;
 
 /// Any network a weight file can hold, chosen by its config's `network`.
 #[derive(Debug)]
@@ -86,15 +87,13 @@ impl Network {
     }
 }
 
-/// A weight store of seeded random weights for `config` (any network's
-/// config object, as in a weight file's metadata): the tensors the network
-/// asks for, uniform in ±sqrt(3 / fan_in), batch-norm scales and variances
-/// in [0.5, 1.5]. For benchmarks and tests: latency does not depend on the
-/// values.
-pub fn random_weights(
+/// The tensors the network of `config` (any network's config object, as in
+/// a weight file's metadata) asks for: every name and shape, in the order
+/// the network reads them. A forest has none to list: its arrays come from
+/// a fitted model.
+pub fn tensor_shapes(
     config: &serde_json::Map<String, serde_json::Value>,
-    seed: u64,
-) -> Result<WeightFile> {
+) -> Result<Vec<(String, Vec<usize>)>> {
     use std::collections::BTreeMap;
 
     let mut problems = crate::error::Problems::new();
@@ -103,12 +102,13 @@ pub fn random_weights(
         return Err(crate::Error::invalid("config", "could not be read"));
     };
     let mut tensors: BTreeMap<String, crate::io::weights::Tensor> = BTreeMap::new();
+    let mut wanted: Vec<(String, Vec<usize>)> = Vec::new();
     // Which tensors a network asks for can depend on the ones it already
     // built (ARCP's motion layer is sized by its IA-TCNN), so ask until the
-    // list stops growing.
+    // list stops changing; the values do not matter, only the shapes.
     for _ in 0..4 {
         let file =
-            WeightFile::from_tensors("<random>", config.clone(), std::mem::take(&mut tensors))?;
+            WeightFile::from_tensors("<shapes>", config.clone(), std::mem::take(&mut tensors))?;
         let mut take = file.taker();
         match parsed.clone() {
             NetworkConfig::IaTcnn(c) => drop(IaTcnn::build(c, Isa::Scalar, &mut take)),
@@ -122,40 +122,56 @@ pub fn random_weights(
                 ));
             }
         }
-        let wanted: Vec<(String, Vec<usize>)> = take.requests().to_vec();
+        wanted = take.requests().to_vec();
         drop(take);
         tensors = file.into_tensors();
         let mut changed = false;
-        for (name, shape) in wanted {
+        for (name, shape) in &wanted {
             // A layer sized by another one may have been asked for with a
             // provisional shape in an earlier round: replace it.
-            if tensors.get(&name).is_none_or(|t| t.shape != shape) {
-                let t = random_tensor(&name, &shape, seed);
-                tensors.insert(name, t);
+            if tensors.get(name).is_none_or(|t| &t.shape != shape) {
+                let data = vec![1.0; shape.iter().product()];
+                let shape = shape.clone();
+                tensors.insert(name.clone(), crate::io::weights::Tensor { shape, data });
                 changed = true;
             }
         }
         if !changed {
-            return WeightFile::from_tensors("<random>", config.clone(), tensors);
+            break;
         }
     }
+    let mut seen = std::collections::BTreeSet::new();
+    wanted.retain(|(name, _)| seen.insert(name.clone()));
+    Ok(wanted)
+}
+
+/// A weight store of seeded random weights for `config` (any network's
+/// config object, as in a weight file's metadata): the tensors of
+/// [`tensor_shapes`], uniform in ±sqrt(3 / fan_in), batch-norm scales and
+/// variances in [0.5, 1.5], each tensor its own [`SplitMix64`] stream. For
+/// benchmarks and tests: latency does not depend on the values.
+pub fn random_weights(
+    config: &serde_json::Map<String, serde_json::Value>,
+    seed: u64,
+) -> Result<WeightFile> {
+    let tensors = tensor_shapes(config)?
+        .into_iter()
+        .map(|(name, shape)| {
+            let t = random_tensor(&name, &shape, seed);
+            (name, t)
+        })
+        .collect();
     WeightFile::from_tensors("<random>", config.clone(), tensors)
 }
 
 /// One seeded random tensor, its distribution chosen by its role.
 fn random_tensor(name: &str, shape: &[usize], seed: u64) -> crate::io::weights::Tensor {
     let n: usize = shape.iter().product();
-    let mut state = name.bytes().fold(seed ^ 0x9E37_79B9_7F4A_7C15, |h, b| {
+    // Each tensor its own stream, from the seed and its name.
+    let stream_seed = name.bytes().fold(seed ^ 0x9E37_79B9_7F4A_7C15, |h, b| {
         (h ^ b as u64).wrapping_mul(0x0100_0000_01B3)
     });
-    let mut unit = move || {
-        // SplitMix64 -> [0, 1).
-        state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 40) as f32 / (1u64 << 24) as f32
-    };
+    let mut rng = SplitMix64::new(stream_seed);
     let is_bn = name.split('.').any(|p| p.starts_with("bn"));
     let (lo, hi) = if name.ends_with("running_var") || (is_bn && name.ends_with(".weight")) {
         (0.5, 1.5)
@@ -166,7 +182,7 @@ fn random_tensor(name: &str, shape: &[usize], seed: u64) -> crate::io::weights::
         let bound = (3.0 / fan_in.max(1) as f32).sqrt();
         (-bound, bound)
     };
-    let data = (0..n).map(|_| lo + (hi - lo) * unit()).collect();
+    let data = (0..n).map(|_| rng.uniform(lo, hi)).collect();
     crate::io::weights::Tensor {
         shape: shape.to_vec(),
         data,

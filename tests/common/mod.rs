@@ -10,8 +10,7 @@ use streetcross::io::weights::Tensor;
 use streetcross::kernels::conv2d::ImageLayout;
 use streetcross::kernels::reference::conv2d::Image;
 
-mod splitmix;
-pub use splitmix::SplitMix64;
+pub use streetcross::random::SplitMix64;
 
 /// Runs the `streetcross` binary with `args` from the crate's root.
 pub fn streetcross(args: &[&str]) -> Output {
@@ -113,7 +112,7 @@ pub fn random_images(
         for y in 0..layout.h {
             for x in 0..layout.w {
                 for v in &mut buf[layout.pixel(b, y, x)] {
-                    *v = offset + rng.unit();
+                    *v = offset + rng.signed_unit();
                     data.push(*v);
                 }
             }
