@@ -549,7 +549,9 @@ fn se_residual_matches_a_plain_loop() {
                 let (sc, sc_img) = random_images(sl, 0.0, 0.0, &mut rng);
                 // z in (0, 1) as a sigmoid makes it; scale and shift as a
                 // folded batch norm.
-                let z: Vec<f32> = (0..batch * c).map(|_| 0.5 + 0.5 * rng.signed_unit()).collect();
+                let z: Vec<f32> = (0..batch * c)
+                    .map(|_| 0.5 + 0.5 * rng.signed_unit())
+                    .collect();
                 let scale: Vec<f32> = (0..c).map(|_| 1.0 + rng.signed_unit()).collect();
                 let shift = rng.signed_vec(c);
 

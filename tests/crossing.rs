@@ -19,7 +19,9 @@ use streetcross::nets::window::Window;
 /// A camera frame: a smooth random picture.
 fn camera(w: usize, h: usize) -> Rgb {
     let mut rng = SplitMix64::new(3);
-    let data = (0..w * h * 3).map(|_| 127.0 + 100.0 * rng.signed_unit()).collect();
+    let data = (0..w * h * 3)
+        .map(|_| 127.0 + 100.0 * rng.signed_unit())
+        .collect();
     Rgb {
         width: w,
         height: h,

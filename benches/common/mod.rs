@@ -21,8 +21,8 @@ use streetcross::nets::config::{
     Frame, FusionPool, IaTcnnConfig, Modalities, Origin, Profile, ResidualBase, Variant,
 };
 use streetcross::nets::ia_tcnn::IaTcnn;
-use streetcross::nets::{random_weights, tensor_shapes};
 use streetcross::nets::tracker::{FrameDetection, TrackerWindow};
+use streetcross::nets::{random_weights, tensor_shapes};
 
 pub use streetcross::random::SplitMix64;
 use streetcross::random::mix;
@@ -287,7 +287,10 @@ fn scaled_random_tensors(shapes: Vec<(String, Vec<usize>)>, seed: u64) -> Vec<Te
             let rng = &mut SplitMix64::new(name_hash);
             let n: usize = shape.iter().product();
             let (layer, field) = name.rsplit_once('.').unwrap_or(("", name.as_str()));
-            let batch_norm = layer.rsplit('.').next().is_some_and(|l| l.starts_with("bn"));
+            let batch_norm = layer
+                .rsplit('.')
+                .next()
+                .is_some_and(|l| l.starts_with("bn"));
             let values = match field {
                 "weight" | "running_var" if batch_norm => {
                     (0..n).map(|_| rng.uniform(0.5, 1.5)).collect()

@@ -18,6 +18,7 @@ use streetcross::eval::prob::ProbMetrics;
 use streetcross::eval::{self, CV_K_MAX, CvFit, FRAME_DT, Model, SCENES, SceneResult, T_PRED};
 use streetcross::nets::Network;
 use streetcross::nets::baselines::{ConstantVelocity, CvGauss, CvS};
+use streetcross::nets::config::Variant;
 use streetcross::nets::ia_tcnn::IaTcnn;
 use streetcross::{Error, Isa};
 
@@ -72,9 +73,6 @@ pub(super) fn split_option(name: &str, allowed: &[Split]) -> Result<Split> {
 /// The trained leave-one-out models shipped with the repository:
 /// `<dir>/<scene>/<variant>.safetensors`.
 const SHIPPED_ETH_UCY_WEIGHTS: &str = "weights/eth_ucy";
-
-/// The IA-TCNN variants that `--model` accepts besides the baselines.
-const VARIANTS: [&str; 3] = ["ia_tcnn", "ia_linconv", "ia_drestcnn"];
 
 /// The baselines of record, by their `--model` name.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -267,6 +265,12 @@ enum EthUcyModels {
     PerScene { dir: PathBuf, variant: String },
 }
 
+/// The IA-TCNN variants that `--model` accepts besides the baselines:
+/// their config names, joined by `separator`.
+fn variant_names(separator: &str) -> String {
+    Variant::ALL.map(Variant::name).join(separator)
+}
+
 /// `--weights W` (a file, or a folder of per-scene models) and `--model`
 /// (a baseline, or the variant to take from that folder, by default the
 /// shipped one).
@@ -277,19 +281,20 @@ fn eth_ucy_models(
 ) -> Result<EthUcyModels> {
     if let Some(m) = &model
         && Baseline::from_name(m).is_none()
-        && !VARIANTS.contains(&m.as_str())
+        && Variant::from_name(m).is_none()
     {
         return Err(CliError::Usage(format!(
             "--model {m:?}: expected {} or one of {}",
             baseline_names(),
-            VARIANTS.join(", ")
+            variant_names(", ")
         )));
     }
     let baseline = model.as_deref().and_then(Baseline::from_name);
     match (weights, model) {
         (None, None) => Err(CliError::Usage(format!(
-            "missing --weights W or --model {}|ia_tcnn|ia_linconv|ia_drestcnn",
-            baseline_names()
+            "missing --weights W or --model {}|{}",
+            baseline_names(),
+            variant_names("|")
         ))),
         (Some(_), Some(m)) if baseline.is_some() => Err(CliError::Usage(format!(
             "--model {m} is a built-in baseline: give it without --weights"
@@ -312,7 +317,7 @@ fn eth_ucy_models(
         }
         (Some(w), variant) if Path::new(&w).is_dir() => Ok(EthUcyModels::PerScene {
             dir: PathBuf::from(w),
-            variant: variant.unwrap_or_else(|| VARIANTS[0].into()),
+            variant: variant.unwrap_or_else(|| Variant::IaTcnn.name().into()),
         }),
         (Some(w), None) => Ok(EthUcyModels::One(Box::new(load_ia_tcnn(&w, isa)?))),
         (Some(w), Some(_)) => Err(CliError::Usage(format!(

@@ -18,7 +18,7 @@ use crate::kernels::tile::Activation;
 use crate::kernels::vmath;
 use crate::kernels::{AlignedBuffer, ThreadPool};
 use crate::nets::attenet::{Attenet, AttenetWorkspace, LightState};
-use crate::nets::config::{ArcpConfig, FusionPool, NetworkConfig};
+use crate::nets::config::{ArcpConfig, FusionPool, NetworkConfig, NetworkKind};
 use crate::nets::ia_tcnn::{IaTcnn, IaTcnnWorkspace, Prediction, Trace};
 use crate::nets::layers::{build_from_file, take_linear};
 
@@ -118,7 +118,7 @@ impl Arcp {
             NetworkConfig::Arcp(c) => Some(c),
             _ => None,
         };
-        build_from_file(file, isa, "arcp", pick, Arcp::build)
+        build_from_file(file, isa, NetworkKind::Arcp, pick, Arcp::build)
     }
 
     pub(crate) fn build(config: ArcpConfig, isa: Isa, take: &mut TensorTaker<'_>) -> Option<Arcp> {

@@ -24,7 +24,7 @@ use crate::kernels::pool::{
 use crate::kernels::tile::Activation;
 use crate::kernels::vmath;
 use crate::kernels::{AlignedBuffer, ThreadPool};
-use crate::nets::config::{AttenetConfig, NetworkConfig};
+use crate::nets::config::{AttenetConfig, NetworkConfig, NetworkKind};
 use crate::nets::ia_tcnn::Trace;
 use crate::nets::layers::{build_from_file, take_linear};
 
@@ -228,7 +228,7 @@ impl Attenet {
             NetworkConfig::Attenet(c) => Some(c),
             _ => None,
         };
-        build_from_file(file, isa, "attenet", pick, Attenet::build)
+        build_from_file(file, isa, NetworkKind::Attenet, pick, Attenet::build)
     }
 
     /// Builds the network for `config` from the tensors `take` hands out

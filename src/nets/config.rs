@@ -1,12 +1,20 @@
 //! Network configs read from the weight file's `__metadata__["config"]`
 //! JSON object (`docs/contract.md#config`), with defaults, enums and checks that name
 //! every bad field.
+//!
+//! Each config's fields are declared once (`config_struct!`): the struct
+//! field, its doc, how it is read (its rule and default) and whether it is
+//! written only when not the default. Reading, the unknown-field check and
+//! writing all come from that one list; each network adds only the checks
+//! that span fields. Reading records every problem before giving up, so a
+//! bad file is fixed in one round trip.
 
 use serde_json::{Map, Value};
 
 use crate::error::Problems;
 use crate::io::image::{Fit, Preprocess};
 use crate::io::tensor_file::json_kind;
+use crate::nets::baselines::Corridor;
 
 /// The only config format this build reads.
 pub const FORMAT_VERSION: u64 = 1;
@@ -15,54 +23,112 @@ pub const FORMAT_VERSION: u64 = 1;
 /// that every shape derived from a config fits in `usize` with room to spare.
 pub const MAX_SIZE: usize = 65_536;
 
-/// Networks this build can load.
-const SUPPORTED_NETWORKS: [&str; 5] = ["ia_tcnn", "attenet", "arcp", "ncp", "forest"];
-/// Networks of the format that later builds load.
-const PLANNED_NETWORKS: [&str; 0] = [];
+/// A config value with a fixed set of names (`"xy"`, `"pose"`, ...).
+pub trait ConfigName: Copy + PartialEq + 'static {
+    /// Every value, in the order of the config names.
+    const NAMES: &'static [Self];
 
-/// IA-TCNN architecture variant.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Variant {
-    /// Three causal blocks of dilated convolutions (dilation 1, 2, 3, ...).
-    IaTcnn,
-    /// As IA-TCNN with one conv per block and every dilation 1.
-    IaLinConv,
-    /// The middle block is a residual block of two convs; ReLU for tanh.
-    IaDResTcnn,
+    /// The config name.
+    fn config_name(self) -> &'static str;
 }
 
-impl Variant {
-    /// Every variant, in the order of the config names.
-    pub const ALL: [Variant; 3] = [Variant::IaTcnn, Variant::IaLinConv, Variant::IaDResTcnn];
-
-    /// The config name: `"ia_tcnn"`, `"ia_linconv"` or `"ia_drestcnn"`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Variant::IaTcnn => "ia_tcnn",
-            Variant::IaLinConv => "ia_linconv",
-            Variant::IaDResTcnn => "ia_drestcnn",
+/// An enum whose variants are config names, each name written once:
+/// generates the enum, `ALL`, `name()`, `from_name()` and [`ConfigName`].
+macro_rules! named_enum {
+    (
+        $(#[$meta:meta])*
+        pub enum $name:ident {
+            $( $(#[$vmeta:meta])* $variant:ident = $text:literal, )+
         }
-    }
+    ) => {
+        $(#[$meta])*
+        #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+        pub enum $name {
+            $( $(#[$vmeta])* $variant, )+
+        }
 
-    /// The variant of a config name.
-    pub fn from_name(name: &str) -> Option<Variant> {
-        Self::ALL.into_iter().find(|v| v.name() == name)
+        impl $name {
+            /// Every value, in the order of the config names.
+            pub const ALL: [$name; [$($text),+].len()] = [$($name::$variant),+];
+
+            /// The config name.
+            pub fn name(self) -> &'static str {
+                match self {
+                    $( $name::$variant => $text, )+
+                }
+            }
+
+            /// The value of a config name.
+            pub fn from_name(name: &str) -> Option<$name> {
+                Self::ALL.into_iter().find(|v| v.name() == name)
+            }
+        }
+
+        impl ConfigName for $name {
+            const NAMES: &'static [Self] = &$name::ALL;
+            fn config_name(self) -> &'static str {
+                self.name()
+            }
+        }
+    };
+}
+
+impl ConfigName for Fit {
+    const NAMES: &'static [Self] = &Fit::ALL;
+    fn config_name(self) -> &'static str {
+        self.name()
     }
 }
 
-/// Feature profile of the agents' tracks.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Profile {
-    /// (x, y), as in ETH/UCY.
-    Xy,
-    /// (x, y, v, qw, qz), as in FSC and L-CAS.
-    Pose,
+named_enum! {
+    /// The networks this build loads: the config's `network` field.
+    pub enum NetworkKind {
+        /// IA-TCNN, IA-LinConv or IA-DResTCNN.
+        IaTcnn = "ia_tcnn",
+        /// AtteNet, the traffic-light classifier.
+        Attenet = "attenet",
+        /// ARCP, the crossing decision.
+        Arcp = "arcp",
+        /// NCP(TLR+MP), the classifier baseline on both streams' outputs.
+        Ncp = "ncp",
+        /// The random forest baseline on per-object features.
+        Forest = "forest",
+    }
+}
+
+impl NetworkKind {
+    /// The network a config object names, if it names one this build loads.
+    pub fn of(config: &Map<String, Value>) -> Option<NetworkKind> {
+        config
+            .get("network")
+            .and_then(Value::as_str)
+            .and_then(NetworkKind::from_name)
+    }
+}
+
+named_enum! {
+    /// IA-TCNN architecture variant.
+    pub enum Variant {
+        /// Three causal blocks of dilated convolutions (dilation 1, 2, 3, ...).
+        IaTcnn = "ia_tcnn",
+        /// As IA-TCNN with one conv per block and every dilation 1.
+        IaLinConv = "ia_linconv",
+        /// The middle block is a residual block of two convs; ReLU for tanh.
+        IaDResTcnn = "ia_drestcnn",
+    }
+}
+
+named_enum! {
+    /// Feature profile of the agents' tracks.
+    pub enum Profile {
+        /// (x, y), as in ETH/UCY.
+        Xy = "xy",
+        /// (x, y, v, qw, qz), as in FSC and L-CAS.
+        Pose = "pose",
+    }
 }
 
 impl Profile {
-    /// Every profile, in the order of the config names.
-    pub const ALL: [Profile; 2] = [Profile::Xy, Profile::Pose];
-
     /// Features per agent and frame, F: 2 or 5.
     pub fn features(self) -> usize {
         match self {
@@ -86,105 +152,61 @@ impl Profile {
             Profile::Pose => 3,
         }
     }
+}
 
-    /// The config name: `"xy"` or `"pose"`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Profile::Xy => "xy",
-            Profile::Pose => "pose",
-        }
-    }
-
-    /// The profile of a config name.
-    pub fn from_name(name: &str) -> Option<Profile> {
-        Self::ALL.into_iter().find(|p| p.name() == name)
+named_enum! {
+    /// Origin subtracted from positions before scaling.
+    pub enum Origin {
+        /// Zero: positions are already in the robot's frame.
+        Robot = "robot",
+        /// Mean of the last observed positions of all valid agents.
+        Centroid = "centroid",
     }
 }
 
-/// Origin subtracted from positions before scaling.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Origin {
-    /// Zero: positions are already in the robot's frame.
-    Robot,
-    /// Mean of the last observed positions of all valid agents.
-    Centroid,
-}
-
-impl Origin {
-    /// Every origin, in the order of the config names.
-    pub const ALL: [Origin; 2] = [Origin::Robot, Origin::Centroid];
-
-    /// The config name: `"robot"` or `"centroid"`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Origin::Robot => "robot",
-            Origin::Centroid => "centroid",
-        }
-    }
-
-    /// The origin of a config name.
-    pub fn from_name(name: &str) -> Option<Origin> {
-        Self::ALL.into_iter().find(|o| o.name() == name)
+named_enum! {
+    /// What the residual mean offsets are added to: an extension of the
+    /// contract's `residual`, config field `residual_base`
+    /// (`docs/contract.md#residual-base`).
+    ///
+    /// With the contract's zero prediction frames and one head shared by every step, the
+    /// network alone cannot output "k steps at the last velocity" (its linear
+    /// part is one shift-invariant filter), so on ETH/UCY it trained no better
+    /// than standing still. Adding the offsets to a constant-velocity
+    /// extrapolation makes a zero head predict constant velocity, and the network
+    /// learns the corrections.
+    pub enum ResidualBase {
+        /// The slot's last observed position at every predicted step (the contract's
+        /// residual).
+        LastPosition = "last_position",
+        /// The last observed position moved on at the slot's last observed
+        /// velocity, `(p_last - p_prev) / (t_last - t_prev)` per frame from its
+        /// last two valid frames (zero velocity with only one).
+        ConstantVelocity = "constant_velocity",
     }
 }
 
-/// What the residual mean offsets are added to: an extension of the
-/// contract's `residual`, config field `residual_base`
-/// (`docs/contract.md#residual-base`).
-///
-/// With the contract's zero prediction frames and one head shared by every step, the
-/// network alone cannot output "k steps at the last velocity" (its linear
-/// part is one shift-invariant filter), so on ETH/UCY it trained no better
-/// than standing still. Adding the offsets to a constant-velocity
-/// extrapolation makes a zero head predict constant velocity, and the network
-/// learns the corrections.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ResidualBase {
-    /// The slot's last observed position at every predicted step (the contract's
-    /// residual).
-    LastPosition,
-    /// The last observed position moved on at the slot's last observed
-    /// velocity, `(p_last - p_prev) / (t_last - t_prev)` per frame from its
-    /// last two valid frames (zero velocity with only one).
-    ConstantVelocity,
-}
-
-impl ResidualBase {
-    /// Every residual base, in the order of the config names.
-    pub const ALL: [ResidualBase; 2] = [ResidualBase::LastPosition, ResidualBase::ConstantVelocity];
-
-    /// The config name: `"last_position"` or `"constant_velocity"`.
-    pub fn name(self) -> &'static str {
-        match self {
-            ResidualBase::LastPosition => "last_position",
-            ResidualBase::ConstantVelocity => "constant_velocity",
-        }
+named_enum! {
+    /// Whose frame the network sees the agents in: an extension of the
+    /// contract, config field `frame` (`docs/contract.md#agent-frame`).
+    pub enum Frame {
+        /// One sequence per window, every slot in the caller's frame about the
+        /// window's origin (the contract's network).
+        Scene = "scene",
+        /// One sequence per agent with at least one valid frame, in that agent's
+        /// own frame (origin at its last position, x along its heading), holding
+        /// it and its nearest neighbours; one head for one agent, shared by all.
+        Agent = "agent",
     }
 }
 
-/// Whose frame the network sees the agents in: an extension of the
-/// contract, config field `frame` (`docs/contract.md#agent-frame`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Frame {
-    /// One sequence per window, every slot in the caller's frame about the
-    /// window's origin (the contract's network).
-    Scene,
-    /// One sequence per agent with at least one valid frame, in that agent's
-    /// own frame (origin at its last position, x along its heading), holding
-    /// it and its nearest neighbours; one head for one agent, shared by all.
-    Agent,
-}
-
-impl Frame {
-    /// Every frame, in the order of the config names.
-    pub const ALL: [Frame; 2] = [Frame::Scene, Frame::Agent];
-
-    /// The config name: `"scene"` or `"agent"`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Frame::Scene => "scene",
-            Frame::Agent => "agent",
-        }
+named_enum! {
+    /// How ARCP reduces the fused map before its classifier.
+    pub enum FusionPool {
+        /// Global average over the map: `C_F5 + C_m` values.
+        Avg = "avg",
+        /// The whole map, NHWC order (the paper's choice).
+        Flatten = "flatten",
     }
 }
 
@@ -198,160 +220,253 @@ pub const DEFAULT_HEADING_MIN_STEP: f32 = 0.01;
 /// The default `sigma_floor` (`docs/contract.md#uncertainty-floor`): no floor.
 pub const DEFAULT_SIGMA_FLOOR: f32 = 0.0;
 
-/// The config of an IA-TCNN (any variant).
-#[derive(Clone, Debug, PartialEq)]
-pub struct IaTcnnConfig {
-    /// Architecture variant (default `ia_tcnn`).
-    pub variant: Variant,
-    /// Feature profile (required).
-    pub profile: Profile,
-    /// Agent slots, N_max (required).
-    pub n_max: usize,
-    /// Observed frames, T_obs (required).
-    pub t_obs: usize,
-    /// Predicted frames, T_pred (required).
-    pub t_pred: usize,
-    /// Conv kernel size (default 30).
-    pub kernel: usize,
-    /// Filters of every conv (default 128).
-    pub filters: usize,
-    /// Convs per block, n (default 1; must be 1 for IA-LinConv).
-    pub convs_per_block: usize,
-    /// Whether each slot's mask is an extra input channel (default true).
-    pub mask_channel: bool,
-    /// Whether predicted means are offsets from the last observed
-    /// position (default true).
-    pub residual: bool,
-    /// What the residual offsets are added to (default `last_position`,
-    /// the contract's residual); only written to JSON when it is not the default.
-    pub residual_base: ResidualBase,
-    /// Normalisation origin (default `robot`).
-    pub origin: Origin,
-    /// Scene or agent frame (default `scene`, the contract's network); only
-    /// written to JSON when it is not the default.
-    pub frame: Frame,
-    /// Agent frame: neighbours K beside the ego in each input (default 7;
-    /// may be 0); only written to JSON when it is not the default.
-    pub neighbours: usize,
-    /// Agent frame, `xy`: the shortest last displacement (metres, in the
-    /// caller's frame) that sets the heading, else heading 0 (default
-    /// 0.01); only written to JSON when it is not the default.
-    pub heading_min_step: f32,
-    /// Uncertainty floor, metres per predicted step: step k's output
-    /// position covariance gets `(sigma_floor * (k + 1))^2 I` added
-    /// (default 0, none); only written to JSON when it is not the default.
-    pub sigma_floor: f32,
-    /// Seconds between observed frames, the rate the model was trained at
-    /// (default `None`: not stated, and nothing checks the spacing); only
-    /// written to JSON when set (`docs/contract.md#frame-interval`).
-    pub frame_interval: Option<f32>,
-    /// Scale applied to x, y and v after subtracting the origin (default 1).
-    pub input_scale: f32,
-    /// Free text on the training data (default empty).
-    pub trained_on: String,
+/// Declares a config struct once. Each field is
+/// `name: Type = rule(args), [omit DEFAULT];` with its doc: `rule` is the
+/// [`Fields`] method that reads it (the key is the field's name; the args
+/// give its default), and `omit DEFAULT` writes it only when it differs
+/// from `DEFAULT` (extensions, so files without them keep their bytes).
+/// Fields are read in the order declared, which is the order their
+/// problems are listed in; a rule's args may use the fields read before it.
+///
+/// Generates the struct, `FIELD_KEYS` (its keys, for the unknown-field
+/// check), `read_fields` (every field read, each `None` on a problem, and
+/// the struct when all are `Some`) and `write_fields`.
+macro_rules! config_struct {
+    (
+        $(#[$meta:meta])*
+        pub struct $name:ident, read as $read:ident {
+            $(
+                $(#[$fmeta:meta])*
+                $field:ident : $ty:ty = $rule:ident ( $($arg:expr),* ) $(, omit $default:expr)? ;
+            )+
+        }
+    ) => {
+        $(#[$meta])*
+        #[derive(Clone, Debug, PartialEq)]
+        pub struct $name {
+            $( $(#[$fmeta])* pub $field: $ty, )+
+        }
+
+        /// Every field as read: `None` where it had a problem.
+        struct $read {
+            $( $field: Option<$ty>, )+
+        }
+
+        impl $read {
+            fn build(self) -> Option<$name> {
+                Some($name { $( $field: self.$field?, )+ })
+            }
+        }
+
+        impl $name {
+            /// The config's own keys, in reading order.
+            pub const FIELD_KEYS: &'static [&'static str] = &[$(stringify!($field)),+];
+
+            fn read_fields(f: &mut Fields<'_>) -> $read {
+                $( let $field: Option<$ty> = f.$rule(stringify!($field) $(, $arg)*); )+
+                $read { $( $field, )+ }
+            }
+
+            fn write_fields(&self, m: &mut Map<String, Value>) {
+                $(
+                    let omitted = false $( || self.$field == $default )?;
+                    if !omitted && let Some(v) = self.$field.to_config_value() {
+                        m.insert(stringify!($field).into(), v);
+                    }
+                )+
+            }
+        }
+    };
 }
 
-/// Fields an IA-TCNN config may hold.
-const IA_TCNN_FIELDS: [&str; 21] = [
-    "format_version",
-    "network",
-    "variant",
-    "profile",
-    "n_max",
-    "t_obs",
-    "t_pred",
-    "kernel",
-    "filters",
-    "convs_per_block",
-    "mask_channel",
-    "residual",
-    "residual_base",
-    "origin",
-    "frame",
-    "neighbours",
-    "heading_min_step",
-    "sigma_floor",
-    "frame_interval",
-    "input_scale",
-    "trained_on",
-];
+/// A field's JSON form; `None`: not written (an absent optional).
+trait ToConfigValue {
+    fn to_config_value(&self) -> Option<Value>;
+}
+
+impl ToConfigValue for usize {
+    fn to_config_value(&self) -> Option<Value> {
+        Some((*self).into())
+    }
+}
+
+impl ToConfigValue for bool {
+    fn to_config_value(&self) -> Option<Value> {
+        Some((*self).into())
+    }
+}
+
+impl ToConfigValue for f32 {
+    fn to_config_value(&self) -> Option<Value> {
+        Some(f64::from(*self).into())
+    }
+}
+
+impl ToConfigValue for String {
+    fn to_config_value(&self) -> Option<Value> {
+        Some(self.clone().into())
+    }
+}
+
+impl<const N: usize> ToConfigValue for [usize; N] {
+    fn to_config_value(&self) -> Option<Value> {
+        Some(self.to_vec().into())
+    }
+}
+
+impl<const N: usize> ToConfigValue for [f32; N] {
+    fn to_config_value(&self) -> Option<Value> {
+        Some(
+            self.iter()
+                .map(|&x| f64::from(x))
+                .collect::<Vec<_>>()
+                .into(),
+        )
+    }
+}
+
+impl ToConfigValue for Vec<String> {
+    fn to_config_value(&self) -> Option<Value> {
+        Some(self.clone().into())
+    }
+}
+
+impl<T: ConfigName> ToConfigValue for T {
+    fn to_config_value(&self) -> Option<Value> {
+        Some(self.config_name().into())
+    }
+}
+
+impl<T: ToConfigValue> ToConfigValue for Option<T> {
+    fn to_config_value(&self) -> Option<Value> {
+        self.as_ref().and_then(T::to_config_value)
+    }
+}
+
+impl ToConfigValue for Modalities {
+    fn to_config_value(&self) -> Option<Value> {
+        let mut names = Vec::new();
+        if self.image {
+            names.push("image");
+        }
+        if self.motion {
+            names.push("motion");
+        }
+        Some(names.into())
+    }
+}
+
+impl ToConfigValue for Corridor {
+    fn to_config_value(&self) -> Option<Value> {
+        let mut m = Map::new();
+        for (key, x) in [
+            ("x_min", self.x_min),
+            ("x_max", self.x_max),
+            ("y_min", self.y_min),
+            ("y_max", self.y_max),
+        ] {
+            m.insert(key.into(), f64::from(x).into());
+        }
+        Some(Value::Object(m))
+    }
+}
+
+/// A nested config is written as its own object.
+macro_rules! nested_config_value {
+    ($($name:ident),+) => {
+        $(impl ToConfigValue for $name {
+            fn to_config_value(&self) -> Option<Value> {
+                Some(Value::Object(self.to_json()))
+            }
+        })+
+    };
+}
+nested_config_value!(IaTcnnConfig, AttenetConfig, FeatureConfig);
+
+/// The keys every network config holds besides its own.
+const NETWORK_HEADER_KEYS: [&str; 2] = ["format_version", "network"];
+
+/// `"format_version": 1` and `"network"` of `kind`, then the fields.
+fn network_json(
+    kind: NetworkKind,
+    write_fields: impl FnOnce(&mut Map<String, Value>),
+) -> Map<String, Value> {
+    let mut m = Map::new();
+    m.insert("format_version".into(), FORMAT_VERSION.into());
+    m.insert("network".into(), kind.name().into());
+    write_fields(&mut m);
+    m
+}
+
+config_struct! {
+    /// The config of an IA-TCNN (any variant).
+    pub struct IaTcnnConfig, read as IaTcnnRead {
+        /// Architecture variant (default `ia_tcnn`).
+        variant: Variant = choice(Some(Variant::IaTcnn));
+        /// Feature profile (required).
+        profile: Profile = choice(None);
+        /// Agent slots, N_max (required).
+        n_max: usize = size(None);
+        /// Observed frames, T_obs (required).
+        t_obs: usize = size(None);
+        /// Predicted frames, T_pred (required).
+        t_pred: usize = size(None);
+        /// Conv kernel size (default 30).
+        kernel: usize = size(Some(30));
+        /// Filters of every conv (default 128).
+        filters: usize = size(Some(128));
+        /// Convs per block, n (default 1; must be 1 for IA-LinConv).
+        convs_per_block: usize = size(Some(1));
+        /// Whether each slot's mask is an extra input channel (default true).
+        mask_channel: bool = boolean(true);
+        /// Whether predicted means are offsets from the last observed
+        /// position (default true).
+        residual: bool = boolean(true);
+        /// What the residual offsets are added to (default `last_position`,
+        /// the contract's residual); only written to JSON when it is not the default.
+        residual_base: ResidualBase = choice(Some(ResidualBase::LastPosition)),
+            omit ResidualBase::LastPosition;
+        /// Normalisation origin (default `robot`).
+        origin: Origin = choice(Some(Origin::Robot));
+        /// Scene or agent frame (default `scene`, the contract's network); only
+        /// written to JSON when it is not the default.
+        frame: Frame = choice(Some(Frame::Scene)), omit Frame::Scene;
+        /// Agent frame: neighbours K beside the ego in each input (default 7;
+        /// may be 0); only written to JSON when it is not the default.
+        neighbours: usize = count(DEFAULT_NEIGHBOURS), omit DEFAULT_NEIGHBOURS;
+        /// Agent frame, `xy`: the shortest last displacement (metres, in the
+        /// caller's frame) that sets the heading, else heading 0 (default
+        /// 0.01); only written to JSON when it is not the default.
+        heading_min_step: f32 = non_negative_f32(DEFAULT_HEADING_MIN_STEP),
+            omit DEFAULT_HEADING_MIN_STEP;
+        /// Uncertainty floor, metres per predicted step: step k's output
+        /// position covariance gets `(sigma_floor * (k + 1))^2 I` added
+        /// (default 0, none); only written to JSON when it is not the default.
+        sigma_floor: f32 = non_negative_f32(DEFAULT_SIGMA_FLOOR), omit DEFAULT_SIGMA_FLOOR;
+        /// Seconds between observed frames, the rate the model was trained at
+        /// (default `None`: not stated, and nothing checks the spacing); only
+        /// written to JSON when set (`docs/contract.md#frame-interval`).
+        frame_interval: Option<f32> = optional_positive_f32();
+        /// Scale applied to x, y and v after subtracting the origin (default 1).
+        input_scale: f32 = positive_f32(1.0);
+        /// Free text on the training data (default empty).
+        trained_on: String = string("");
+    }
+}
 
 impl IaTcnnConfig {
     /// Reads an IA-TCNN config, recording every problem in `problems`
     /// (each naming its field); `None` if there was any.
     pub fn from_json(obj: &Map<String, Value>, problems: &mut Problems) -> Option<IaTcnnConfig> {
-        let mut f = Fields {
-            obj,
-            problems,
-            failed: false,
-        };
-        f.format_version();
-        f.network("ia_tcnn");
-        f.unknown(&IA_TCNN_FIELDS);
-        let variant = f.choice(
-            "variant",
-            Some(Variant::IaTcnn),
-            &Variant::ALL,
-            Variant::name,
-        );
-        let profile = f.choice("profile", None, &Profile::ALL, Profile::name);
-        let n_max = f.size("n_max", None);
-        let t_obs = f.size("t_obs", None);
-        let t_pred = f.size("t_pred", None);
-        let kernel = f.size("kernel", Some(30));
-        let filters = f.size("filters", Some(128));
-        let convs_per_block = f.size("convs_per_block", Some(1));
-        let mask_channel = f.boolean("mask_channel", true);
-        let residual = f.boolean("residual", true);
-        let residual_base = f.choice(
-            "residual_base",
-            Some(ResidualBase::LastPosition),
-            &ResidualBase::ALL,
-            ResidualBase::name,
-        );
-        let origin = f.choice("origin", Some(Origin::Robot), &Origin::ALL, Origin::name);
-        let frame = f.choice("frame", Some(Frame::Scene), &Frame::ALL, Frame::name);
-        let neighbours = f.count("neighbours", DEFAULT_NEIGHBOURS);
-        let heading_min_step = f.non_negative_f32("heading_min_step", DEFAULT_HEADING_MIN_STEP);
-        let sigma_floor = f.non_negative_f32("sigma_floor", DEFAULT_SIGMA_FLOOR);
-        // Absent means "not stated", not a default rate.
-        let frame_interval = if obj.contains_key("frame_interval") {
-            f.positive_f32("frame_interval", 1.0).map(Some)
-        } else {
-            Some(None)
-        };
-        let input_scale = f.positive_f32("input_scale", 1.0);
-        let trained_on = f.string("trained_on", "");
+        let mut f = Fields::network_config(obj, problems, NetworkKind::IaTcnn, Self::FIELD_KEYS);
+        let read = Self::read_fields(&mut f);
         // Sizes are >= 1 here, so `2..` is every count other than one.
-        if let (Some(Variant::IaLinConv), Some(n @ 2..)) = (variant, convs_per_block) {
+        if let (Some(Variant::IaLinConv), Some(n @ 2..)) = (read.variant, read.convs_per_block) {
             f.fail(format!(
                 "config field convs_per_block: ia_linconv has exactly one conv per block, got {n}"
             ));
         }
-        if f.failed {
-            return None;
-        }
-        Some(IaTcnnConfig {
-            variant: variant?,
-            profile: profile?,
-            n_max: n_max?,
-            t_obs: t_obs?,
-            t_pred: t_pred?,
-            kernel: kernel?,
-            filters: filters?,
-            convs_per_block: convs_per_block?,
-            mask_channel: mask_channel?,
-            residual: residual?,
-            residual_base: residual_base?,
-            origin: origin?,
-            frame: frame?,
-            neighbours: neighbours?,
-            heading_min_step: heading_min_step?,
-            sigma_floor: sigma_floor?,
-            frame_interval: frame_interval?,
-            input_scale: input_scale?,
-            trained_on: trained_on?,
-        })
+        f.finish(read.build())
     }
 
     /// The config as JSON, every field of `docs/contract.md#config` explicit, including
@@ -360,46 +475,8 @@ impl IaTcnnConfig {
     /// `sigma_floor` and `frame_interval` only when they are not the default (so older files stay
     /// byte-identical).
     pub fn to_json(&self) -> Map<String, Value> {
-        let mut m = Map::new();
-        m.insert("format_version".into(), FORMAT_VERSION.into());
-        m.insert("network".into(), "ia_tcnn".into());
-        m.insert("variant".into(), self.variant.name().into());
-        m.insert("profile".into(), self.profile.name().into());
-        m.insert("n_max".into(), self.n_max.into());
-        m.insert("t_obs".into(), self.t_obs.into());
-        m.insert("t_pred".into(), self.t_pred.into());
-        m.insert("kernel".into(), self.kernel.into());
-        m.insert("filters".into(), self.filters.into());
-        m.insert("convs_per_block".into(), self.convs_per_block.into());
-        m.insert("mask_channel".into(), self.mask_channel.into());
-        m.insert("residual".into(), self.residual.into());
-        if self.residual_base != ResidualBase::LastPosition {
-            m.insert("residual_base".into(), self.residual_base.name().into());
-        }
-        m.insert("origin".into(), self.origin.name().into());
-        if self.frame != Frame::Scene {
-            m.insert("frame".into(), self.frame.name().into());
-        }
-        if self.neighbours != DEFAULT_NEIGHBOURS {
-            m.insert("neighbours".into(), self.neighbours.into());
-        }
-        if self.heading_min_step != DEFAULT_HEADING_MIN_STEP {
-            m.insert(
-                "heading_min_step".into(),
-                f64::from(self.heading_min_step).into(),
-            );
-        }
-        if self.sigma_floor != DEFAULT_SIGMA_FLOOR {
-            m.insert("sigma_floor".into(), f64::from(self.sigma_floor).into());
-        }
-        if let Some(dt) = self.frame_interval {
-            m.insert("frame_interval".into(), f64::from(dt).into());
-        }
-        m.insert("input_scale".into(), f64::from(self.input_scale).into());
-        m.insert("trained_on".into(), self.trained_on.clone().into());
-        m
+        network_json(NetworkKind::IaTcnn, |m| self.write_fields(m))
     }
-
     /// Features per agent and frame, F.
     pub fn features(&self) -> usize {
         self.profile.features()
@@ -470,83 +547,58 @@ impl IaTcnnConfig {
     }
 }
 
-/// The config of an AtteNet (`docs/contract.md#config`, `#attenet`).
-#[derive(Clone, Debug, PartialEq)]
-pub struct AttenetConfig {
-    /// Width multiplier (default 1.0).
-    pub width: f32,
-    /// Bottleneck units per stage (default [3, 4, 6, 3]).
-    pub units: [usize; 4],
-    /// Squeeze-excitation reduction (default 16).
-    pub se_reduction: usize,
-    /// Shorter image side after the resize (default 256).
-    pub resize: usize,
-    /// Centre crop, the network's input size (default 224).
-    pub size: usize,
-    /// Per-channel normalisation mean, RGB (default ImageNet's).
-    pub mean: [f32; 3],
-    /// Per-channel normalisation std, RGB (default ImageNet's).
-    pub std: [f32; 3],
-    /// Batch-norm epsilon (default 1e-5).
-    pub bn_eps: f32,
-    /// How an image becomes the `size` x `size` input (extension field
-    /// `fit`, default [`Fit::Crop`]; `resize` is unused with [`Fit::Pad`]).
-    pub fit: Fit,
-    /// Class names in logit order (default off, red, green, yellow).
-    pub classes: Vec<String>,
-    /// Free text on the training data (default empty).
-    pub trained_on: String,
-}
+/// ImageNet's per-channel mean, RGB (AtteNet's default normalisation).
+const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
+/// ImageNet's per-channel standard deviation, RGB.
+const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
+/// AtteNet's default classes, in logit order.
+const DEFAULT_CLASSES: [&str; 4] = ["off", "red", "green", "yellow"];
 
-/// Fields an AtteNet config may hold.
-const ATTENET_FIELDS: [&str; 13] = [
-    "format_version",
-    "network",
-    "width",
-    "units",
-    "se_reduction",
-    "resize",
-    "size",
-    "mean",
-    "std",
-    "bn_eps",
-    "fit",
-    "classes",
-    "trained_on",
-];
+config_struct! {
+    /// The config of an AtteNet (`docs/contract.md#config`, `#attenet`).
+    pub struct AttenetConfig, read as AttenetRead {
+        /// Width multiplier (default 1.0).
+        width: f32 = positive_f32(1.0);
+        /// Bottleneck units per stage (default [3, 4, 6, 3]).
+        units: [usize; 4] = sizes([3, 4, 6, 3]);
+        /// Squeeze-excitation reduction (default 16).
+        se_reduction: usize = size(Some(16));
+        /// Shorter image side after the resize (default 256).
+        resize: usize = size(Some(256));
+        /// Centre crop, the network's input size (default 224).
+        size: usize = size(Some(224));
+        /// Per-channel normalisation mean, RGB (default ImageNet's).
+        mean: [f32; 3] = finite_f32s(IMAGENET_MEAN, false);
+        /// Per-channel normalisation std, RGB (default ImageNet's).
+        std: [f32; 3] = finite_f32s(IMAGENET_STD, true);
+        /// Batch-norm epsilon (default 1e-5).
+        bn_eps: f32 = positive_f32(1e-5);
+        /// How an image becomes the `size` x `size` input (extension field
+        /// `fit`, default [`Fit::Crop`]; `resize` is unused with [`Fit::Pad`]);
+        /// only written to JSON when it is not the default.
+        fit: Fit = choice(Some(Fit::Crop)), omit Fit::Crop;
+        /// Class names in logit order (default off, red, green, yellow).
+        classes: Vec<String> = classes(&DEFAULT_CLASSES);
+        /// Free text on the training data (default empty).
+        trained_on: String = string("");
+    }
+}
 
 impl AttenetConfig {
     /// Reads an AtteNet config, recording every problem in `problems`
     /// (each naming its field); `None` if there was any.
     pub fn from_json(obj: &Map<String, Value>, problems: &mut Problems) -> Option<AttenetConfig> {
-        let mut f = Fields {
-            obj,
-            problems,
-            failed: false,
-        };
-        f.format_version();
-        f.network("attenet");
-        f.unknown(&ATTENET_FIELDS);
-        let width = f.positive_f32("width", 1.0);
-        let units = f.sizes::<4>("units", [3, 4, 6, 3]);
-        let se_reduction = f.size("se_reduction", Some(16));
-        let resize = f.size("resize", Some(256));
-        let size = f.size("size", Some(224));
-        let mean = f.finite_f32s::<3>("mean", [0.485, 0.456, 0.406], false);
-        let std = f.finite_f32s::<3>("std", [0.229, 0.224, 0.225], true);
-        let bn_eps = f.positive_f32("bn_eps", 1e-5);
-        let fit = f.choice("fit", Some(Fit::Crop), &Fit::ALL, Fit::name);
-        let classes = f.classes("classes", &["off", "red", "green", "yellow"]);
-        let trained_on = f.string("trained_on", "");
+        let mut f = Fields::network_config(obj, problems, NetworkKind::Attenet, Self::FIELD_KEYS);
+        let read = Self::read_fields(&mut f);
         // With "pad" the resize is unused, so it need not hold the crop.
-        if let (Some(r), Some(s), Some(Fit::Crop)) = (resize, size, fit)
+        if let (Some(r), Some(s), Some(Fit::Crop)) = (read.resize, read.size, read.fit)
             && r < s
         {
             f.fail(format!(
                 "config field resize: {r} is smaller than the crop size {s}"
             ));
         }
-        if let Some(w) = width {
+        if let Some(w) = read.width {
             if (64.0 * f64::from(w)).round() < 1.0 {
                 f.fail(format!(
                     "config field width: {w} leaves the stem with no channels"
@@ -555,46 +607,14 @@ impl AttenetConfig {
                 f.fail(format!("config field width: {w} is over the limit"));
             }
         }
-        if f.failed {
-            return None;
-        }
-        Some(AttenetConfig {
-            width: width?,
-            units: units?,
-            se_reduction: se_reduction?,
-            resize: resize?,
-            size: size?,
-            mean: mean?,
-            std: std?,
-            bn_eps: bn_eps?,
-            fit: fit?,
-            classes: classes?,
-            trained_on: trained_on?,
-        })
+        f.finish(read.build())
     }
 
     /// The config as JSON, every field explicit but the extension `fit`,
     /// written only when it is not the default (so a crop model's file
     /// keeps its bytes).
     pub fn to_json(&self) -> Map<String, Value> {
-        let mut m = Map::new();
-        m.insert("format_version".into(), Value::from(FORMAT_VERSION));
-        m.insert("network".into(), Value::from("attenet"));
-        m.insert("width".into(), Value::from(f64::from(self.width)));
-        m.insert("units".into(), Value::from(self.units.to_vec()));
-        m.insert("se_reduction".into(), Value::from(self.se_reduction));
-        m.insert("resize".into(), Value::from(self.resize));
-        m.insert("size".into(), Value::from(self.size));
-        let floats = |v: &[f32]| Value::from(v.iter().map(|&x| f64::from(x)).collect::<Vec<_>>());
-        m.insert("mean".into(), floats(&self.mean));
-        m.insert("std".into(), floats(&self.std));
-        m.insert("bn_eps".into(), Value::from(f64::from(self.bn_eps)));
-        if self.fit != Fit::Crop {
-            m.insert("fit".into(), Value::from(self.fit.name()));
-        }
-        m.insert("classes".into(), Value::from(self.classes.clone()));
-        m.insert("trained_on".into(), Value::from(self.trained_on.clone()));
-        m
+        network_json(NetworkKind::Attenet, |m| self.write_fields(m))
     }
 
     /// The image preprocessing this model expects.
@@ -630,28 +650,6 @@ fn round_width(x: f64) -> usize {
     x.round().max(1.0) as usize
 }
 
-/// How ARCP reduces the fused map before its classifier.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum FusionPool {
-    /// Global average over the map: `C_F5 + C_m` values.
-    Avg,
-    /// The whole map, NHWC order (the paper's choice).
-    Flatten,
-}
-
-impl FusionPool {
-    /// Every pooling mode.
-    pub const ALL: [FusionPool; 2] = [FusionPool::Avg, FusionPool::Flatten];
-
-    /// The config's name for it.
-    pub fn name(self) -> &'static str {
-        match self {
-            FusionPool::Avg => "avg",
-            FusionPool::Flatten => "flatten",
-        }
-    }
-}
-
 /// Which streams ARCP fuses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Modalities {
@@ -661,192 +659,83 @@ pub struct Modalities {
     pub motion: bool,
 }
 
-/// The config of an ARCP (`docs/contract.md#config`, `#arcp`).
-#[derive(Clone, Debug, PartialEq)]
-pub struct ArcpConfig {
-    /// The motion stream, present exactly when `modalities.motion`.
-    pub tcnn: Option<IaTcnnConfig>,
-    /// The image stream, present exactly when `modalities.image`.
-    pub attenet: Option<AttenetConfig>,
-    /// The fused streams (default both).
-    pub modalities: Modalities,
-    /// Channels C_m of the motion map (default 32).
-    pub motion_channels: usize,
-    /// Motion map height when there is no image stream (default 7).
-    pub motion_h: usize,
-    /// Motion map width when there is no image stream (default 7).
-    pub motion_w: usize,
-    /// Reduction before the classifier (default avg).
-    pub fusion_pool: FusionPool,
-    /// Cross iff P(cross) >= threshold (default 0.5).
-    pub threshold: f32,
-    /// Free text on the training data (default empty).
-    pub trained_on: String,
+config_struct! {
+    /// The config of an ARCP (`docs/contract.md#config`, `#arcp`).
+    pub struct ArcpConfig, read as ArcpRead {
+        /// The fused streams (default both).
+        modalities: Modalities = modalities();
+        /// Channels C_m of the motion map (default 32).
+        motion_channels: usize = size(Some(32));
+        /// Motion map height when there is no image stream (default 7).
+        motion_h: usize = size(Some(7));
+        /// Motion map width when there is no image stream (default 7).
+        motion_w: usize = size(Some(7));
+        /// Reduction before the classifier (default avg).
+        fusion_pool: FusionPool = choice(Some(FusionPool::Avg));
+        /// Cross iff P(cross) >= threshold (default 0.5).
+        threshold: f32 = unit_f32(0.5);
+        /// Free text on the training data (default empty).
+        trained_on: String = string("");
+        /// The motion stream, present exactly when `modalities.motion`.
+        tcnn: Option<IaTcnnConfig> = sub_config(
+            modalities.map(|m| m.motion),
+            "motion",
+            IaTcnnConfig::from_json
+        );
+        /// The image stream, present exactly when `modalities.image`.
+        attenet: Option<AttenetConfig> = sub_config(
+            modalities.map(|m| m.image),
+            "image",
+            AttenetConfig::from_json
+        );
+    }
 }
-
-/// Fields an ARCP config may hold.
-const ARCP_FIELDS: [&str; 11] = [
-    "format_version",
-    "network",
-    "tcnn",
-    "attenet",
-    "modalities",
-    "motion_channels",
-    "motion_h",
-    "motion_w",
-    "fusion_pool",
-    "threshold",
-    "trained_on",
-];
 
 impl ArcpConfig {
     /// Reads an ARCP config and its sub-networks' configs, recording every
     /// problem (sub-config problems prefixed with `tcnn:` / `attenet:`).
     pub fn from_json(obj: &Map<String, Value>, problems: &mut Problems) -> Option<ArcpConfig> {
-        let mut f = Fields {
-            obj,
-            problems,
-            failed: false,
-        };
-        f.format_version();
-        f.network("arcp");
-        f.unknown(&ARCP_FIELDS);
-        let modalities = f.modalities("modalities");
-        let motion_channels = f.size("motion_channels", Some(32));
-        let motion_h = f.size("motion_h", Some(7));
-        let motion_w = f.size("motion_w", Some(7));
-        let fusion_pool = f.choice(
-            "fusion_pool",
-            Some(FusionPool::Avg),
-            &FusionPool::ALL,
-            FusionPool::name,
-        );
-        let threshold = f.unit_f32("threshold", 0.5);
-        let trained_on = f.string("trained_on", "");
-        let tcnn = f.sub_config(
-            "tcnn",
-            modalities.map(|m| m.motion),
-            "motion",
-            IaTcnnConfig::from_json,
-        );
-        let attenet = f.sub_config(
-            "attenet",
-            modalities.map(|m| m.image),
-            "image",
-            AttenetConfig::from_json,
-        );
-        if f.failed {
-            return None;
-        }
-        Some(ArcpConfig {
-            tcnn: tcnn?,
-            attenet: attenet?,
-            modalities: modalities?,
-            motion_channels: motion_channels?,
-            motion_h: motion_h?,
-            motion_w: motion_w?,
-            fusion_pool: fusion_pool?,
-            threshold: threshold?,
-            trained_on: trained_on?,
-        })
+        let mut f = Fields::network_config(obj, problems, NetworkKind::Arcp, Self::FIELD_KEYS);
+        let read = Self::read_fields(&mut f);
+        f.finish(read.build())
     }
 
-    /// The config as JSON, every field explicit.
+    /// The config as JSON, every field explicit (a sub-config only when its
+    /// modality is fused).
     pub fn to_json(&self) -> Map<String, Value> {
-        let mut m = Map::new();
-        m.insert("format_version".into(), Value::from(FORMAT_VERSION));
-        m.insert("network".into(), Value::from("arcp"));
-        if let Some(t) = &self.tcnn {
-            m.insert("tcnn".into(), Value::Object(t.to_json()));
-        }
-        if let Some(a) = &self.attenet {
-            m.insert("attenet".into(), Value::Object(a.to_json()));
-        }
-        let mut mods = Vec::new();
-        if self.modalities.image {
-            mods.push("image");
-        }
-        if self.modalities.motion {
-            mods.push("motion");
-        }
-        m.insert("modalities".into(), Value::from(mods));
-        m.insert("motion_channels".into(), Value::from(self.motion_channels));
-        m.insert("motion_h".into(), Value::from(self.motion_h));
-        m.insert("motion_w".into(), Value::from(self.motion_w));
-        m.insert("fusion_pool".into(), Value::from(self.fusion_pool.name()));
-        m.insert("threshold".into(), Value::from(f64::from(self.threshold)));
-        m.insert("trained_on".into(), Value::from(self.trained_on.clone()));
-        m
+        network_json(NetworkKind::Arcp, |m| self.write_fields(m))
     }
 }
 
-/// The config of an NCP(TLR+MP) (`docs/contract.md#ncp-and-the-random-forest`):
-/// a classifier on AtteNet's light probabilities and IA-TCNN's G.
-#[derive(Clone, Debug, PartialEq)]
-pub struct NcpConfig {
-    /// The motion stream.
-    pub tcnn: IaTcnnConfig,
-    /// The light stream.
-    pub attenet: AttenetConfig,
-    /// Width of the hidden layer (default 256).
-    pub hidden: usize,
-    /// Cross iff P(cross) >= threshold (default 0.5).
-    pub threshold: f32,
-    /// Free text on the training data (default empty).
-    pub trained_on: String,
+config_struct! {
+    /// The config of an NCP(TLR+MP) (`docs/contract.md#ncp-and-the-random-forest`):
+    /// a classifier on AtteNet's light probabilities and IA-TCNN's G.
+    pub struct NcpConfig, read as NcpRead {
+        /// Width of the hidden layer (default 256).
+        hidden: usize = size(Some(256));
+        /// Cross iff P(cross) >= threshold (default 0.5).
+        threshold: f32 = unit_f32(0.5);
+        /// Free text on the training data (default empty).
+        trained_on: String = string("");
+        /// The motion stream (required).
+        tcnn: IaTcnnConfig = required_sub_config(IaTcnnConfig::from_json);
+        /// The light stream (required).
+        attenet: AttenetConfig = required_sub_config(AttenetConfig::from_json);
+    }
 }
-
-/// Fields an NCP config may hold.
-const NCP_FIELDS: [&str; 7] = [
-    "format_version",
-    "network",
-    "tcnn",
-    "attenet",
-    "hidden",
-    "threshold",
-    "trained_on",
-];
 
 impl NcpConfig {
     /// Reads an NCP config and both sub-network configs, recording every
     /// problem (sub-config problems prefixed with `tcnn:` / `attenet:`).
     pub fn from_json(obj: &Map<String, Value>, problems: &mut Problems) -> Option<NcpConfig> {
-        let mut f = Fields {
-            obj,
-            problems,
-            failed: false,
-        };
-        f.format_version();
-        f.network("ncp");
-        f.unknown(&NCP_FIELDS);
-        let hidden = f.size("hidden", Some(256));
-        let threshold = f.unit_f32("threshold", 0.5);
-        let trained_on = f.string("trained_on", "");
-        let tcnn = f.sub_config("tcnn", Some(true), "", IaTcnnConfig::from_json);
-        let attenet = f.sub_config("attenet", Some(true), "", AttenetConfig::from_json);
-        if f.failed {
-            return None;
-        }
-        Some(NcpConfig {
-            tcnn: tcnn??,
-            attenet: attenet??,
-            hidden: hidden?,
-            threshold: threshold?,
-            trained_on: trained_on?,
-        })
+        let mut f = Fields::network_config(obj, problems, NetworkKind::Ncp, Self::FIELD_KEYS);
+        let read = Self::read_fields(&mut f);
+        f.finish(read.build())
     }
 
     /// The config as JSON, every field explicit.
     pub fn to_json(&self) -> Map<String, Value> {
-        let mut m = Map::new();
-        m.insert("format_version".into(), Value::from(FORMAT_VERSION));
-        m.insert("network".into(), Value::from("ncp"));
-        m.insert("tcnn".into(), Value::Object(self.tcnn.to_json()));
-        m.insert("attenet".into(), Value::Object(self.attenet.to_json()));
-        m.insert("hidden".into(), Value::from(self.hidden));
-        m.insert("threshold".into(), Value::from(f64::from(self.threshold)));
-        m.insert("trained_on".into(), Value::from(self.trained_on.clone()));
-        m
+        network_json(NetworkKind::Ncp, |m| self.write_fields(m))
     }
 }
 
@@ -856,220 +745,89 @@ pub const FEATURE_VERSION: u64 = 1;
 /// Most light classes a feature vector holds (AtteNet's own limit).
 pub const MAX_LIGHT_CLASSES: usize = 16;
 
-/// What the forest's feature vector is computed from
-/// (`docs/contract.md#forest-features`).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct FeatureConfig {
-    /// Objects described, M (default 8).
-    pub objects: usize,
-    /// Cap on the corridor entry and exit times, seconds (default 10).
-    pub horizon: f32,
-    /// Growth of the corridor on every side for those times, metres
-    /// (default 1.5).
-    pub margin: f32,
-    /// The crossing corridor in the robot frame (default
-    /// [`Corridor::default`](crate::nets::baselines::Corridor)).
-    pub corridor: crate::nets::baselines::Corridor,
-    /// Light probabilities in the vector, L (default 4; 0 for no light).
-    pub light_classes: usize,
+/// The feature config's defaults (`docs/contract.md#config`, `forest`).
+const DEFAULT_OBJECTS: usize = 8;
+const DEFAULT_HORIZON: f32 = 10.0;
+const DEFAULT_MARGIN: f32 = 1.5;
+const DEFAULT_LIGHT_CLASSES: usize = 4;
+
+config_struct! {
+    /// What the forest's feature vector is computed from
+    /// (`docs/contract.md#forest-features`).
+    #[derive(Copy)]
+    pub struct FeatureConfig, read as FeatureRead {
+        /// Objects described, M (default 8).
+        objects: usize = count(DEFAULT_OBJECTS);
+        /// Cap on the corridor entry and exit times, seconds (default 10).
+        horizon: f32 = positive_f32(DEFAULT_HORIZON);
+        /// Growth of the corridor on every side for those times, metres
+        /// (default 1.5).
+        margin: f32 = non_negative_f32(DEFAULT_MARGIN);
+        /// Light probabilities in the vector, L (default 4; 0 for no light).
+        light_classes: usize = count_at_most(DEFAULT_LIGHT_CLASSES, MAX_LIGHT_CLASSES);
+        /// The crossing corridor in the robot frame (default
+        /// [`Corridor::default`]).
+        corridor: Corridor = corridor(Corridor::default());
+    }
 }
 
 impl Default for FeatureConfig {
     fn default() -> Self {
         FeatureConfig {
-            objects: 8,
-            horizon: 10.0,
-            margin: 1.5,
-            corridor: crate::nets::baselines::Corridor::default(),
-            light_classes: 4,
+            objects: DEFAULT_OBJECTS,
+            horizon: DEFAULT_HORIZON,
+            margin: DEFAULT_MARGIN,
+            corridor: Corridor::default(),
+            light_classes: DEFAULT_LIGHT_CLASSES,
         }
     }
 }
-
-/// Fields of a feature config.
-const FEATURE_FIELDS: [&str; 6] = [
-    "version",
-    "objects",
-    "horizon",
-    "margin",
-    "corridor",
-    "light_classes",
-];
-
-/// Fields of a corridor.
-const CORRIDOR_FIELDS: [&str; 4] = ["x_min", "x_max", "y_min", "y_max"];
 
 impl FeatureConfig {
     /// Reads a feature config, recording every problem.
     pub fn from_json(obj: &Map<String, Value>, problems: &mut Problems) -> Option<FeatureConfig> {
-        let mut f = Fields {
-            obj,
-            problems,
-            failed: false,
-        };
-        match f.value("version", true) {
-            None => {}
-            Some(Value::Number(n)) if n.as_u64() == Some(FEATURE_VERSION) => {}
-            Some(v) => {
-                let shown = shown(v);
-                f.fail(format!(
-                    "config field version: unknown feature version {shown} (this build computes {FEATURE_VERSION})"
-                ));
-            }
-        }
-        f.unknown(&FEATURE_FIELDS);
-        let d = FeatureConfig::default();
-        let objects = f.count("objects", d.objects);
-        let horizon = f.positive_f32("horizon", d.horizon);
-        let margin = f.non_negative_f32("margin", d.margin);
-        let light_classes = f.count("light_classes", d.light_classes);
-        if light_classes.is_some_and(|l| l > MAX_LIGHT_CLASSES) {
-            f.fail(format!(
-                "config field light_classes: at most {MAX_LIGHT_CLASSES}"
-            ));
-        }
-        let corridor = match f.value("corridor", false).cloned() {
-            None => Some(d.corridor),
-            Some(Value::Object(c)) => {
-                let mut inner = Fields {
-                    obj: &c,
-                    problems: &mut *f.problems,
-                    failed: false,
-                };
-                inner.unknown(&CORRIDOR_FIELDS);
-                let mut bound = |key: &str| -> Option<f32> {
-                    let v = inner.value(key, true)?;
-                    let x = v.as_f64().map(|x| x as f32).filter(|x| x.is_finite());
-                    if x.is_none() {
-                        let shown = shown(v);
-                        inner.fail(format!(
-                            "config field corridor.{key}: expected a finite number, got {shown}"
-                        ));
-                    }
-                    x
-                };
-                let (x_min, x_max) = (bound("x_min"), bound("x_max"));
-                let (y_min, y_max) = (bound("y_min"), bound("y_max"));
-                let mut corridor = None;
-                if let (Some(x_min), Some(x_max), Some(y_min), Some(y_max)) =
-                    (x_min, x_max, y_min, y_max)
-                {
-                    if x_min < x_max && y_min < y_max {
-                        corridor = Some(crate::nets::baselines::Corridor {
-                            x_min,
-                            x_max,
-                            y_min,
-                            y_max,
-                        });
-                    } else {
-                        inner.fail(
-                            "config field corridor: needs x_min < x_max and y_min < y_max".into(),
-                        );
-                    }
-                }
-                let failed = inner.failed;
-                f.failed |= failed;
-                corridor
-            }
-            Some(v) => {
-                let kind = json_kind(&v);
-                f.fail(format!(
-                    "config field corridor: expected an object, got {kind}"
-                ));
-                None
-            }
-        };
-        if f.failed {
-            return None;
-        }
-        Some(FeatureConfig {
-            objects: objects?,
-            horizon: horizon?,
-            margin: margin?,
-            corridor: corridor?,
-            light_classes: light_classes?,
-        })
+        let mut f = Fields::new(obj, problems);
+        f.feature_version();
+        f.unknown(&["version"], Self::FIELD_KEYS);
+        let read = Self::read_fields(&mut f);
+        f.finish(read.build())
     }
 
-    /// The config as JSON, every field explicit.
+    /// The config as JSON, every field explicit, with `"version": 1`.
     pub fn to_json(&self) -> Map<String, Value> {
-        let c = &self.corridor;
-        let mut corridor = Map::new();
-        corridor.insert("x_min".into(), Value::from(f64::from(c.x_min)));
-        corridor.insert("x_max".into(), Value::from(f64::from(c.x_max)));
-        corridor.insert("y_min".into(), Value::from(f64::from(c.y_min)));
-        corridor.insert("y_max".into(), Value::from(f64::from(c.y_max)));
         let mut m = Map::new();
-        m.insert("version".into(), Value::from(FEATURE_VERSION));
-        m.insert("objects".into(), Value::from(self.objects));
-        m.insert("horizon".into(), Value::from(f64::from(self.horizon)));
-        m.insert("margin".into(), Value::from(f64::from(self.margin)));
-        m.insert("corridor".into(), Value::Object(corridor));
-        m.insert("light_classes".into(), Value::from(self.light_classes));
+        m.insert("version".into(), FEATURE_VERSION.into());
+        self.write_fields(&mut m);
         m
     }
 }
 
-/// The config of a random forest over [`FeatureConfig`]'s features.
-#[derive(Clone, Debug, PartialEq)]
-pub struct ForestConfig {
-    /// How the feature vector is computed.
-    pub features: FeatureConfig,
-    /// Number of trees T.
-    pub trees: usize,
-    /// Cross iff P(cross) >= threshold (default 0.5).
-    pub threshold: f32,
-    /// Free text on the training data (default empty).
-    pub trained_on: String,
+config_struct! {
+    /// The config of a random forest over [`FeatureConfig`]'s features.
+    pub struct ForestConfig, read as ForestRead {
+        /// Number of trees T (required).
+        trees: usize = size(None);
+        /// Cross iff P(cross) >= threshold (default 0.5).
+        threshold: f32 = unit_f32(0.5);
+        /// Free text on the training data (default empty).
+        trained_on: String = string("");
+        /// How the feature vector is computed (required).
+        features: FeatureConfig = required_sub_config(FeatureConfig::from_json);
+    }
 }
-
-/// Fields a forest config may hold.
-const FOREST_FIELDS: [&str; 6] = [
-    "format_version",
-    "network",
-    "features",
-    "trees",
-    "threshold",
-    "trained_on",
-];
 
 impl ForestConfig {
     /// Reads a forest config, recording every problem (feature-config
     /// problems prefixed with `features:`).
     pub fn from_json(obj: &Map<String, Value>, problems: &mut Problems) -> Option<ForestConfig> {
-        let mut f = Fields {
-            obj,
-            problems,
-            failed: false,
-        };
-        f.format_version();
-        f.network("forest");
-        f.unknown(&FOREST_FIELDS);
-        let trees = f.size("trees", None);
-        let threshold = f.unit_f32("threshold", 0.5);
-        let trained_on = f.string("trained_on", "");
-        let features = f.sub_config("features", Some(true), "", FeatureConfig::from_json);
-        if f.failed {
-            return None;
-        }
-        Some(ForestConfig {
-            features: features??,
-            trees: trees?,
-            threshold: threshold?,
-            trained_on: trained_on?,
-        })
+        let mut f = Fields::network_config(obj, problems, NetworkKind::Forest, Self::FIELD_KEYS);
+        let read = Self::read_fields(&mut f);
+        f.finish(read.build())
     }
 
     /// The config as JSON, every field explicit.
     pub fn to_json(&self) -> Map<String, Value> {
-        let mut m = Map::new();
-        m.insert("format_version".into(), Value::from(FORMAT_VERSION));
-        m.insert("network".into(), Value::from("forest"));
-        m.insert("features".into(), Value::Object(self.features.to_json()));
-        m.insert("trees".into(), Value::from(self.trees));
-        m.insert("threshold".into(), Value::from(f64::from(self.threshold)));
-        m.insert("trained_on".into(), Value::from(self.trained_on.clone()));
-        m
+        network_json(NetworkKind::Forest, |m| self.write_fields(m))
     }
 }
 
@@ -1092,44 +850,45 @@ impl NetworkConfig {
     /// Reads the config of the network named by its `network` field,
     /// recording every problem in `problems`; `None` if there was any.
     pub fn from_json(obj: &Map<String, Value>, problems: &mut Problems) -> Option<NetworkConfig> {
-        match obj.get("network") {
-            Some(Value::String(s)) if s == "ia_tcnn" => {
+        match NetworkKind::of(obj) {
+            Some(NetworkKind::IaTcnn) => {
                 IaTcnnConfig::from_json(obj, problems).map(NetworkConfig::IaTcnn)
             }
-            Some(Value::String(s)) if s == "attenet" => {
+            Some(NetworkKind::Attenet) => {
                 AttenetConfig::from_json(obj, problems).map(NetworkConfig::Attenet)
             }
-            Some(Value::String(s)) if s == "arcp" => {
+            Some(NetworkKind::Arcp) => {
                 ArcpConfig::from_json(obj, problems).map(NetworkConfig::Arcp)
             }
-            Some(Value::String(s)) if s == "ncp" => {
-                NcpConfig::from_json(obj, problems).map(NetworkConfig::Ncp)
-            }
-            Some(Value::String(s)) if s == "forest" => {
+            Some(NetworkKind::Ncp) => NcpConfig::from_json(obj, problems).map(NetworkConfig::Ncp),
+            Some(NetworkKind::Forest) => {
                 ForestConfig::from_json(obj, problems).map(NetworkConfig::Forest)
             }
-            _ => {
-                let mut f = Fields {
-                    obj,
-                    problems,
-                    failed: false,
-                };
+            None => {
+                // No network this build loads: say why (missing, not a
+                // string, unknown), with the format_version's problem if any.
+                let mut f = Fields::new(obj, problems);
                 f.format_version();
-                f.network("");
+                f.network(None);
                 None
             }
         }
     }
 
+    /// The network the config is of.
+    pub fn kind(&self) -> NetworkKind {
+        match self {
+            NetworkConfig::IaTcnn(_) => NetworkKind::IaTcnn,
+            NetworkConfig::Attenet(_) => NetworkKind::Attenet,
+            NetworkConfig::Arcp(_) => NetworkKind::Arcp,
+            NetworkConfig::Ncp(_) => NetworkKind::Ncp,
+            NetworkConfig::Forest(_) => NetworkKind::Forest,
+        }
+    }
+
     /// The `network` name of the config.
     pub fn network_name(&self) -> &'static str {
-        match self {
-            NetworkConfig::IaTcnn(_) => "ia_tcnn",
-            NetworkConfig::Attenet(_) => "attenet",
-            NetworkConfig::Arcp(_) => "arcp",
-            NetworkConfig::Ncp(_) => "ncp",
-            NetworkConfig::Forest(_) => "forest",
-        }
+        self.kind().name()
     }
 
     /// The config as JSON, every field explicit.
@@ -1151,7 +910,36 @@ struct Fields<'a> {
     failed: bool,
 }
 
-impl Fields<'_> {
+impl<'a> Fields<'a> {
+    fn new(obj: &'a Map<String, Value>, problems: &'a mut Problems) -> Self {
+        Fields {
+            obj,
+            problems,
+            failed: false,
+        }
+    }
+
+    /// Starts reading the config of a `kind` network whose own keys are
+    /// `keys`: checks `format_version`, `network` and that no other key is
+    /// there.
+    fn network_config(
+        obj: &'a Map<String, Value>,
+        problems: &'a mut Problems,
+        kind: NetworkKind,
+        keys: &[&str],
+    ) -> Self {
+        let mut f = Fields::new(obj, problems);
+        f.format_version();
+        f.network(Some(kind));
+        f.unknown(&NETWORK_HEADER_KEYS, keys);
+        f
+    }
+
+    /// The config read, or `None` if any problem was recorded.
+    fn finish<T>(self, read: Option<T>) -> Option<T> {
+        if self.failed { None } else { read }
+    }
+
     fn fail(&mut self, problem: String) {
         self.problems.push(problem);
         self.failed = true;
@@ -1190,9 +978,9 @@ impl Fields<'_> {
         }
     }
 
-    /// Checks `network`; `expected` is the network the caller reads (empty
-    /// when it reads none: then any name is a problem).
-    fn network(&mut self, expected: &str) {
+    /// Checks `network`: one of this build's networks and, when `expected`
+    /// is given, that one.
+    fn network(&mut self, expected: Option<NetworkKind>) {
         let Some(v) = self.value("network", true) else {
             return;
         };
@@ -1203,33 +991,44 @@ impl Fields<'_> {
             ));
             return;
         };
-        if !expected.is_empty() && name == expected {
-            return;
-        }
         let name = name.clone();
-        if PLANNED_NETWORKS.contains(&name.as_str()) {
-            self.fail(format!("network {name} is not supported by this build yet"));
-        } else if SUPPORTED_NETWORKS.contains(&name.as_str()) {
-            self.fail(format!(
-                "config field network: expected {expected:?}, got {name:?}"
-            ));
-        } else {
-            let known: Vec<&str> = SUPPORTED_NETWORKS
-                .iter()
-                .chain(PLANNED_NETWORKS.iter())
-                .copied()
-                .collect();
-            self.fail(format!(
-                "config field network: unknown network {name:?} (known: {})",
-                known.join(", ")
-            ));
+        match (NetworkKind::from_name(&name), expected) {
+            (Some(kind), Some(expected)) if kind != expected => {
+                let expected = expected.name();
+                self.fail(format!(
+                    "config field network: expected {expected:?}, got {name:?}"
+                ));
+            }
+            (Some(_), _) => {}
+            (None, _) => {
+                let known: Vec<&str> = NetworkKind::ALL.iter().map(|k| k.name()).collect();
+                self.fail(format!(
+                    "config field network: unknown network {name:?} (known: {})",
+                    known.join(", ")
+                ));
+            }
         }
     }
 
-    fn unknown(&mut self, known: &[&str]) {
+    /// The forest feature layout's `version`.
+    fn feature_version(&mut self) {
+        match self.value("version", true) {
+            None => {}
+            Some(Value::Number(n)) if n.as_u64() == Some(FEATURE_VERSION) => {}
+            Some(v) => {
+                let shown = shown(v);
+                self.fail(format!(
+                    "config field version: unknown feature version {shown} (this build computes {FEATURE_VERSION})"
+                ));
+            }
+        }
+    }
+
+    /// Every key that is neither in `header` nor in `fields` is a problem.
+    fn unknown(&mut self, header: &[&str], fields: &[&str]) {
         let obj = self.obj;
         for key in obj.keys() {
-            if !known.contains(&key.as_str()) {
+            if !header.contains(&key.as_str()) && !fields.contains(&key.as_str()) {
                 self.fail(format!("unknown config field {key}"));
             }
         }
@@ -1243,6 +1042,15 @@ impl Fields<'_> {
     /// A count in `0..=MAX_SIZE`.
     fn count(&mut self, key: &str, default: usize) -> Option<usize> {
         self.integer(key, Some(default), 0)
+    }
+
+    /// A count in `0..=max`.
+    fn count_at_most(&mut self, key: &str, default: usize, max: usize) -> Option<usize> {
+        let n = self.count(key, default);
+        if n.is_some_and(|n| n > max) {
+            self.fail(format!("config field {key}: at most {max}"));
+        }
+        n
     }
 
     /// An integer in `min..=MAX_SIZE` (`min` 0 or 1); required when
@@ -1316,6 +1124,15 @@ impl Fields<'_> {
             "config field {key}: expected a finite number > 0 (as f32), got {shown}"
         ));
         None
+    }
+
+    /// A finite f32 > 0, or `None` when absent: "not stated", not a default.
+    fn optional_positive_f32(&mut self, key: &str) -> Option<Option<f32>> {
+        if self.obj.contains_key(key) {
+            self.positive_f32(key, 1.0).map(Some)
+        } else {
+            Some(None)
+        }
     }
 
     /// A finite f32 >= 0.
@@ -1515,20 +1332,75 @@ impl Fields<'_> {
         }
     }
 
-    /// One of `options` by name; required when `default` is None.
-    fn choice<T: Copy>(
+    /// A nested config that must be there; its problems are prefixed with
+    /// `key`.
+    fn required_sub_config<T>(
         &mut self,
         key: &str,
-        default: Option<T>,
-        options: &[T],
-        name: fn(T) -> &'static str,
+        parse: fn(&Map<String, Value>, &mut Problems) -> Option<T>,
     ) -> Option<T> {
+        self.sub_config(key, Some(true), "", parse).flatten()
+    }
+
+    /// The crossing corridor: an object of `x_min`, `x_max`, `y_min`,
+    /// `y_max`, all finite, each min below its max.
+    fn corridor(&mut self, key: &str, default: Corridor) -> Option<Corridor> {
+        let obj = self.obj;
+        let c = match obj.get(key) {
+            None => return Some(default),
+            Some(Value::Object(c)) => c,
+            Some(v) => {
+                let kind = json_kind(v);
+                self.fail(format!(
+                    "config field {key}: expected an object, got {kind}"
+                ));
+                return None;
+            }
+        };
+        let mut inner = Fields::new(c, &mut *self.problems);
+        inner.unknown(&[], &["x_min", "x_max", "y_min", "y_max"]);
+        let mut bound = |bound_key: &str| -> Option<f32> {
+            let v = inner.value(bound_key, true)?;
+            let x = v.as_f64().map(|x| x as f32).filter(|x| x.is_finite());
+            if x.is_none() {
+                let shown = shown(v);
+                inner.fail(format!(
+                    "config field {key}.{bound_key}: expected a finite number, got {shown}"
+                ));
+            }
+            x
+        };
+        let (x_min, x_max) = (bound("x_min"), bound("x_max"));
+        let (y_min, y_max) = (bound("y_min"), bound("y_max"));
+        let mut corridor = None;
+        if let (Some(x_min), Some(x_max), Some(y_min), Some(y_max)) = (x_min, x_max, y_min, y_max) {
+            if x_min < x_max && y_min < y_max {
+                corridor = Some(Corridor {
+                    x_min,
+                    x_max,
+                    y_min,
+                    y_max,
+                });
+            } else {
+                inner.fail(format!(
+                    "config field {key}: needs x_min < x_max and y_min < y_max"
+                ));
+            }
+        }
+        let failed = inner.failed;
+        self.failed |= failed;
+        corridor
+    }
+
+    /// One of `T`'s config names; required when `default` is None.
+    fn choice<T: ConfigName>(&mut self, key: &str, default: Option<T>) -> Option<T> {
+        let options = T::NAMES;
         let Some(v) = self.value(key, default.is_none()) else {
             return default;
         };
         let allowed = options
             .iter()
-            .map(|&o| format!("{:?}", name(o)))
+            .map(|&o| format!("{:?}", o.config_name()))
             .collect::<Vec<_>>()
             .join(", ");
         let Value::String(s) = v else {
@@ -1538,7 +1410,7 @@ impl Fields<'_> {
             ));
             return None;
         };
-        if let Some(&o) = options.iter().find(|&&o| name(o) == s) {
+        if let Some(&o) = options.iter().find(|&&o| o.config_name() == s) {
             return Some(o);
         }
         let s = s.clone();
@@ -1622,7 +1494,10 @@ mod tests {
             trained_on: "fsc".into(),
         };
         let json = c.to_json();
-        assert_eq!(json.len(), IA_TCNN_FIELDS.len());
+        assert_eq!(
+            json.len(),
+            NETWORK_HEADER_KEYS.len() + IaTcnnConfig::FIELD_KEYS.len()
+        );
         let mut p = Problems::new();
         let back = NetworkConfig::from_json(&json, &mut p).unwrap();
         assert!(p.is_empty());

@@ -20,7 +20,7 @@ use crate::io::tracks::AgentClass;
 use crate::io::weights::{TensorTaker, WeightFile};
 use crate::kernels::isa::Isa;
 use crate::nets::baselines::Corridor;
-use crate::nets::config::{FeatureConfig, ForestConfig, NetworkConfig};
+use crate::nets::config::{FeatureConfig, ForestConfig, NetworkConfig, NetworkKind};
 use crate::nets::layers::build_from_file;
 use crate::nets::window::Window;
 
@@ -363,9 +363,13 @@ impl Forest {
             NetworkConfig::Forest(c) => Some(c),
             _ => None,
         };
-        build_from_file(file, Isa::Scalar, "forest", pick, |c, _, take| {
-            Forest::build(c, take)
-        })
+        build_from_file(
+            file,
+            Isa::Scalar,
+            NetworkKind::Forest,
+            pick,
+            |c, _, take| Forest::build(c, take),
+        )
     }
 
     pub(crate) fn build(config: ForestConfig, take: &mut TensorTaker<'_>) -> Option<Forest> {

@@ -32,7 +32,7 @@ use crate::kernels::vmath;
 use crate::kernels::{AlignedBuffer, ThreadPool};
 use crate::nets::agent_frame::{EgoFrame, nearest, pose_heading, xy_heading};
 use crate::nets::config::{
-    Frame, IaTcnnConfig, NetworkConfig, Origin, Profile, ResidualBase, Variant,
+    Frame, IaTcnnConfig, NetworkConfig, NetworkKind, Origin, Profile, ResidualBase, Variant,
 };
 use crate::nets::layers::build_from_file;
 
@@ -235,7 +235,7 @@ impl IaTcnn {
             NetworkConfig::IaTcnn(c) => Some(c),
             _ => None,
         };
-        build_from_file(file, isa, "ia_tcnn", pick, IaTcnn::build)
+        build_from_file(file, isa, NetworkKind::IaTcnn, pick, IaTcnn::build)
     }
 
     /// Builds the network for `config` from the tensors `take` hands out

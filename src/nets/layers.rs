@@ -6,15 +6,15 @@ use crate::error::{Error, Problems, Result};
 use crate::io::weights::{TensorTaker, WeightFile};
 use crate::kernels::Isa;
 use crate::kernels::conv1d::PackedConv1d;
-use crate::nets::config::NetworkConfig;
+use crate::nets::config::{NetworkConfig, NetworkKind};
 
-/// Builds network `name` from `file`: `pick` selects its config (None for
+/// Builds a `kind` network from `file`: `pick` selects its config (None for
 /// another network), `build` takes and packs its tensors. Config problems,
 /// tensor problems and unexpected tensors come back as one error.
 pub(crate) fn build_from_file<C, N>(
     file: &WeightFile,
     isa: Isa,
-    name: &str,
+    kind: NetworkKind,
     pick: fn(NetworkConfig) -> Option<C>,
     build: fn(C, Isa, &mut TensorTaker<'_>) -> Option<N>,
 ) -> Result<N> {
@@ -27,7 +27,7 @@ pub(crate) fn build_from_file<C, N>(
     let Some(config) = pick(config) else {
         return Err(Error::invalid(
             file.source(),
-            format!("holds a {other} network, not {name}"),
+            format!("holds a {other} network, not {}", kind.name()),
         ));
     };
     let mut take = file.taker();

@@ -20,7 +20,7 @@ use crate::io::weights::WeightFile;
 use crate::kernels::Isa;
 use crate::nets::arcp::Arcp;
 use crate::nets::attenet::Attenet;
-use crate::nets::config::NetworkConfig;
+use crate::nets::config::{NetworkConfig, NetworkKind};
 use crate::nets::forest::Forest;
 use crate::nets::ia_tcnn::IaTcnn;
 use crate::nets::ncp::Ncp;
@@ -50,40 +50,43 @@ impl Network {
 
     /// Builds the network an opened weight file holds.
     pub fn from_weights(file: &WeightFile, isa: Isa) -> Result<Network> {
-        match file.config().get("network").and_then(|v| v.as_str()) {
-            Some("ia_tcnn") => Ok(Network::IaTcnn(IaTcnn::from_weights(file, isa)?)),
-            Some("attenet") => Ok(Network::Attenet(Attenet::from_weights(file, isa)?)),
-            Some("arcp") => Ok(Network::Arcp(Box::new(Arcp::from_weights(file, isa)?))),
-            Some("ncp") => Ok(Network::Ncp(Box::new(Ncp::from_weights(file, isa)?))),
-            Some("forest") => {
+        match NetworkKind::of(file.config()) {
+            Some(NetworkKind::IaTcnn) => Ok(Network::IaTcnn(IaTcnn::from_weights(file, isa)?)),
+            Some(NetworkKind::Attenet) => Ok(Network::Attenet(Attenet::from_weights(file, isa)?)),
+            Some(NetworkKind::Arcp) => Ok(Network::Arcp(Box::new(Arcp::from_weights(file, isa)?))),
+            Some(NetworkKind::Ncp) => Ok(Network::Ncp(Box::new(Ncp::from_weights(file, isa)?))),
+            Some(NetworkKind::Forest) => {
                 isa.require()?;
                 Ok(Network::Forest(Forest::from_weights(file)?))
             }
-            _ => {
-                // Let the config parser say what is wrong, with every problem.
+            None => {
+                // Let the config parser say what is wrong, with every
+                // problem: a config naming no network of this build has one.
                 let mut problems = crate::error::Problems::new();
-                let parsed = NetworkConfig::from_json(file.config(), &mut problems);
+                let _ = NetworkConfig::from_json(file.config(), &mut problems);
                 problems.into_result(file.source())?;
                 Err(crate::Error::invalid(
                     file.source(),
-                    format!(
-                        "network {} is not supported by this build",
-                        parsed.map(|c| c.network_name()).unwrap_or("?")
-                    ),
+                    "the config names no network this build loads",
                 ))
             }
         }
     }
 
+    /// The network it is.
+    pub fn kind(&self) -> NetworkKind {
+        match self {
+            Network::IaTcnn(_) => NetworkKind::IaTcnn,
+            Network::Attenet(_) => NetworkKind::Attenet,
+            Network::Arcp(_) => NetworkKind::Arcp,
+            Network::Ncp(_) => NetworkKind::Ncp,
+            Network::Forest(_) => NetworkKind::Forest,
+        }
+    }
+
     /// The config's `network` name.
     pub fn name(&self) -> &'static str {
-        match self {
-            Network::IaTcnn(_) => "ia_tcnn",
-            Network::Attenet(_) => "attenet",
-            Network::Arcp(_) => "arcp",
-            Network::Ncp(_) => "ncp",
-            Network::Forest(_) => "forest",
-        }
+        self.kind().name()
     }
 }
 

@@ -17,7 +17,7 @@ use crate::kernels::isa::Isa;
 use crate::kernels::tile::Activation;
 use crate::kernels::vmath;
 use crate::nets::attenet::{Attenet, AttenetWorkspace, LightState};
-use crate::nets::config::{NcpConfig, NetworkConfig, Profile};
+use crate::nets::config::{NcpConfig, NetworkConfig, NetworkKind, Profile};
 use crate::nets::ia_tcnn::{IaTcnn, IaTcnnWorkspace, Prediction, Trace};
 use crate::nets::layers::{build_from_file, take_linear};
 
@@ -86,7 +86,7 @@ impl Ncp {
             NetworkConfig::Ncp(c) => Some(c),
             _ => None,
         };
-        build_from_file(file, isa, "ncp", pick, Ncp::build)
+        build_from_file(file, isa, NetworkKind::Ncp, pick, Ncp::build)
     }
 
     pub(crate) fn build(config: NcpConfig, isa: Isa, take: &mut TensorTaker<'_>) -> Option<Ncp> {

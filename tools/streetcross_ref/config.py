@@ -23,6 +23,11 @@ RESIDUAL_BASES = ("last_position", "constant_velocity")
 # (scene) or one agent in its own frame with its nearest neighbours (agent).
 FRAMES = ("scene", "agent")
 
+# The engine's bound on every size field (n_max, kernel, units, ...), so every derived shape fits.
+MAX_SIZE = 65536
+# The largest finite float32: the engine reads every number field as f32.
+F32_MAX = 3.4028234663852886e38
+
 # Features per frame (F) and head outputs per slot and step (P).
 PROFILE_FEATURES = {"xy": 2, "pose": 5}
 PROFILE_HEAD_PARAMS = {"xy": 6, "pose": 10}
@@ -155,8 +160,9 @@ class IATCNNConfig:
             number = values.get(name)
             if isinstance(number, int) and not isinstance(number, bool):
                 values[name] = float(number)  # some encoders write 1.0 as 1
-        if not missing:
-            problems += _field_problems({**_DEFAULTS, **values})
+        # A missing required field stands in as a valid value, so every other problem is listed too.
+        stand_ins = {name: _REQUIRED_STAND_INS[name] for name in missing}
+        problems += _field_problems({**_DEFAULTS, **stand_ins, **values})
         if problems:
             raise ConfigError("invalid ia_tcnn config: " + "; ".join(problems))
         return cls(**values)
@@ -176,8 +182,14 @@ _SPEC_ORDER = (
 _EXTENSIONS = {"residual_base": "last_position", "frame": "scene", "neighbours": 7, "heading_min_step": 0.01,
                "sigma_floor": 0.0, "frame_interval": None}
 _REQUIRED = ("profile", "n_max", "t_obs", "t_pred")
+_REQUIRED_STAND_INS = {"profile": "xy", "n_max": 1, "t_obs": 1, "t_pred": 1}
 _DEFAULTS = {f.name: f.default for f in fields(IATCNNConfig) if f.name not in _REQUIRED}
 assert set(_SPEC_ORDER) == {f.name for f in fields(IATCNNConfig)}
+
+
+def _is_f32(value: Any) -> bool:
+    """A float the engine reads as a finite f32."""
+    return isinstance(value, float) and math.isfinite(value) and abs(value) <= F32_MAX
 
 
 def _field_problems(config: dict[str, Any]) -> list[str]:
@@ -191,6 +203,8 @@ def _field_problems(config: dict[str, Any]) -> list[str]:
         value = config[name]
         if not is_int(value) or value < 1:
             problems.append(f"{name} must be an integer >= 1, got {value!r}")
+        elif value > MAX_SIZE:
+            problems.append(f"{name} {value} is over the limit of {MAX_SIZE}")
     for name in ("mask_channel", "residual"):
         if not isinstance(config[name], bool):
             problems.append(f"{name} must be a boolean, got {config[name]!r}")
@@ -200,18 +214,20 @@ def _field_problems(config: dict[str, Any]) -> list[str]:
         if config[name] not in allowed:
             problems.append(f"{name} must be one of {list(allowed)}, got {config[name]!r}")
     scale = config["input_scale"]
-    if not isinstance(scale, float) or not math.isfinite(scale) or scale <= 0:
+    if not _is_f32(scale) or scale <= 0:
         problems.append(f"input_scale must be a finite number > 0, got {scale!r}")
     if not is_int(config["neighbours"]) or config["neighbours"] < 0:
         problems.append(f"neighbours must be an integer >= 0, got {config['neighbours']!r}")
+    elif config["neighbours"] > MAX_SIZE:
+        problems.append(f"neighbours {config['neighbours']} is over the limit of {MAX_SIZE}")
     step = config["heading_min_step"]
-    if not isinstance(step, float) or not math.isfinite(step) or step < 0:
+    if not _is_f32(step) or step < 0:
         problems.append(f"heading_min_step must be a finite number >= 0, got {step!r}")
     floor = config["sigma_floor"]
-    if not isinstance(floor, float) or not math.isfinite(floor) or floor < 0:
+    if not _is_f32(floor) or floor < 0:
         problems.append(f"sigma_floor must be a finite number >= 0 (metres per step), got {floor!r}")
     interval = config["frame_interval"]
-    if interval is not None and (not isinstance(interval, float) or not math.isfinite(interval) or interval <= 0):
+    if interval is not None and (not _is_f32(interval) or interval <= 0):
         problems.append(f"frame_interval must be a finite number > 0 (seconds), got {interval!r}")
     if not isinstance(config["trained_on"], str):
         problems.append(f"trained_on must be a string, got {config['trained_on']!r}")
@@ -368,24 +384,22 @@ def _is_int(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
-def _is_finite_float(value: Any) -> bool:
-    return isinstance(value, float) and math.isfinite(value)
-
-
 def _attenet_problems(config: dict[str, Any]) -> list[str]:
     """Type and range checks of every AtteNet field."""
     problems = []
     width = config["width"]
-    if not _is_finite_float(width) or width <= 0:
+    if not _is_f32(width) or width <= 0:
         problems.append(f"width must be a finite number > 0, got {width!r}")
     elif round_half_up(64 * width) < 1:
         problems.append(f"width {width!r} gives a stem of 0 channels (round(64 * width) must be >= 1)")
+    elif 64 * 8 * 4 * width > MAX_SIZE:
+        problems.append(f"width {width!r} is over the limit (the last stage's 2048 * width channels must be <= {MAX_SIZE})")
     units = config["units"]
-    if not isinstance(units, tuple) or len(units) != 4 or not all(_is_int(u) and u >= 1 for u in units):
-        problems.append(f"units must be a list of 4 integers >= 1, got {_show(units)}")
+    if not isinstance(units, tuple) or len(units) != 4 or not all(_is_int(u) and 1 <= u <= MAX_SIZE for u in units):
+        problems.append(f"units must be a list of 4 integers in 1..={MAX_SIZE}, got {_show(units)}")
     for name in ("se_reduction", "resize", "size"):
-        if not _is_int(config[name]) or config[name] < 1:
-            problems.append(f"{name} must be an integer >= 1, got {config[name]!r}")
+        if not _is_int(config[name]) or not 1 <= config[name] <= MAX_SIZE:
+            problems.append(f"{name} must be an integer in 1..={MAX_SIZE}, got {config[name]!r}")
     if config["fit"] not in FITS:
         problems.append(f"fit must be one of {list(FITS)}, got {config['fit']!r}")
     crop = config["fit"] == "crop"  # with "pad", resize is unused
@@ -393,12 +407,12 @@ def _attenet_problems(config: dict[str, Any]) -> list[str]:
         problems.append(f"resize ({config['resize']}) must be >= size ({config['size']})")
     for name, positive in (("mean", False), ("std", True)):
         value = config[name]
-        ok = isinstance(value, tuple) and len(value) == 3 and all(_is_finite_float(v) for v in value)
+        ok = isinstance(value, tuple) and len(value) == 3 and all(_is_f32(v) for v in value)
         if not ok or (positive and min(value) <= 0):
             kind = "finite numbers > 0" if positive else "finite numbers"
             problems.append(f"{name} must be a list of 3 {kind} (r, g, b), got {_show(value)}")
     eps = config["bn_eps"]
-    if not _is_finite_float(eps) or eps <= 0:
+    if not _is_f32(eps) or eps <= 0:
         problems.append(f"bn_eps must be a finite number > 0, got {eps!r}")
     classes = config["classes"]
     if (
@@ -588,12 +602,12 @@ def _arcp_problems(config: dict[str, Any]) -> list[str]:
             f"got {_show(config['modalities'])}"
         )
     for name in ("motion_channels", "motion_h", "motion_w"):
-        if not _is_int(config[name]) or config[name] < 1:
-            problems.append(f"{name} must be an integer >= 1, got {config[name]!r}")
+        if not _is_int(config[name]) or not 1 <= config[name] <= MAX_SIZE:
+            problems.append(f"{name} must be an integer in 1..={MAX_SIZE}, got {config[name]!r}")
     if config["fusion_pool"] not in FUSION_POOLS:
         problems.append(f"fusion_pool must be one of {list(FUSION_POOLS)}, got {config['fusion_pool']!r}")
     threshold = config["threshold"]
-    if not _is_finite_float(threshold) or not 0.0 <= threshold <= 1.0:
+    if not _is_f32(threshold) or not 0.0 <= threshold <= 1.0:
         problems.append(f"threshold must be a number in [0, 1], got {threshold!r}")
     if not isinstance(config["trained_on"], str):
         problems.append(f"trained_on must be a string, got {config['trained_on']!r}")
@@ -617,14 +631,21 @@ NetworkConfig = IATCNNConfig | AtteNetConfig | ARCPConfig
 _CONFIG_CLASSES = {NETWORK: IATCNNConfig, ATTENET: AtteNetConfig, ARCP: ARCPConfig}
 
 
-def config_from_dict(data: Any) -> NetworkConfig:
-    """The config of any network, chosen by its ``network`` field."""
+def config_from_dict(data: Any) -> Any:
+    """The config of any network the reference reads (also ``ncp``), chosen by its ``network`` field."""
+    from .ncp import NCP, NCPConfig  # ncp.py builds on this module
+
+    classes: dict[str, Any] = {**_CONFIG_CLASSES, NCP: NCPConfig}
     if not isinstance(data, dict):
         raise ConfigError("config must be a JSON object")
     network = data.get("network")
-    if not isinstance(network, str) or network not in _CONFIG_CLASSES:
-        raise ConfigError(f"network must be one of {sorted(_CONFIG_CLASSES)}, got {network!r}")
-    return _CONFIG_CLASSES[network].from_dict(data)
+    if not isinstance(network, str) or network not in classes:
+        problems = [f"network must be one of {sorted(classes)}, got {network!r}"]
+        version = data.get("format_version")
+        if isinstance(version, bool) or version != FORMAT_VERSION:
+            problems.append(f"format_version must be {FORMAT_VERSION}, got {version!r}")
+        raise ConfigError("invalid config: " + "; ".join(problems))
+    return classes[network].from_dict(data)
 
 
 def config_from_json(text: str) -> NetworkConfig:

@@ -39,14 +39,7 @@ class NCPConfig:
     trained_on: str = ""
 
     def __post_init__(self) -> None:
-        problems = []
-        if isinstance(self.hidden, bool) or not isinstance(self.hidden, int) or not 1 <= self.hidden <= 65536:
-            problems.append(f"hidden must be an integer in 1..65536, got {self.hidden!r}")
-        if isinstance(self.threshold, bool) or not isinstance(self.threshold, (int, float)) \
-                or not 0.0 <= self.threshold <= 1.0:
-            problems.append(f"threshold must be in [0, 1], got {self.threshold!r}")
-        if not isinstance(self.trained_on, str):
-            problems.append("trained_on must be a string")
+        problems = _own_field_problems({name: getattr(self, name) for name in _ORDER})
         if problems:
             raise ConfigError("invalid ncp config: " + "; ".join(problems))
 
@@ -94,16 +87,34 @@ class NCPConfig:
                 subs[key] = sub_cls.from_dict(data[key])
             except ConfigError as error:
                 problems.append(f"{key}: {error}")
-        if problems:
-            raise ConfigError("invalid ncp config: " + "; ".join(problems))
         values = {name: data[name] for name in _ORDER if name in data}
         if isinstance(values.get("threshold"), int) and not isinstance(values["threshold"], bool):
             values["threshold"] = float(values["threshold"])
+        # The own fields are checked with the sub-configs, so every problem is listed at once.
+        problems += _own_field_problems({**_DEFAULTS, **values})
+        if problems:
+            raise ConfigError("invalid ncp config: " + "; ".join(problems))
         return cls(**subs, **values)
 
     @classmethod
     def from_json(cls, text: str) -> NCPConfig:
         return cls.from_dict(json.loads(text))
+
+
+_DEFAULTS = {"hidden": 256, "threshold": 0.5, "trained_on": ""}
+
+
+def _own_field_problems(values: dict[str, Any]) -> list[str]:
+    """Type and range checks of NCP's own fields (not the sub-configs)."""
+    problems = []
+    hidden, threshold = values["hidden"], values["threshold"]
+    if isinstance(hidden, bool) or not isinstance(hidden, int) or not 1 <= hidden <= 65536:
+        problems.append(f"hidden must be an integer in 1..65536, got {hidden!r}")
+    if isinstance(threshold, bool) or not isinstance(threshold, (int, float)) or not 0.0 <= threshold <= 1.0:
+        problems.append(f"threshold must be in [0, 1], got {threshold!r}")
+    if not isinstance(values["trained_on"], str):
+        problems.append("trained_on must be a string")
+    return problems
 
 
 class Classifier(nn.Module):

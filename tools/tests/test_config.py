@@ -1,10 +1,12 @@
 """The config is the weight file's contract: strict parsing, explicit defaults."""
 
 import json
+from pathlib import Path
 
 import pytest
 
 from streetcross_ref import ConfigError, IATCNNConfig
+from streetcross_ref.config import config_from_dict
 
 REQUIRED = {"format_version": 1, "network": "ia_tcnn", "profile": "xy", "n_max": 5, "t_obs": 8, "t_pred": 12}
 DEFAULTS = {
@@ -110,3 +112,16 @@ def test_frame_interval_is_written_only_when_set_and_must_be_positive():
     for bad in (-1.0, 0.0, float("inf"), "0.4"):
         with pytest.raises(ConfigError, match="frame_interval"):
             IATCNNConfig.from_dict({**REQUIRED, "frame_interval": bad})
+
+
+BAD_CONFIGS = json.loads((Path(__file__).resolve().parents[2] / "tests" / "data" / "bad_configs.json").read_text())
+
+
+@pytest.mark.parametrize("case", BAD_CONFIGS["cases"], ids=[case["name"] for case in BAD_CONFIGS["cases"]])
+def test_shared_bad_config_is_refused_naming_every_field(case):
+    """The engine's fixture (tests/config_fixture.rs): the reference refuses the same configs, all problems at once."""
+    with pytest.raises(ConfigError) as error:
+        config_from_dict(case["config"])
+    message = str(error.value)
+    missing = [field for field in case["fields"] if field not in message]
+    assert not missing, f"{message!r} does not name {missing}"
