@@ -72,3 +72,109 @@ fn every_bad_config_fails_with_its_errors() {
     }
     assert!(wrong.is_empty(), "{}", wrong.join("\n"));
 }
+
+/// The rows of `docs/contract.md`'s config table of `network`: each row's
+/// field names and its default column.
+fn documented_fields(contract: &str, network: &str) -> Vec<(Vec<String>, String)> {
+    let section = &contract[contract.find("### Config").expect("a Config section")..];
+    let start = section
+        .find(&format!("**{network}**"))
+        .unwrap_or_else(|| panic!("no {network} table"));
+    let mut rows = Vec::new();
+    for line in section[start..].lines().skip(1) {
+        if line.starts_with("**") || line.starts_with("###") {
+            break;
+        }
+        let cells: Vec<&str> = line.split('|').map(str::trim).collect();
+        // "| names | values | default |", header and rule rows excluded.
+        if cells.len() < 5 || !cells[1].starts_with('`') {
+            continue;
+        }
+        let names = cells[1]
+            .split('`')
+            .skip(1)
+            .step_by(2)
+            .map(String::from)
+            .collect();
+        rows.push((names, cells[3].trim_end_matches(" (crate)").to_string()));
+    }
+    rows
+}
+
+/// The smallest valid config of each network: defaults everywhere.
+fn minimal(network: &str) -> Value {
+    let tcnn = serde_json::json!({"format_version": 1, "network": "ia_tcnn", "profile": "xy",
+                                  "n_max": 1, "t_obs": 1, "t_pred": 1});
+    let attenet = serde_json::json!({"format_version": 1, "network": "attenet"});
+    match network {
+        "ia_tcnn" => tcnn,
+        "attenet" => attenet,
+        "arcp" | "ncp" => serde_json::json!({"format_version": 1, "network": network,
+                                              "tcnn": tcnn, "attenet": attenet}),
+        "forest" => serde_json::json!({"format_version": 1, "network": "forest",
+                                        "features": {"version": 1}, "trees": 1}),
+        _ => unreachable!("the five networks"),
+    }
+}
+
+#[test]
+fn the_contract_documents_every_field_and_default() {
+    let contract =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/docs/contract.md"))
+            .expect("docs/contract.md");
+    for kind in streetcross::nets::config::NetworkKind::ALL {
+        let network = kind.name();
+        let rows = documented_fields(&contract, network);
+        let mut documented: Vec<String> = rows.iter().flat_map(|(n, _)| n.clone()).collect();
+        let Value::Object(config) = minimal(network) else {
+            unreachable!("an object")
+        };
+        let mut problems = Problems::new();
+        let read = NetworkConfig::from_json(&config, &mut problems).expect("a minimal config");
+        let written = read.to_json();
+        let mut keys: Vec<String> = ["format_version", "network"]
+            .into_iter()
+            .map(String::from)
+            .chain(
+                match &read {
+                    NetworkConfig::IaTcnn(_) => {
+                        streetcross::nets::config::IaTcnnConfig::FIELD_KEYS.to_vec()
+                    }
+                    NetworkConfig::Attenet(_) => {
+                        streetcross::nets::config::AttenetConfig::FIELD_KEYS.to_vec()
+                    }
+                    NetworkConfig::Arcp(_) => {
+                        streetcross::nets::config::ArcpConfig::FIELD_KEYS.to_vec()
+                    }
+                    NetworkConfig::Ncp(_) => {
+                        streetcross::nets::config::NcpConfig::FIELD_KEYS.to_vec()
+                    }
+                    NetworkConfig::Forest(_) => {
+                        streetcross::nets::config::ForestConfig::FIELD_KEYS.to_vec()
+                    }
+                }
+                .into_iter()
+                .map(String::from),
+            )
+            .collect();
+        documented.sort();
+        keys.sort();
+        assert_eq!(documented, keys, "docs/contract.md's {network} table");
+        // A one-field row whose default is a JSON value states the default
+        // the engine fills in (f32 fields compared as f32).
+        for (names, default) in &rows {
+            let ([name], Ok(want)) = (names.as_slice(), serde_json::from_str::<Value>(default))
+            else {
+                continue;
+            };
+            let Some(got) = written.get(name) else {
+                continue; // an extension at its default is not written
+            };
+            let same = match (got.as_f64(), want.as_f64()) {
+                (Some(g), Some(w)) => g as f32 == w as f32,
+                _ => *got == want,
+            };
+            assert!(same, "{network}.{name}: documented {want}, engine {got}");
+        }
+    }
+}

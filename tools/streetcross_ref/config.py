@@ -632,15 +632,19 @@ _CONFIG_CLASSES = {NETWORK: IATCNNConfig, ATTENET: AtteNetConfig, ARCP: ARCPConf
 
 
 def config_from_dict(data: Any) -> Any:
-    """The config of any network the reference reads (also ``ncp``), chosen by its ``network`` field."""
-    from .ncp import NCP, NCPConfig  # ncp.py builds on this module
+    """The config of any network the reference reads (also ``ncp``, and ``forest`` as a checked dict), chosen by
+    its ``network`` field."""
+    from .forest import FOREST, check_forest_config  # both build on this module
+    from .ncp import NCP, NCPConfig
 
+    if isinstance(data, dict) and data.get("network") == FOREST:
+        return check_forest_config(data)  # the reference keeps a forest's config as a dict
     classes: dict[str, Any] = {**_CONFIG_CLASSES, NCP: NCPConfig}
     if not isinstance(data, dict):
         raise ConfigError("config must be a JSON object")
     network = data.get("network")
     if not isinstance(network, str) or network not in classes:
-        problems = [f"network must be one of {sorted(classes)}, got {network!r}"]
+        problems = [f"network must be one of {sorted([*classes, FOREST])}, got {network!r}"]
         version = data.get("format_version")
         if isinstance(version, bool) or version != FORMAT_VERSION:
             problems.append(f"format_version must be {FORMAT_VERSION}, got {version!r}")

@@ -19,7 +19,15 @@ from torch import Tensor
 
 from .arcp import ARCP
 from .attenet import AtteNet
-from .config import ARCPConfig, AtteNetConfig, IATCNNConfig, NetworkConfig, config_from_dict, config_from_json
+from .config import (
+    ARCPConfig,
+    AtteNetConfig,
+    ConfigError,
+    IATCNNConfig,
+    NetworkConfig,
+    config_from_dict,
+    config_from_json,
+)
 from .ia_tcnn import IATCNN
 
 Model = IATCNN | AtteNet | ARCP
@@ -73,7 +81,11 @@ def build_model(config: NetworkConfig) -> Model:
         return AtteNet(config).eval()
     if isinstance(config, ARCPConfig):
         return ARCP(config).eval()
-    return IATCNN(config)
+    if isinstance(config, IATCNNConfig):
+        return IATCNN(config)
+    # config_from_dict also reads ncp and forest configs, whose models live in ncp.py and forest.py.
+    network = config.get("network") if isinstance(config, dict) else type(config).__name__
+    raise ConfigError(f"build_model builds IA-TCNN, AtteNet and ARCP, not {network} (see ncp.py, forest.py)")
 
 
 def load_state(model: Model, tensors: dict[str, Tensor]) -> Model:

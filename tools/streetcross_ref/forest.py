@@ -22,7 +22,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from .config import FORMAT_VERSION
+import math
+
+from .config import F32_MAX, FORMAT_VERSION, MAX_SIZE, ConfigError
 from .files import read_safetensors, write_safetensors
 
 FOREST = "forest"
@@ -87,6 +89,85 @@ def export_arrays(model: Any) -> dict[str, np.ndarray]:
 def forest_config(features: dict[str, Any], trees: int, threshold: float = 0.5, trained_on: str = "") -> dict[str, Any]:
     return {"format_version": FORMAT_VERSION, "network": FOREST, "features": features, "trees": trees,
             "threshold": threshold, "trained_on": trained_on}
+
+
+MAX_LIGHT_CLASSES = 16  # the engine's bound on L (AtteNet's own limit on classes)
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    """A JSON number the engine reads as a finite f32."""
+    return (_is_int(value) or isinstance(value, float)) and math.isfinite(value) and abs(value) <= F32_MAX
+
+
+def _feature_problems(features: Any) -> list[str]:
+    """The engine's checks of a forest's ``features`` object, every problem at once."""
+    if not isinstance(features, dict):
+        return [f"features must be an object, got {features!r}"]
+    problems = []
+    unknown = sorted(set(features) - set(DEFAULT_FEATURES))
+    if unknown:
+        problems.append(f"unknown fields {unknown}")
+    version = features.get("version")
+    if isinstance(version, bool) or version != FEATURE_VERSION:
+        problems.append(f"version must be {FEATURE_VERSION}, got {version!r}")
+    values = {**DEFAULT_FEATURES, **features}
+    for name, most in (("objects", MAX_SIZE), ("light_classes", MAX_LIGHT_CLASSES)):
+        if not _is_int(values[name]) or not 0 <= values[name] <= most:
+            problems.append(f"{name} must be an integer in 0..={most}, got {values[name]!r}")
+    if not _is_number(values["horizon"]) or values["horizon"] <= 0:
+        problems.append(f"horizon must be a finite number > 0 (seconds), got {values['horizon']!r}")
+    if not _is_number(values["margin"]) or values["margin"] < 0:
+        problems.append(f"margin must be a finite number >= 0 (metres), got {values['margin']!r}")
+    corridor = values["corridor"]
+    bounds = ("x_min", "x_max", "y_min", "y_max")
+    if not isinstance(corridor, dict):
+        problems.append(f"corridor must be an object, got {corridor!r}")
+    else:
+        unknown = sorted(set(corridor) - set(bounds))
+        if unknown:
+            problems.append(f"unknown corridor fields {unknown}")
+        bad = [b for b in bounds if not _is_number(corridor.get(b))]
+        if bad:
+            problems.append(f"corridor needs finite numbers {bad}, got {corridor!r}")
+        elif not (corridor["x_min"] < corridor["x_max"] and corridor["y_min"] < corridor["y_max"]):
+            problems.append(f"corridor needs x_min < x_max and y_min < y_max, got {corridor!r}")
+    return problems
+
+
+def check_forest_config(data: Any) -> dict[str, Any]:
+    """A forest config as the engine reads it (docs/contract.md, "Config"); raises ConfigError listing
+    every problem. Returns it with the defaults filled in."""
+    if not isinstance(data, dict):
+        raise ConfigError("forest config must be a JSON object")
+    problems = []
+    keys = {"format_version", "network", "features", "trees", "threshold", "trained_on"}
+    unknown = sorted(set(data) - keys)
+    if unknown:
+        problems.append(f"unknown fields {unknown}")
+    version = data.get("format_version")
+    if isinstance(version, bool) or version != FORMAT_VERSION:
+        problems.append(f"format_version must be {FORMAT_VERSION}, got {version!r}")
+    if data.get("network") != FOREST:
+        problems.append(f"network must be {FOREST!r}, got {data.get('network')!r}")
+    trees = data.get("trees")
+    if not _is_int(trees) or not 1 <= trees <= MAX_SIZE:
+        problems.append(f"trees must be an integer in 1..={MAX_SIZE}, got {trees!r}")
+    threshold = data.get("threshold", 0.5)
+    if not _is_number(threshold) or not 0.0 <= threshold <= 1.0:
+        problems.append(f"threshold must be a number in [0, 1], got {threshold!r}")
+    if not isinstance(data.get("trained_on", ""), str):
+        problems.append(f"trained_on must be a string, got {data['trained_on']!r}")
+    if "features" not in data:
+        problems.append("missing features")
+    else:
+        problems += [f"features: {p}" for p in _feature_problems(data["features"])]
+    if problems:
+        raise ConfigError("invalid forest config: " + "; ".join(problems))
+    return {"threshold": 0.5, "trained_on": "", **data, "features": {**DEFAULT_FEATURES, **data["features"]}}
 
 
 def write_forest(path: Path, model: Any, features: dict[str, Any], threshold: float = 0.5,
