@@ -21,9 +21,7 @@ use streetcross::eval::datasets::{
 use streetcross::eval::eth_ucy::{
     self, FRAME_DT, T_PRED, evaluate_windows, fit_cv, load_scene, read_scene_file, windows,
 };
-use streetcross::eval::prob::{
-    Forecast, Gaussian2, ProbSums, SAMPLES, SplitMix64, agent_stream, best_of,
-};
+use streetcross::eval::prob::{Forecast, Gaussian2, ProbSums, SAMPLES, agent_stream, best_of};
 use streetcross::eval::trajectory::{
     self, Evaluated, Model, TrajectoryResult, TrajectoryWindow, agent_errors,
 };
@@ -32,6 +30,7 @@ use streetcross::io::tracks::{
 };
 use streetcross::nets::baselines::{ConstantVelocity, CvGauss, CvS};
 use streetcross::nets::ia_tcnn::IaTcnn;
+use streetcross::random::SplitMix64;
 use streetcross::scene::window::WindowBuilder;
 use streetcross::scene::{AgentClass, Detection, Profile, TimedDetection};
 

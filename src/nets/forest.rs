@@ -19,7 +19,7 @@ use crate::error::{Error, Problems, Result};
 use crate::io::weights::{TensorTaker, WeightFile};
 use crate::kernels::calibrate::Selection;
 use crate::kernels::isa::Isa;
-use crate::nets::config::{FeatureConfig, ForestConfig, NetworkConfig};
+use crate::nets::config::{FeatureConfig, ForestConfig, NetworkConfig, NetworkKind};
 use crate::nets::layers::build_from_file;
 use crate::scene::window::Window;
 use crate::scene::{AgentClass, Corridor};
@@ -367,7 +367,7 @@ impl Forest {
             file,
             Isa::Scalar,
             Selection::Rule,
-            "forest",
+            NetworkKind::Forest,
             pick,
             |c, _, _, take| Forest::build(c, take),
         )

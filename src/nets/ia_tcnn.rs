@@ -32,7 +32,9 @@ use crate::kernels::toom_conv1d::{ToomCost, ToomScratch};
 use crate::kernels::vmath;
 use crate::kernels::{AlignedBuffer, ThreadPool};
 use crate::nets::agent_frame::{EgoFrame, nearest, pose_heading, xy_heading};
-use crate::nets::config::{Frame, IaTcnnConfig, NetworkConfig, Origin, ResidualBase, Variant};
+use crate::nets::config::{
+    Frame, IaTcnnConfig, NetworkConfig, NetworkKind, Origin, ResidualBase, Variant,
+};
 use crate::nets::layers::build_from_file;
 use crate::scene::Profile;
 
@@ -248,7 +250,14 @@ impl IaTcnn {
             NetworkConfig::IaTcnn(c) => Some(c),
             _ => None,
         };
-        build_from_file(file, isa, selection, "ia_tcnn", pick, IaTcnn::build)
+        build_from_file(
+            file,
+            isa,
+            selection,
+            NetworkKind::IaTcnn,
+            pick,
+            IaTcnn::build,
+        )
     }
 
     /// Builds the network for `config` from the tensors `take` hands out

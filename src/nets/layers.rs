@@ -7,16 +7,16 @@ use crate::io::weights::{TensorTaker, WeightFile};
 use crate::kernels::Isa;
 use crate::kernels::calibrate::Selection;
 use crate::kernels::conv1d::PackedConv1d;
-use crate::nets::config::NetworkConfig;
+use crate::nets::config::{NetworkConfig, NetworkKind};
 
-/// Builds network `name` from `file`: `pick` selects its config (None for
+/// Builds a `kind` network from `file`: `pick` selects its config (None for
 /// another network), `build` takes and packs its tensors. Config problems,
 /// tensor problems and unexpected tensors come back as one error.
 pub(crate) fn build_from_file<C, N>(
     file: &WeightFile,
     isa: Isa,
     selection: Selection<'_>,
-    name: &str,
+    kind: NetworkKind,
     pick: fn(NetworkConfig) -> Option<C>,
     build: fn(C, Isa, Selection<'_>, &mut TensorTaker<'_>) -> Option<N>,
 ) -> Result<N> {
@@ -29,7 +29,7 @@ pub(crate) fn build_from_file<C, N>(
     let Some(config) = pick(config) else {
         return Err(Error::invalid(
             file.source(),
-            format!("holds a {other} network, not {name}"),
+            format!("holds a {other} network, not {}", kind.name()),
         ));
     };
     let mut take = file.taker();

@@ -18,7 +18,7 @@ use crate::kernels::isa::Isa;
 use crate::kernels::tile::Activation;
 use crate::kernels::vmath;
 use crate::nets::attenet::{Attenet, AttenetWorkspace, LightState};
-use crate::nets::config::{NcpConfig, NetworkConfig};
+use crate::nets::config::{NcpConfig, NetworkConfig, NetworkKind};
 use crate::nets::ia_tcnn::{IaTcnn, IaTcnnWorkspace, Prediction, Trace};
 use crate::nets::layers::{build_from_file, take_linear};
 use crate::scene::Profile;
@@ -94,7 +94,7 @@ impl Ncp {
             NetworkConfig::Ncp(c) => Some(c),
             _ => None,
         };
-        build_from_file(file, isa, selection, "ncp", pick, Ncp::build)
+        build_from_file(file, isa, selection, NetworkKind::Ncp, pick, Ncp::build)
     }
 
     pub(crate) fn build(
