@@ -2,7 +2,7 @@
 //! lower layer names a higher one, or when the files of one layer import
 //! each other in a cycle.
 //!
-//! The layers, lowest first ([`LAYERS`]): `error`; `kernels`; `scene`;
+//! The layers, lowest first ([`LAYERS`]): `error`; `random`; `kernels`; `scene`;
 //! `io`; `nets`; `crossing`; `eval`; `ros2`; `cli`. A file may name (by
 //! `use crate::X`, a `crate::X::` path, a `use` relative to its own module
 //! or, in the command line, a `streetcross::X` path, outside comments and
@@ -18,12 +18,12 @@ use std::fs;
 use std::path::{Path, PathBuf};
 
 /// The layers, lowest first: each may use only itself and those before it.
-const LAYERS: [&str; 9] = [
-    "error", "kernels", "scene", "io", "nets", "crossing", "eval", "ros2", "cli",
+const LAYERS: [&str; 10] = [
+    "error", "random", "kernels", "scene", "io", "nets", "crossing", "eval", "ros2", "cli",
 ];
 
 /// The layers whose files must not import each other in a cycle: all.
-const CYCLE_CHECKED: [&str; 9] = LAYERS;
+const CYCLE_CHECKED: [&str; 10] = LAYERS;
 
 /// One source file: its module path (`["io", "weights"]`) and its code
 /// with comments, strings and character literals blanked.
