@@ -106,9 +106,11 @@ pub(crate) struct Operands<'a> {
 
 /// `acc[r][v] += sum_{g,k} a[g][r][k] * w[g][k][v]`.
 ///
-/// Each segment's rows and weights are sliced once, outside the loop over
-/// its `run` values, so that loop indexes slices of known length and carries
-/// no bounds checks.
+/// The one place where kernel data is read through raw pointers: the
+/// microkernel's loop over a segment's values must carry no bounds checks
+/// (sliced rows leave one per value, which the compiler does not remove for
+/// several rows), so every address the loops reach is checked against the
+/// slices here, once per call, and the loops then read unchecked.
 ///
 /// # Panics
 /// If `op` reaches past its slices (a kernel bug).
@@ -119,17 +121,43 @@ pub(crate) fn accumulate<S: Simd, const M: usize, const NV: usize>(
     op: Operands<'_>,
 ) {
     let nr = NV * S::LANES;
-    let segment_weights = op.run * nr;
-    for g in 0..op.segments {
-        let wg = &op.w[g * segment_weights..][..segment_weights];
-        let ag = &op.a[g * op.segment_stride..];
-        let rows: [&[f32]; M] = std::array::from_fn(|r| &ag[r * op.row_step..][..op.run]);
-        for (wk, k) in wg.chunks_exact(nr).zip(0..op.run) {
-            let wv: [S::V; NV] = std::array::from_fn(|v| s.load_slice(&wk[v * S::LANES..]));
-            for (acc_row, row) in acc.iter_mut().zip(&rows) {
-                let x = s.splat(row[k]);
-                for v in 0..NV {
-                    acc_row[v] = s.mul_add(x, wv[v], acc_row[v]);
+    if M == 0 || op.segments == 0 || op.run == 0 {
+        return;
+    }
+    // The last value read: segment `segments - 1`, row `M - 1`, value
+    // `run - 1`; the addresses grow with each index. The weights: the
+    // segments' `segments * run` rows of `nr`.
+    let a_end = (op.segments - 1)
+        .checked_mul(op.segment_stride)
+        .and_then(|n| n.checked_add((M - 1).checked_mul(op.row_step)?))
+        .and_then(|n| n.checked_add(op.run));
+    let w_end = op
+        .segments
+        .checked_mul(op.run)
+        .and_then(|n| n.checked_mul(nr));
+    assert!(
+        a_end.is_some_and(|end| end <= op.a.len()) && w_end.is_some_and(|end| end <= op.w.len()),
+        "accumulate reaches past its operands"
+    );
+    let (a, w) = (op.a.as_ptr(), op.w.as_ptr());
+    // SAFETY: every offset below is at most the last one checked above:
+    // `g * segment_stride + r * row_step + k < a_end <= a.len()` and
+    // `(g * run + k) * nr + v * LANES + LANES <= w_end <= w.len()`.
+    unsafe {
+        for g in 0..op.segments {
+            let ag = a.add(g * op.segment_stride);
+            let wg = w.add(g * op.run * nr);
+            for k in 0..op.run {
+                let wk = wg.add(k * nr);
+                let mut wv = [s.splat(0.0); NV];
+                for (v, slot) in wv.iter_mut().enumerate() {
+                    *slot = s.load(wk.add(v * S::LANES));
+                }
+                for (r, acc_row) in acc.iter_mut().enumerate() {
+                    let x = s.splat(*ag.add(r * op.row_step + k));
+                    for v in 0..NV {
+                        acc_row[v] = s.mul_add(x, wv[v], acc_row[v]);
+                    }
                 }
             }
         }
