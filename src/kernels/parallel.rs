@@ -397,7 +397,8 @@ fn worker_loop(shared: &Shared, me: usize) {
 
 /// A raw pointer that may cross threads: the base of a buffer that the
 /// items of one call write in disjoint parts ([`ThreadPool::run_split`],
-/// [`OutputGrid`]). Never public: every dereference is in this file.
+/// [`OutputGrid`], [`TileGrid`]). Never public: every dereference is in
+/// this file.
 #[derive(Clone, Copy, Debug)]
 struct SendPtr(*mut f32);
 
@@ -914,6 +915,53 @@ mod tests {
                     assert_eq!(h.load(Ordering::Relaxed), usize::from(i < items));
                 }
             }
+        }
+    }
+
+    /// Every item writes 1 into each value of its blocks: no value may be
+    /// reached twice, and exactly the values of the layout's rows are.
+    #[test]
+    fn output_blocks_are_disjoint_and_cover_the_layout() {
+        let pool = ThreadPool::new(2).unwrap();
+        let image = ImageLayout::bordered(2, 3, 5, 7, 1);
+        let seq = SeqLayout {
+            batch: 3,
+            len: 4,
+            channels: 5,
+            pad: 2,
+        };
+        // (blocks, buffer length, values the blocks hold)
+        let cases = [
+            (Blocks::rows(6, 4, 3).with_col_blocks(4), 6 * 13, 6 * 12),
+            (
+                Blocks::seq_rows(seq, 3),
+                seq.buffer_len() + 3,
+                seq.batch * 3 * seq.channels,
+            ),
+            (
+                Blocks::image_rows(image).with_col_blocks(3),
+                image.buffer_len(),
+                image.batch * image.h * image.w * image.c,
+            ),
+        ];
+        for (blocks, len, want) in cases {
+            let hits: Vec<AtomicUsize> = (0..len).map(|_| AtomicUsize::new(0)).collect();
+            let mut buffer = vec![0.0f32; len];
+            let base = buffer.as_ptr() as usize;
+            let mut grid = OutputGrid::new(&mut buffer, blocks);
+            pool.run_grid([&mut grid], &|_, [mut block]| {
+                for r in 0..block.rows {
+                    for v in block.row_mut(r) {
+                        *v += 1.0;
+                        let at = (v as *mut f32 as usize - base) / 4;
+                        hits[at].fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+            })
+            .unwrap();
+            assert!(hits.iter().all(|h| h.load(Ordering::Relaxed) <= 1));
+            let written = buffer.iter().filter(|&&v| v == 1.0).count();
+            assert_eq!(written, want, "{blocks:?}");
         }
     }
 
