@@ -256,13 +256,14 @@ impl TiledKernel for SeResidual<'_> {
             let r = &self.r.0[rl.pixel(b, py, px)];
             let shortcut = &self.shortcut.0[self.shortcut.1.pixel(b, py, px)];
             let a_pixel = a_out.row_mut(px);
+            let mut y_pixel = y_out.as_mut().map(|y| y.row_mut(px));
             for (c, width) in chunks::<S>(rl.c) {
                 let r = load_partial(s, &r[c..], width);
                 let sc = load_partial(s, &shortcut[c..], width);
                 let z = load_partial(s, &z[c..], width);
                 let y = s.mul_add(r, z, sc);
-                if let Some(y_out) = &mut y_out {
-                    store_partial(s, &mut y_out.row_mut(px)[c..], y, width);
+                if let Some(y_pixel) = &mut y_pixel {
+                    store_partial(s, &mut y_pixel[c..], y, width);
                 }
                 let scale = load_partial(s, &self.scale[c..], width);
                 let shift = load_partial(s, &self.shift[c..], width);
