@@ -576,8 +576,10 @@ def run_engine_bench(engine: Path, case: Path, meta: dict, threads: int, iters: 
     for line in reversed(proc.stdout.strip().splitlines()):
         if line.startswith("{"):
             out = json.loads(line)
-            return {"median_ms": out["median_ms"], "p90_ms": out["p90_ms"], "iters": out.get("iters"), "isa": out.get("isa"),
-                    "conv_algorithms": out.get("conv_algorithms")}
+            got = {"median_ms": out["median_ms"], "p90_ms": out["p90_ms"], "iters": out.get("iters"), "isa": out.get("isa")}
+            if out.get("conv_algorithms") is not None:
+                got["conv_algorithms"] = out["conv_algorithms"]
+            return got
     return {"error": f"engine bench exited 0 but printed no JSON object (stdout {proc.stdout.strip()[:200]!r}); "
                      "does this binary have the bench command yet?"}
 

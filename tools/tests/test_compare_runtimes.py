@@ -126,6 +126,16 @@ def test_engine_bench_parses_its_json_line(tmp_path):
     assert got == {"median_ms": 0.2, "p90_ms": 0.25, "iters": 5, "isa": "avx2"}
 
 
+def test_engine_bench_keeps_the_conv_algorithms_and_passes_calibrate(tmp_path, monkeypatch):
+    line = ('{"network":"ia_tcnn","batch":1,"threads":1,"isa":"avx2","iters":5,"median_ms":0.2,"p90_ms":0.25,'
+            '"calibrated":true,"conv_algorithms":["direct","toom-cook-4"]}')
+    # The fake engine prints the line only when --calibrate reached it.
+    engine = fake_engine(tmp_path, f"case \"$*\" in *--calibrate*) echo '{line}';; *) exit 3;; esac")
+    monkeypatch.setattr(cr, "_ENGINE_CALIBRATE", [True])
+    got = cr.run_engine_bench(engine, tmp_path, {"kind": "ia_tcnn", "batch": 1}, 1, 5)
+    assert got["conv_algorithms"] == ["direct", "toom-cook-4"]
+
+
 def test_engine_without_bench_or_binary_is_a_clear_error(tmp_path):
     engine = fake_engine(tmp_path, "echo \"error: unknown command 'bench'\" >&2; exit 2")
     got = cr.run_engine_bench(engine, tmp_path, {"kind": "ia_tcnn", "batch": 1}, 1, 5)
