@@ -214,14 +214,17 @@ fn map_inplace<S: Simd, O: Op>(s: S, x: &mut [f32]) {
     const { assert!(S::LANES <= MAX_LANES) };
     let mut chunks = x.chunks_exact_mut(S::LANES);
     for c in &mut chunks {
-        s.store_slice(c, O::apply(s, s.load_slice(c)));
+        let p = c.as_mut_ptr();
+        // SAFETY: `p` points to the `S::LANES` f32 of `c`.
+        unsafe { s.store(p, O::apply(s, s.load(p))) };
     }
     let tail = chunks.into_remainder();
     if !tail.is_empty() {
         let mut buf = [0.0f32; MAX_LANES];
         buf[..tail.len()].copy_from_slice(tail);
-        let y = O::apply(s, s.load_slice(&buf));
-        s.store_slice(&mut buf, y);
+        let p = buf.as_mut_ptr();
+        // SAFETY: `p` points to `MAX_LANES >= S::LANES` f32 of `buf`.
+        unsafe { s.store(p, O::apply(s, s.load(p))) };
         tail.copy_from_slice(&buf[..tail.len()]);
     }
 }
@@ -248,10 +251,12 @@ fn softmax_rows_body<S: Simd>(s: S, x: &mut [f32], row_len: usize) {
 
         let mut vmax = s.splat(f32::NEG_INFINITY);
         for c in body.chunks_exact(lanes) {
-            vmax = s.max(vmax, s.load_slice(c));
+            // SAFETY: `c` holds exactly `S::LANES` f32.
+            vmax = s.max(vmax, unsafe { s.load(c.as_ptr()) });
         }
         if !tail.is_empty() {
-            vmax = s.max(vmax, s.load_slice(&buf));
+            // SAFETY: `buf` holds `MAX_LANES >= S::LANES` f32.
+            vmax = s.max(vmax, unsafe { s.load(buf.as_ptr()) });
         }
         // Subtracting the max keeps every exponent <= 0: no overflow, and the
         // largest term is exactly 1, so the sum is at least 1.
@@ -259,23 +264,32 @@ fn softmax_rows_body<S: Simd>(s: S, x: &mut [f32], row_len: usize) {
 
         let mut vsum = s.splat(0.0);
         for c in body.chunks_exact_mut(lanes) {
-            let e = exp_v(s, s.sub(s.load_slice(c), m));
-            s.store_slice(c, e);
+            let p = c.as_mut_ptr();
+            // SAFETY: `p` points to the `S::LANES` f32 of `c`.
+            let e = exp_v(s, s.sub(unsafe { s.load(p) }, m));
+            // SAFETY: as above.
+            unsafe { s.store(p, e) };
             vsum = s.add(vsum, e);
         }
         if !tail.is_empty() {
-            let e = exp_v(s, s.sub(s.load_slice(&buf), m));
+            let p = buf.as_mut_ptr();
+            // SAFETY: `p` points to `MAX_LANES >= S::LANES` f32 of `buf`.
+            let e = exp_v(s, s.sub(unsafe { s.load(p) }, m));
             vsum = s.add(vsum, e);
-            s.store_slice(&mut buf, e);
+            // SAFETY: as above.
+            unsafe { s.store(p, e) };
         }
 
         let inv = s.splat(1.0 / s.reduce_add(vsum));
         for c in body.chunks_exact_mut(lanes) {
-            s.store_slice(c, s.mul(s.load_slice(c), inv));
+            let p = c.as_mut_ptr();
+            // SAFETY: `p` points to the `S::LANES` f32 of `c`.
+            unsafe { s.store(p, s.mul(s.load(p), inv)) };
         }
         if !tail.is_empty() {
-            let y = s.mul(s.load_slice(&buf), inv);
-            s.store_slice(&mut buf, y);
+            let p = buf.as_mut_ptr();
+            // SAFETY: `p` points to `MAX_LANES >= S::LANES` f32 of `buf`.
+            unsafe { s.store(p, s.mul(s.load(p), inv)) };
             tail.copy_from_slice(&buf[..tail.len()]);
         }
     }
