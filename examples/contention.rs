@@ -167,8 +167,7 @@ fn run(args: &[String]) -> Result<bool, String> {
             .map_err(|e| e.to_string())
     };
     let mut robots = [load(1)?, load(default_threads)?];
-    let image =
-        decode_file("tests/golden/images/scene_rgb.png".as_ref()).map_err(|e| e.to_string())?;
+    let image = decode_file("tests/golden/images/scene_rgb.png").map_err(|e| e.to_string())?;
     let (mut tracks, now) = scene(&robots[0]).map_err(|e| e.to_string())?;
     let window = tracks.window().map_err(|e| e.to_string())?.clone();
     let mut decision = Decision::default();

@@ -55,7 +55,7 @@ fn run() -> streetcross::Result<()> {
     // Kept across ticks: after the first, a decision allocates nothing.
     let mut decision = Decision::default();
     let mut window = robot.tracker(64)?;
-    let image = decode_file(camera.as_ref())?;
+    let image = decode_file(camera)?;
 
     // The replayed tracker output, grouped into frames by timestamp.
     let table = read_csv(tracks.as_ref())?;

@@ -135,8 +135,7 @@ fn run() -> Result<bool, String> {
         .map(|(ms, d)| (ms as f64 / 1e3, d))
         .collect();
     let period = frames.last().map_or(0.0, |f| f.0) + 0.4;
-    let original =
-        decode_file("tests/golden/images/scene_rgb.png".as_ref()).map_err(|e| e.to_string())?;
+    let original = decode_file("tests/golden/images/scene_rgb.png").map_err(|e| e.to_string())?;
     let mut image = original.clone();
     let most = frames.iter().map(|f| f.1.len()).max().unwrap_or(0);
     let mut tracks = robot.tracker(most.max(1)).map_err(|e| e.to_string())?;

@@ -21,7 +21,7 @@
 //!     let safety = Safety { allow_untrained: true, deadline: Some(Duration::from_millis(200)), ..Safety::default() };
 //!     robot.set_safety(safety);
 //!     let mut tracks = robot.tracker(64)?; // streaming window, bounded memory
-//!     let camera = decode_file("tests/golden/images/scene_rgb.png".as_ref())?;
+//!     let camera = decode_file("tests/golden/images/scene_rgb.png")?;
 //!     for tick in 0..8 {
 //!         let t = tick as f64 * 0.4; // seconds, on the tracker's clock
 //!         let (x, y) = (4.0 - 0.5 * t as f32, 2.0); // metres

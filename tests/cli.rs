@@ -284,6 +284,53 @@ fn decide_replays_the_tracks_one_decision_per_tick() {
 }
 
 #[test]
+fn tracks_from_standard_input_equal_the_file() {
+    use std::io::Write;
+    let args = [
+        "decide",
+        "--weights",
+        "tests/golden/arcp_avg.safetensors",
+        "--image",
+        "tests/golden/images/scene_rgb.png",
+        "--allow-untrained",
+        "--json",
+        "--tracks",
+    ];
+    let from_file = streetcross(&[&args[..], &["examples/data/street_scene.csv"]].concat());
+    assert!(from_file.status.success(), "{}", text(&from_file));
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_streetcross"))
+        .args(args)
+        .arg("-")
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let csv = std::fs::read(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/data/street_scene.csv"),
+    )
+    .unwrap();
+    child.stdin.take().unwrap().write_all(&csv).unwrap();
+    let from_stdin = child.wait_with_output().unwrap();
+    assert!(from_stdin.status.success(), "{}", text(&from_stdin));
+    // The same decisions; only the per-stage timings differ between runs.
+    let decisions = |out: &[u8]| -> Vec<serde_json::Value> {
+        String::from_utf8_lossy(out)
+            .lines()
+            .map(|l| {
+                let mut d: serde_json::Value = serde_json::from_str(l).unwrap();
+                d.as_object_mut().unwrap().remove("timings_ms");
+                d
+            })
+            .collect()
+    };
+    let want = decisions(&from_file.stdout);
+    assert_eq!(want.len(), 30);
+    assert_eq!(decisions(&from_stdin.stdout), want);
+}
+
+#[test]
 fn a_bad_track_file_names_the_line() {
     let bad = scratch("bad_tracks.csv");
     std::fs::write(

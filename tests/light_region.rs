@@ -30,7 +30,7 @@ fn scratch(name: &str) -> PathBuf {
 /// The 400 x 300 test scene; its traffic-light housing spans columns
 /// 170..230 and rows 40..250.
 fn scene() -> Rgb {
-    decode_file(&golden("images/scene_rgb.png")).unwrap()
+    decode_file(golden("images/scene_rgb.png")).unwrap()
 }
 
 const LIGHT: Roi = Roi {

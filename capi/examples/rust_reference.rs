@@ -62,7 +62,7 @@ fn run() -> streetcross::Result<()> {
         ..robot.safety()
     });
     let mut tracks = robot.tracker(64)?;
-    let camera = decode_file(&root.join(CAMERA))?;
+    let camera = decode_file(root.join(CAMERA))?;
     write_ppm(&out_dir.join("scene.ppm"), &camera)?;
     let table = read_csv(&root.join(TRACKS))?;
     // Frames in file order of their first row, grouped by time, as the

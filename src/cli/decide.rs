@@ -11,15 +11,29 @@ use streetcross::crossing::{
     CrossingPredictor, Decision, Light, LightState, Mode, Safety, untrained,
 };
 use streetcross::io::image::{Rgb, decode_file};
-use streetcross::io::tracks::{SOCIAL_GAN_FPS, TrackTable, read_csv, read_social_gan};
+use streetcross::io::tracks::{
+    SOCIAL_GAN_FPS, TrackTable, parse_csv, parse_social_gan, read_csv, read_social_gan,
+};
 use streetcross::kernels::ThreadPool;
 use streetcross::nets::Network;
 use streetcross::nets::ia_tcnn::IaTcnn;
 use streetcross::scene::window::WindowBuilder;
 
 /// Reads a track file: `.csv` (t,track_id,class,x,y,v,yaw) or the ETH/UCY
-/// Social-GAN text format (anything else).
+/// Social-GAN text format (anything else); `-` reads standard input, as CSV
+/// when its first line is the CSV header and as Social-GAN text otherwise.
 pub fn read_tracks(path: &str) -> streetcross::Result<TrackTable> {
+    if path == "-" {
+        let mut text = String::new();
+        std::io::Read::read_to_string(&mut std::io::stdin(), &mut text)
+            .map_err(|e| streetcross::Error::io("<stdin>", e))?;
+        let is_csv = text.trim_start().starts_with("t,");
+        return if is_csv {
+            parse_csv(&text, "<stdin>")
+        } else {
+            parse_social_gan(&text, "<stdin>", SOCIAL_GAN_FPS)
+        };
+    }
     let p = Path::new(path);
     if p.extension().is_some_and(|e| e.eq_ignore_ascii_case("csv")) {
         read_csv(p)

@@ -134,7 +134,8 @@ Replays the tracks T tick by tick through the ARCP model W: every distinct
 timestamp is one frame pushed into the streaming window, then one decision.
 Decisions are fail-safe: any problem gives DON'T CROSS with the reason.
   --tracks T         .csv with header t,track_id,class,x,y,v,yaw (v, yaw may be empty),
-                     or an ETH/UCY Social-GAN text file (frame ped x y; 25 frames/s)
+                     or an ETH/UCY Social-GAN text file (frame ped x y; 25 frames/s);
+                     - reads standard input (CSV when it starts with the header)
   --image I          one camera image (JPEG/PNG) used at every tick
   --frames DIR       camera frames named by timestamp in seconds (12.4.jpg); each tick
                      uses the newest frame at or before it, if at most 1 s old

@@ -272,7 +272,8 @@ impl Rgb {
 ///
 /// Files larger than [`MAX_DECODE_BYTES`] are refused without being read
 /// whole. See [`decode_bytes`] for the rest.
-pub fn decode_file(path: &Path) -> Result<Rgb> {
+pub fn decode_file(path: impl AsRef<Path>) -> Result<Rgb> {
+    let path = path.as_ref();
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
     let hint = file.metadata().map(|m| m.len()).unwrap_or(0);
     // `take` bounds the read even if the file grows or is not a regular file.
