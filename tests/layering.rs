@@ -623,7 +623,7 @@ fn the_checks_see_code_not_comments() {
         SourceFile {
             path: "io/b.rs".into(),
             module: vec!["io".into(), "b".into()],
-            code: "fn f() -> crate::io::a::Y { todo!() }\nuse crate::nets::Z;\n".into(),
+            code: "fn f() -> crate::io::a::Y { Y }\nuse crate::nets::Z;\n".into(),
         },
         SourceFile {
             path: "nets/mod.rs".into(),

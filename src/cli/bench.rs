@@ -59,11 +59,7 @@ pub fn bench(mut args: Args) -> Result<()> {
     if calibrate {
         // Each conv layer's algorithm timed at this call's threads and
         // batch: an agent-frame IA-TCNN runs one sequence per valid agent.
-        let tcnn = match &net {
-            Network::IaTcnn(n) => Some(n.config()),
-            Network::Arcp(n) => n.tcnn().map(|t| t.config()),
-            _ => None,
-        };
+        let tcnn = net.ia_tcnn().map(|t| t.config());
         let agent = tcnn.is_some_and(|c| c.frame == Frame::Agent);
         let agents = match (agent, valid) {
             (true, Some(v)) => v.max(1),
@@ -256,15 +252,8 @@ fn parse_frame(text: &str) -> Result<(usize, usize)> {
 /// The algorithm of every conv layer chosen at load, in order: IA-TCNN's
 /// causal convs, then AtteNet's 3x3 convs.
 fn conv_algorithms(net: &Network) -> Vec<&'static str> {
-    let (tcnn, attenet) = match net {
-        Network::IaTcnn(n) => (Some(n), None),
-        Network::Attenet(n) => (None, Some(n)),
-        Network::Arcp(n) => (n.tcnn(), n.attenet()),
-        Network::Ncp(n) => (Some(n.tcnn()), Some(n.attenet())),
-        Network::Forest(_) => (None, None),
-    };
-    let mut names = tcnn.map_or(Vec::new(), |t| t.conv_algorithms());
-    if let Some(a) = attenet {
+    let mut names = net.ia_tcnn().map_or(Vec::new(), |t| t.conv_algorithms());
+    if let Some(a) = net.attenet() {
         names.extend(a.conv3x3_choices().iter().map(|(_, c)| c.chosen.name()));
     }
     names

@@ -10,7 +10,7 @@ use streetcross::io::weights::WeightFile;
 use streetcross::kernels::ThreadPool;
 use streetcross::kernels::algorithm::{Conv1dAlgorithm, Conv3x3Algorithm};
 use streetcross::kernels::calibrate::{LayerChoice, Selection};
-use streetcross::nets::config::{Frame, IaTcnnConfig};
+use streetcross::nets::config::Frame;
 use streetcross::nets::{Network, forest};
 
 pub fn inspect(mut args: Args) -> Result<()> {
@@ -35,7 +35,7 @@ pub fn inspect(mut args: Args) -> Result<()> {
     if calibrate {
         // Rebuilt with every conv algorithm timed on this CPU; an
         // agent-frame IA-TCNN at half its slots unless --agents says.
-        let n_max = tcnn_config(&net).map_or(1, |c| c.n_max);
+        let n_max = net.ia_tcnn().map_or(1, |t| t.config().n_max);
         let agents = agents.unwrap_or(n_max.div_ceil(2)).max(1);
         let pool = ThreadPool::new(threads)?;
         let selection = Selection::Measure {
@@ -60,15 +60,10 @@ pub fn inspect(mut args: Args) -> Result<()> {
         }
         Network::Forest(_) => (0, 0),
     };
-    let algorithms = match &net {
-        Network::IaTcnn(n) => n.conv_algorithms(),
-        Network::Arcp(n) => n.tcnn().map_or(Vec::new(), |t| t.conv_algorithms()),
-        Network::Ncp(n) => n.tcnn().conv_algorithms(),
-        Network::Attenet(_) | Network::Forest(_) => Vec::new(),
-    };
+    let algorithms = net.ia_tcnn().map_or(Vec::new(), |t| t.conv_algorithms());
     // The IA-TCNN's frame, with its defaults filled in (a file may leave
     // them out).
-    let tcnn = tcnn_config(&net);
+    let tcnn = net.ia_tcnn().map(|t| t.config());
     let agent = tcnn.filter(|c| c.frame == Frame::Agent);
     let tensors: Vec<Value> = file
         .infos()
@@ -236,15 +231,8 @@ impl CalibrationRow {
 /// Every conv layer whose algorithm is chosen at load: IA-TCNN's causal
 /// convs and AtteNet's 3x3 convs, of the network or its sub-networks.
 fn calibration_rows(net: &Network) -> Vec<CalibrationRow> {
-    let (tcnn, attenet) = match net {
-        Network::IaTcnn(n) => (Some(n), None),
-        Network::Attenet(n) => (None, Some(n)),
-        Network::Arcp(n) => (n.tcnn(), n.attenet()),
-        Network::Ncp(n) => (Some(n.tcnn()), Some(n.attenet())),
-        Network::Forest(_) => (None, None),
-    };
     let mut rows = Vec::new();
-    if let Some(t) = tcnn {
+    if let Some(t) = net.ia_tcnn() {
         for (i, c) in t.conv_choices().iter().enumerate() {
             rows.push(CalibrationRow::new(
                 format!("ia_tcnn conv {i}"),
@@ -253,7 +241,7 @@ fn calibration_rows(net: &Network) -> Vec<CalibrationRow> {
             ));
         }
     }
-    if let Some(a) = attenet {
+    if let Some(a) = net.attenet() {
         for (unit, c) in a.conv3x3_choices() {
             rows.push(CalibrationRow::new(
                 format!("attenet {unit}.conv2"),
@@ -298,15 +286,5 @@ fn print_calibration(
             r.chosen,
             times.join(", ")
         );
-    }
-}
-
-/// The network's IA-TCNN config (its own or its motion stream's).
-fn tcnn_config(net: &Network) -> Option<&IaTcnnConfig> {
-    match net {
-        Network::IaTcnn(n) => Some(n.config()),
-        Network::Arcp(n) => n.tcnn().map(|t| t.config()),
-        Network::Ncp(n) => Some(n.tcnn().config()),
-        Network::Attenet(_) | Network::Forest(_) => None,
     }
 }

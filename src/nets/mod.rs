@@ -113,6 +113,26 @@ impl Network {
         }
     }
 
+    /// The IA-TCNN it runs: itself, or ARCP's or NCP's motion stream.
+    pub fn ia_tcnn(&self) -> Option<&IaTcnn> {
+        match self {
+            Network::IaTcnn(n) => Some(n),
+            Network::Arcp(n) => n.tcnn(),
+            Network::Ncp(n) => Some(n.tcnn()),
+            Network::Attenet(_) | Network::Forest(_) => None,
+        }
+    }
+
+    /// The AtteNet it runs: itself, or ARCP's or NCP's image stream.
+    pub fn attenet(&self) -> Option<&Attenet> {
+        match self {
+            Network::Attenet(n) => Some(n),
+            Network::Arcp(n) => n.attenet(),
+            Network::Ncp(n) => Some(n.attenet()),
+            Network::IaTcnn(_) | Network::Forest(_) => None,
+        }
+    }
+
     /// The config's `network` name.
     pub fn name(&self) -> &'static str {
         self.kind().name()
