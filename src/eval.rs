@@ -5,7 +5,7 @@
 //! ([`trajectory::evaluate`], over a [`trajectory::Predictor`] for every
 //! model and baseline):
 //! - [`eth_ucy`]: the Social-GAN ETH/UCY protocol on the shipped test
-//!   scenes;
+//!   scenes, and the window tensors of any split for a trainer;
 //! - [`datasets`]: L-CAS, DUT (own splits, the `pose` profile) and any
 //!   TrajNet++ file, and the window tensors a trainer learns from.
 //!
@@ -15,7 +15,8 @@
 //! [`scenarios`]), the traffic-light classifier by [`lights`].
 //!
 //! Imports run one way: `data` and `prob` are leaves; `trajectory` uses
-//! them; the protocols (`eth_ucy`, `datasets`) use `trajectory`;
+//! them; the protocols (`eth_ucy`, `datasets`) use `trajectory`, and
+//! `eth_ucy` writes its tensors with `datasets`' window file;
 //! `crossing` uses `datasets` and `trajectory`; `scenarios` uses all of
 //! them.
 

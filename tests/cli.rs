@@ -508,3 +508,294 @@ fn plot_creates_missing_folders_like_run_does() {
     let bytes = std::fs::read(&out).expect("the PNG was written");
     assert!(bytes.starts_with(b"\x89PNG"));
 }
+
+/// A position that encodes (frame, pedestrian), so any misalignment shows.
+fn xy_of(frame: f64, ped: u64) -> (f32, f32) {
+    ((ped as f64 * 100.0 + frame / 10.0) as f32, -(ped as f32))
+}
+
+/// A Social-GAN folder `<dir>/hotel/train/{a,b}.txt` (frame ids and
+/// pedestrian ids written as floats, as in the data).
+///
+/// `a.txt`: 22 distinct frames, 0, 10, ..., 190, then 500 and 510 (a gap is
+/// not a break), so 3 windows. Per frame the rows come in the order 7, 3, 5,
+/// 9, 8 (not by id). Ped 7 is in every frame; ped 8 in frames 0..=19; ped 3
+/// from index 2 on; ped 5 at indices 2..=10; ped 9 from index 12 on (only
+/// ever in a window's future: never a slot). Scored: window 0 has 7 and 8,
+/// window 1 only 7, window 2 has 3 and 7.
+///
+/// `b.txt`: 21 frames; ped 1 at indices 0..=4, ped 2 at 3..=20: 2 windows,
+/// neither with a scored agent.
+fn social_gan_folder(name: &str) -> PathBuf {
+    let dir = scratch(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    let train = dir.join("hotel").join("train");
+    std::fs::create_dir_all(&train).unwrap();
+    let frames: Vec<f64> = (0..20)
+        .map(|i| 10.0 * f64::from(i))
+        .chain([500.0, 510.0])
+        .collect();
+    let mut a = String::new();
+    for (i, &f) in frames.iter().enumerate() {
+        for ped in [7u64, 3, 5, 9, 8] {
+            let here = match ped {
+                3 => i >= 2,
+                5 => (2..=10).contains(&i),
+                9 => i >= 12,
+                8 => i <= 19,
+                _ => true,
+            };
+            if here {
+                let (x, y) = xy_of(f, ped);
+                a.push_str(&format!("{f:.1}\t{ped}.0\t{x}\t{y}\n"));
+            }
+        }
+    }
+    std::fs::write(train.join("a.txt"), a).unwrap();
+    let mut b = String::new();
+    for i in 0..21u32 {
+        let f = 10.0 * f64::from(i);
+        for ped in [1u64, 2] {
+            if (ped == 1 && i <= 4) || (ped == 2 && i >= 3) {
+                let (x, y) = xy_of(f, ped);
+                b.push_str(&format!("{f:.1}\t{ped}.0\t{x}\t{y}\n"));
+            }
+        }
+    }
+    std::fs::write(train.join("b.txt"), b).unwrap();
+    dir
+}
+
+/// The `__metadata__` of a safetensors file.
+fn metadata(path: &std::path::Path) -> serde_json::Value {
+    let bytes = std::fs::read(path).unwrap();
+    let len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + len]).unwrap();
+    header["__metadata__"].clone()
+}
+
+#[test]
+fn export_windows_eth_ucy_keeps_windows_by_min_scored() {
+    let dir = social_gan_folder("eth_ucy_export");
+    let export = |min_scored: Option<&str>, n_max: &str, out: &str| {
+        let out = dir.join(out);
+        let mut args = vec![
+            "export-windows",
+            "--dataset",
+            "eth_ucy",
+            "--scene",
+            "hotel",
+            "--split",
+            "train",
+            "--data",
+            dir.to_str().unwrap(),
+            "--n-max",
+            n_max,
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        if let Some(k) = min_scored {
+            args.extend(["--min-scored", k]);
+        }
+        let o = streetcross(&args);
+        assert!(o.status.success(), "{}", text(&o));
+        (out, text(&o))
+    };
+
+    // --min-scored 0: every window, file by file.
+    let (all, said) = export(Some("0"), "4", "all.safetensors");
+    assert!(said.contains("5 windows"), "{said}");
+    let t = streetcross::io::tensor_file::read_tensors(&all).unwrap();
+    assert_eq!(t["window"].shape, [5, 4, 8, 2]);
+    assert_eq!(t["mask"].shape, [5, 4, 8]);
+    assert_eq!(t["future"].shape, [5, 4, 12, 2]);
+    assert_eq!(t["future_mask"].shape, [5, 4, 12]);
+    assert_eq!(t["scored"].shape, [5, 4]);
+    let m = metadata(&all);
+    assert_eq!(m["dataset"], "eth_ucy");
+    assert_eq!(m["scene"], "hotel");
+    assert_eq!(m["split"], "train");
+    assert_eq!(m["min_scored"], "0");
+    assert_eq!(m["profile"], "xy");
+    assert_eq!(m["t_obs"], "8");
+    assert_eq!(m["t_pred"], "12");
+    assert_eq!(m["frame_steps"], "[10,10]");
+    assert_eq!(m["files"], r#"["hotel/train/a.txt","hotel/train/b.txt"]"#);
+    assert_eq!(m["dropped_agents"], "0");
+    let keys: Vec<String> = serde_json::from_str(m["window_keys"].as_str().unwrap()).unwrap();
+    assert_eq!(
+        keys,
+        [
+            "a.txt frame index 0",
+            "a.txt frame index 1",
+            "a.txt frame index 2",
+            "b.txt frame index 0",
+            "b.txt frame index 1"
+        ]
+    );
+    let xy = |name: &str, w: usize, slot: usize, k: usize, len: usize| {
+        let o = ((w * 4 + slot) * len + k) * 2;
+        (t[name].data[o], t[name].data[o + 1])
+    };
+    let flag = |name: &str, w: usize, slot: usize, len: usize| -> Vec<f32> {
+        let o = (w * 4 + slot) * len;
+        t[name].data[o..o + len].to_vec()
+    };
+    let scored = |w: usize| t["scored"].data[w * 4..(w + 1) * 4].to_vec();
+    // Window 0: slots by first detection, ties by the smaller id: 7, 8 (frame
+    // 0), then 3, 5 (frame index 2); 9 is only in the future.
+    assert_eq!(xy("window", 0, 0, 0, 8), xy_of(0.0, 7));
+    assert_eq!(xy("window", 0, 1, 0, 8), xy_of(0.0, 8));
+    assert_eq!(flag("mask", 0, 2, 8), [0., 0., 1., 1., 1., 1., 1., 1.]);
+    assert_eq!(xy("window", 0, 2, 2, 8), xy_of(20.0, 3));
+    assert_eq!(xy("window", 0, 3, 2, 8), xy_of(20.0, 5));
+    assert_eq!(xy("window", 0, 2, 0, 8), (0.0, 0.0)); // masked: zero
+    let mut ped5 = vec![1.0; 3];
+    ped5.resize(12, 0.0); // ped 5 is seen up to index 10
+    assert_eq!(flag("future_mask", 0, 3, 12), ped5);
+    assert_eq!(scored(0), [1., 1., 0., 0.]);
+    // Window 1: the 12th future frame is frame 500 (after the gap).
+    assert_eq!(xy("future", 1, 0, 11, 12), xy_of(500.0, 7));
+    assert_eq!(flag("future_mask", 1, 1, 12)[11], 0.0); // ped 8 is gone
+    assert_eq!(scored(1), [1., 0., 0., 0.]);
+    // Window 2: all four first seen in its first frame, so by id: 3, 5, 7, 8.
+    assert_eq!(xy("window", 2, 0, 0, 8), xy_of(20.0, 3));
+    assert_eq!(xy("window", 2, 2, 0, 8), xy_of(20.0, 7));
+    assert_eq!(scored(2), [1., 0., 1., 0.]);
+    // b.txt window 0: ped 1 in the first 5 frames, ped 2 from the fourth on;
+    // neither in all 20 (kept only with --min-scored 0).
+    assert_eq!(flag("mask", 3, 0, 8), [1., 1., 1., 1., 1., 0., 0., 0.]);
+    assert_eq!(flag("mask", 3, 1, 8), [0., 0., 0., 1., 1., 1., 1., 1.]);
+    assert_eq!(xy("window", 3, 1, 3, 8), xy_of(30.0, 2));
+    assert_eq!(flag("future_mask", 3, 0, 12), [0.0; 12]);
+    assert_eq!(scored(3), [0.0; 4]);
+    assert_eq!(scored(4), [0.0; 4]);
+
+    // The evaluation protocol (the default, and --min-scored 2): windows with
+    // at least 2 scored agents only, the same tensors.
+    for (min_scored, out) in [
+        (None, "default.safetensors"),
+        (Some("2"), "two.safetensors"),
+    ] {
+        let (path, said) = export(min_scored, "4", out);
+        assert!(said.contains("2 windows"), "{said}");
+        let two = streetcross::io::tensor_file::read_tensors(&path).unwrap();
+        assert_eq!(two["window"].shape, [2, 4, 8, 2]);
+        let m = metadata(&path);
+        assert_eq!(m["min_scored"], "2");
+        let keys: Vec<String> = serde_json::from_str(m["window_keys"].as_str().unwrap()).unwrap();
+        assert_eq!(keys, ["a.txt frame index 0", "a.txt frame index 2"]);
+        for name in ["window", "mask", "future", "future_mask", "scored"] {
+            let per = t[name].data.len() / 5;
+            let want: Vec<f32> = [0, 2]
+                .iter()
+                .flat_map(|&w| t[name].data[w * per..(w + 1) * per].to_vec())
+                .collect();
+            assert_eq!(two[name].data, want, "{name}");
+        }
+    }
+
+    // N_max 3: the fourth agent of windows 0, 1 and 2 is dropped and counted.
+    let (path, said) = export(Some("0"), "3", "three.safetensors");
+    assert!(
+        said.contains("3 agents (0 of them scored) did not fit"),
+        "{said}"
+    );
+    assert_eq!(metadata(&path)["dropped_agents"], "3");
+
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn export_windows_eth_ucy_usage_errors() {
+    let out = scratch("never_eth_ucy.safetensors");
+    let out = out.to_str().unwrap();
+    let base = ["export-windows", "--split", "train", "--out", out];
+    let run = |extra: &[&str]| {
+        let args: Vec<&str> = base.iter().chain(extra).copied().collect();
+        streetcross(&args)
+    };
+    let o = run(&["--dataset", "eth_ucy", "--scene", "paris"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(
+        text(&o).contains("--scene \"paris\": expected one of eth, hotel"),
+        "{}",
+        text(&o)
+    );
+    let o = run(&["--dataset", "eth_ucy"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(
+        text(&o).contains("--dataset eth_ucy needs --scene"),
+        "{}",
+        text(&o)
+    );
+    let o = run(&["--dataset", "lcas", "--scene", "eth"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(
+        text(&o).contains("--scene is for --dataset eth_ucy"),
+        "{}",
+        text(&o)
+    );
+    let o = run(&["--dataset", "dut", "--min-scored", "0"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(
+        text(&o).contains("--min-scored is for --dataset eth_ucy"),
+        "{}",
+        text(&o)
+    );
+    let o = run(&["--dataset", "eth", "--scene", "eth"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+    assert!(
+        text(&o).contains("expected eth_ucy, lcas, dut or scenarios"),
+        "{}",
+        text(&o)
+    );
+    // A folder without the split: a data error naming it.
+    let dir = social_gan_folder("eth_ucy_no_val");
+    let o = streetcross(&[
+        "export-windows",
+        "--dataset",
+        "eth_ucy",
+        "--scene",
+        "hotel",
+        "--split",
+        "val",
+        "--data",
+        dir.to_str().unwrap(),
+        "--out",
+        out,
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(text(&o).contains("hotel/val"), "{}", text(&o));
+    // Enough windows, but none with 2 scored agents: the file is not written.
+    let dir2 = scratch("eth_ucy_none_scored");
+    let _ = std::fs::remove_dir_all(&dir2);
+    std::fs::create_dir_all(dir2.join("hotel/train")).unwrap();
+    std::fs::copy(
+        dir.join("hotel/train/b.txt"),
+        dir2.join("hotel/train/b.txt"),
+    )
+    .unwrap();
+    let o = streetcross(&[
+        "export-windows",
+        "--dataset",
+        "eth_ucy",
+        "--scene",
+        "hotel",
+        "--split",
+        "train",
+        "--data",
+        dir2.to_str().unwrap(),
+        "--out",
+        out,
+    ]);
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+    assert!(
+        text(&o).contains("no windows to export (min_scored 2)"),
+        "{}",
+        text(&o)
+    );
+    for d in [dir, dir2] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}

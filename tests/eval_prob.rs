@@ -19,7 +19,8 @@ use streetcross::eval::datasets::{
     read_trajnet_windows, trajnet_windows,
 };
 use streetcross::eval::eth_ucy::{
-    self, FRAME_DT, T_PRED, evaluate_windows, fit_cv, load_scene, read_scene_file, windows,
+    self, FRAME_DT, MIN_SCORED, T_PRED, evaluate_windows, fit_cv, load_scene, read_scene_file,
+    windows,
 };
 use streetcross::eval::prob::{Forecast, Gaussian2, ProbSums, SAMPLES, agent_stream, best_of};
 use streetcross::eval::trajectory::{
@@ -397,7 +398,7 @@ fn cv_gauss_a_maximises_the_training_likelihood() {
     let Some(dir) = shared("eth_ucy/eth/train") else {
         return;
     };
-    let train = load_scene(&dir.join("eth_ucy"), "eth", "train", None).unwrap();
+    let train = load_scene(&dir.join("eth_ucy"), "eth", "train", None, MIN_SCORED).unwrap();
     assert_eq!(
         train.windows.len(),
         2_785,
@@ -496,9 +497,9 @@ fn frame_ids_stepping_by_5_give_what_ids_doubled_give() {
     let (half, double) = (root.join("half"), root.join("double"));
     scaled_eth(&half, 1, 2); // ids step by 5
     scaled_eth(&double, 2, 1); // ids step by 20
-    let h = load_scene(&half, "eth", "test", None).unwrap();
-    let d = load_scene(&double, "eth", "test", None).unwrap();
-    let orig = load_scene(&data_dir(), "eth", "test", None).unwrap();
+    let h = load_scene(&half, "eth", "test", None, MIN_SCORED).unwrap();
+    let d = load_scene(&double, "eth", "test", None, MIN_SCORED).unwrap();
+    let orig = load_scene(&data_dir(), "eth", "test", None, MIN_SCORED).unwrap();
     assert_eq!(
         (h.frame_step(), d.frame_step(), orig.frame_step()),
         (Some(5), Some(20), Some(10))

@@ -24,13 +24,13 @@ use streetcross::nets::ia_tcnn::IaTcnn;
 use streetcross::{Error, Isa};
 
 /// The shipped copy of the five test scenes.
-const DEFAULT_DATA: &str = "data/eth_ucy";
+pub(super) const DEFAULT_DATA: &str = "data/eth_ucy";
 
 /// Where the project keeps the L-CAS and DUT data, relative to the repo.
 const SHARED_DATA: &str = "../shared/data";
 
 /// Where the project keeps the ETH/UCY training splits, relative to the repo.
-const SHARED_ETH_UCY: &str = "../shared/data/eth_ucy";
+pub(super) const SHARED_ETH_UCY: &str = "../shared/data/eth_ucy";
 
 /// The data folder of `--dataset lcas|dut`: `--data DIR`, else
 /// `../shared/data` from the current folder, else from the source tree.
@@ -577,7 +577,8 @@ fn eval_eth_ucy(mut args: Args) -> Result<()> {
                 let cv = ConstantVelocity::new(T_PRED, FRAME_DT)?;
                 if params.needs_fit(*b) {
                     let dir = eth_ucy_train_dir(train_data.as_deref(), data, scene)?;
-                    let train = eth_ucy::load_scene(&dir, scene, "train", frame_step)?;
+                    let train =
+                        eth_ucy::load_scene(&dir, scene, "train", frame_step, eth_ucy::MIN_SCORED)?;
                     let label = format!("{}", dir.join(scene).join("train").display());
                     let src = FitSource {
                         fit: eth_ucy::fit_cv(&train.windows, &label)?,
@@ -597,7 +598,7 @@ fn eval_eth_ucy(mut args: Args) -> Result<()> {
                 Model::IaTcnn(&net)
             }
         };
-        let test = eth_ucy::load_scene(data, scene, "test", frame_step)?;
+        let test = eth_ucy::load_scene(data, scene, "test", frame_step, eth_ucy::MIN_SCORED)?;
         note_frame_steps(scene, &test.files, frame_step);
         if test.windows.is_empty() {
             return Err(Error::invalid(

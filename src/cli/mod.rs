@@ -38,7 +38,7 @@ Commands:
   eval-lights        traffic-light accuracy, red read as green, PR curves, robustness (AtteNet)
   eval-crossing      score a crossing method against ground-truth labels
   export-crossing    the labelled ticks of a simulated or DUT split as tensors for training
-  export-windows     the L-CAS, DUT or simulated windows of one split as tensors for training
+  export-windows     the ETH/UCY, L-CAS, DUT or simulated windows of one split as tensors for training
   plot-trajectories  draw one window's observed, true and predicted trajectories to a PNG
   inspect   show a weight file's config, tensors and size
   bench     time the engine's forward pass (median and p90)
@@ -372,7 +372,10 @@ and the configs, the kind and episode lists and the command in __metadata__.
 The same command writes the same bytes.";
 
 const EXPORT_WINDOWS_HELP: &str = "\
-Usage: streetcross export-windows --dataset lcas|dut --split train|val|test --out F.safetensors
+Usage: streetcross export-windows --dataset eth_ucy --scene eth|hotel|univ|zara1|zara2
+                                  --split train|val|test --out F.safetensors
+                                  [--n-max N] [--data DIR] [--min-scored K]
+       streetcross export-windows --dataset lcas|dut --split train|val|test --out F.safetensors
                                   [--n-max N] [--data DIR]
        streetcross export-windows --dataset scenarios --data D --split train|val|test --out F
                                   [--n-max N]
@@ -385,11 +388,21 @@ caller's frame, not normalised):
   future_mask [W, N_max, T_pred], scored [W, N_max] (0/1),
 and the protocol (fps, dt, t_obs, t_pred, profile, split and feature rules,
 window keys, dropped agents) in __metadata__. Agents beyond N_max are reported.
-  --n-max N      agent slots (default 64 for lcas, 96 for dut, 80 for scenarios)
-  --data DIR     as for eval-trajectories (default: ../shared/data); scenarios:
-                 the simulated data set D. Its windows are the episodes' tracker
-                 frames (tracks.csv, what the robot sees: noisy), xy, T_obs 8,
-                 T_pred 12, 2.5 fps, every run of 20 frames, stride 1";
+  --n-max N      agent slots (default 80 for eth_ucy, 64 for lcas, 96 for dut,
+                 80 for scenarios)
+  --data DIR     as for eval-trajectories (default: ../shared/data); eth_ucy: the
+                 folder holding <scene>/{train,val,test}/ (default:
+                 ../shared/data/eth_ucy, else the shipped data/eth_ucy, test only);
+                 scenarios: the simulated data set D. Its windows are the episodes'
+                 tracker frames (tracks.csv, what the robot sees: noisy), xy, T_obs 8,
+                 T_pred 12, 2.5 fps, every run of 20 frames, stride 1
+eth_ucy: the Social-GAN windows of <scene>/<split>/ (every run of 20 distinct
+frames of a file, stride 1; xy, T_obs 8, T_pred 12, 2.5 fps; the scene, files and
+frame steps in __metadata__). --split has no default: the test files are read
+only when --split test is given.
+  --min-scored K fewest agents present in all 20 frames of a kept window (default
+                 2, the evaluation protocol); 0 keeps every window (each has an
+                 observed agent; what a trainer learns from)";
 
 const PLOT_HELP: &str = "\
 Usage: streetcross plot-trajectories (--weights W | --model cv)

@@ -237,7 +237,7 @@ fn scene_figure(
             )));
         }
     }
-    let scene_data = eth_ucy::load_scene(data, scene, "test", None)?;
+    let scene_data = eth_ucy::load_scene(data, scene, "test", None, eth_ucy::MIN_SCORED)?;
     // Frame ids back from the protocol's times (frame / step * 0.4 s).
     let per_second = scene_data
         .frame_step()

@@ -11,7 +11,12 @@
 //! compared with the k-th future distinct frame, as Social GAN does.
 //! - An agent is *scored* if it has a row in all 20 frames.
 //! - Every agent with a row in any of the 8 observed frames feeds the input.
-//! - A window is kept only if at least [`MIN_SCORED`] (2) agents are scored.
+//! - A window is kept only if at least `min_scored` agents are scored. The
+//!   protocol, which every evaluation uses, is [`MIN_SCORED`] (2); a trainer
+//!   may ask for fewer ([`windows_of`], [`load_scene`]): `min_scored` 0 keeps
+//!   every window, each of which has an observed agent, since a frame is
+//!   only there where some row is (`streetcross export-windows --dataset
+//!   eth_ucy --min-scored 0`, [`write_export`]).
 //!
 //! On the shipped test files this gives the data README's reference counts:
 //! eth 70, hotel 301, univ 947, zara1 602, zara2 921 windows.
@@ -59,6 +64,9 @@ use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
 use crate::eval::data::Split;
+use crate::eval::datasets::{
+    ExportedWindows, WindowFileProtocol, window_tensors, write_window_file,
+};
 use crate::eval::trajectory::{
     self, AgentTruth, CvFit, EvalSpec, Evaluated, Model, State, TrajectoryResult, TrajectoryWindow,
 };
@@ -77,7 +85,8 @@ pub const T_PRED: usize = 12;
 /// Frames per window, observed and predicted.
 pub const WINDOW_FRAMES: usize = T_OBS + T_PRED;
 
-/// A window is kept only with at least this many scored agents.
+/// The protocol's fewest scored agents of a kept window: every evaluation
+/// cuts its windows with it.
 pub const MIN_SCORED: usize = 2;
 
 /// Seconds between annotated frames (2.5 fps).
@@ -103,11 +112,13 @@ pub fn spec(scene: &str) -> EvalSpec {
     }
 }
 
-/// The evaluation windows of one file ([module docs](self)), in frame
-/// order, all of `split`. Keys: `<file name> frame index <i>`, `i` the index of
-/// the window's first frame among the file's distinct frames. Agents have
-/// positions only (`v` and `yaw` 0).
-pub fn windows_of(table: &TrackTable, split: Split) -> Vec<TrajectoryWindow> {
+/// The windows of one file ([module docs](self)) with at least
+/// `min_scored` scored agents (0: all of them), in frame order, all of
+/// `split`: the evaluation windows with [`MIN_SCORED`].
+/// Keys: `<file name> frame index <i>`, `i` the index of the window's first
+/// frame among the file's distinct frames. Agents have positions only (`v`
+/// and `yaw` 0).
+pub fn windows_of(table: &TrackTable, split: Split, min_scored: usize) -> Vec<TrajectoryWindow> {
     let times = table.times();
     if times.len() < WINDOW_FRAMES {
         return Vec::new();
@@ -139,7 +150,7 @@ pub fn windows_of(table: &TrackTable, split: Split) -> Vec<TrajectoryWindow> {
             }
         }
         let scored = seen.values().filter(|(n, _)| *n == WINDOW_FRAMES).count();
-        if scored < MIN_SCORED {
+        if scored < min_scored {
             continue;
         }
         let mut obs: Vec<usize> = by_frame[start..start + T_OBS].concat();
@@ -186,10 +197,11 @@ pub fn windows_of(table: &TrackTable, split: Split) -> Vec<TrajectoryWindow> {
 }
 
 /// The evaluation windows of one test file: [`windows_of`] with
-/// [`Split::Test`].
+/// [`Split::Test`] and [`MIN_SCORED`].
 pub fn windows(table: &TrackTable) -> Vec<TrajectoryWindow> {
-    windows_of(table, Split::Test)
+    windows_of(table, Split::Test, MIN_SCORED)
 }
+
 /// The test files of `scene`: every regular file in `<data_dir>/<scene>/test/`
 /// whose name does not start with `.`, sorted by name.
 pub fn test_files(data_dir: &Path, scene: &str) -> Result<Vec<PathBuf>> {
@@ -250,7 +262,8 @@ pub fn read_scene_file(path: &Path, frame_step: Option<u64>) -> Result<(TrackTab
 /// The windows of one part of a scene, with the frame step of each file.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SceneData {
-    /// [`windows_of`] every file, file by file.
+    /// [`windows_of`] every file, file by file (with the `min_scored` of
+    /// [`load_scene`]).
     pub windows: Vec<TrajectoryWindow>,
     /// Every file read, with the frame step used for it.
     pub files: Vec<(PathBuf, u64)>,
@@ -265,13 +278,15 @@ impl SceneData {
 }
 
 /// Reads `<data_dir>/<scene>/<part>/` ([`split_files`]) file by file with
-/// [`read_scene_file`] and cuts [`windows_of`] each (split `train`, `val`
-/// or `test` by `part`; any other part is marked test).
+/// [`read_scene_file`] and cuts [`windows_of`] each with `min_scored`
+/// ([`MIN_SCORED`] for an evaluation; split `train`, `val` or `test` by
+/// `part`; any other part is marked test).
 pub fn load_scene(
     data_dir: &Path,
     scene: &str,
     part: &str,
     frame_step: Option<u64>,
+    min_scored: usize,
 ) -> Result<SceneData> {
     let split = Split::from_name(part).unwrap_or(Split::Test);
     let mut out = SceneData {
@@ -280,7 +295,7 @@ pub fn load_scene(
     };
     for path in split_files(data_dir, scene, part)? {
         let (table, step) = read_scene_file(&path, frame_step)?;
-        out.windows.extend(windows_of(&table, split));
+        out.windows.extend(windows_of(&table, split, min_scored));
         out.files.push((path, step));
     }
     Ok(out)
@@ -289,7 +304,7 @@ pub fn load_scene(
 /// The evaluation windows of a scene's test set: [`windows`] of every
 /// [`test_files`] file, file by file, each on its own frame step.
 pub fn scene_windows(data_dir: &Path, scene: &str) -> Result<Vec<TrajectoryWindow>> {
-    Ok(load_scene(data_dir, scene, "test", None)?.windows)
+    Ok(load_scene(data_dir, scene, "test", None, MIN_SCORED)?.windows)
 }
 
 /// Evaluates `model` on the test set of `scene` under `data_dir`
@@ -304,7 +319,7 @@ pub fn evaluate(
     threads: usize,
     progress: impl FnMut(usize, usize),
 ) -> Result<TrajectoryResult> {
-    let data = load_scene(data_dir, scene, "test", None)?;
+    let data = load_scene(data_dir, scene, "test", None, MIN_SCORED)?;
     if data.windows.is_empty() {
         return Err(Error::invalid(
             data_dir.join(scene).join("test").display().to_string(),
@@ -330,8 +345,78 @@ pub fn evaluate_windows(
 }
 
 /// Fits `cv-k` and `cv-gauss` ([`CvFit`]) on ETH/UCY windows (a scene's
-/// training split: [`load_scene`] with part `train`), with the protocol's
+/// training split: [`load_scene`] with part `train` and [`MIN_SCORED`]), with the protocol's
 /// CV ([`T_PRED`] steps, [`FRAME_DT`]).
 pub fn fit_cv(windows: &[TrajectoryWindow], what: &str) -> Result<CvFit> {
     trajectory::fit_cv(windows, T_PRED, f64::from(FRAME_DT), what)
+}
+
+/// The split rule of exported ETH/UCY windows, in words (written to the
+/// file by [`write_export`]).
+pub const SPLIT_RULE: &str = "Social-GAN leave-one-scene-out layout: the files of \
+    <scene>/<split>/, sorted by name, file by file; per file every run of 20 consecutive \
+    distinct frame ids, stride 1 (8 observed, 12 predicted); a window is kept with at least \
+    min_scored agents present in all 20 frames (the evaluation protocol: min_scored 2; 0 keeps \
+    every window)";
+
+/// The feature rule of exported ETH/UCY windows, in words.
+pub const FEATURE_RULE: &str = "x, y in metres as in the file; time = frame id / frame step \
+    * 0.4 s, the frame step being each file's most common difference between consecutive \
+    distinct frame ids";
+
+/// Writes the windows of `data` (part `split` of `scene`, cut by
+/// [`load_scene`] with `min_scored`) to a safetensors file in the layout of
+/// [`write_export`](crate::eval::datasets::write_export): the same tensors,
+/// `dataset` `eth_ucy`, profile `xy`, 2.5 fps, [`T_OBS`] and [`T_PRED`],
+/// [`SPLIT_RULE`], [`FEATURE_RULE`], plus `scene`, `files` (the files read,
+/// relative to the data folder, as a JSON list) and `frame_steps` (each
+/// file's frame step, a JSON list in the same order). Zero windows is an
+/// error.
+pub fn write_export(
+    path: &Path,
+    scene: &str,
+    split: Split,
+    data: &SceneData,
+    min_scored: usize,
+    n_max: usize,
+) -> Result<ExportedWindows> {
+    if data.windows.is_empty() {
+        return Err(Error::invalid(
+            format!("eth_ucy {scene} {split}"),
+            format!("no windows to export (min_scored {min_scored})"),
+        ));
+    }
+    let e = window_tensors(Profile::Xy, T_OBS, T_PRED, &data.windows, n_max)?;
+    let about = WindowFileProtocol {
+        dataset: "eth_ucy",
+        split,
+        profile: Profile::Xy,
+        fps: ANNOTATED_FPS,
+        dt: 1.0 / ANNOTATED_FPS,
+        min_scored,
+        split_rule: SPLIT_RULE,
+        feature_rule: FEATURE_RULE,
+    };
+    let files: Vec<String> = data
+        .files
+        .iter()
+        .map(|(p, _)| {
+            let name = p.file_name().map_or_else(
+                || p.display().to_string(),
+                |f| f.to_string_lossy().into_owned(),
+            );
+            format!("{scene}/{}/{name}", split.name())
+        })
+        .collect();
+    let steps: Vec<u64> = data.files.iter().map(|f| f.1).collect();
+    let extra = [
+        ("scene", scene.to_owned()),
+        ("files", serde_json::to_string(&files).unwrap_or_default()),
+        (
+            "frame_steps",
+            serde_json::to_string(&steps).unwrap_or_default(),
+        ),
+    ];
+    write_window_file(path, &about, &data.windows, &e, &extra)?;
+    Ok(e)
 }
