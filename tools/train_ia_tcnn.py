@@ -18,9 +18,11 @@ then names a folder: ``<out>/<scene>/<variant>.safetensors``).
 Trains on ``<data>/eth_ucy/<scene>/train/*.txt``, selects the model on
 ``<scene>/val/*.txt`` (the test split is never read) and writes the best
 model (f16, ``streetcross_ref.files`` format) to ``--out`` every time val
-improves, so an interrupted run still leaves a usable file. L-CAS and DUT
-read the engine's own windows (``streetcross export-windows``), and so does
-``--dataset scenarios --data D``: a simulated crossing data set, windows of
+improves, so an interrupted run still leaves a usable file. Every data set's
+windows are the engine's own (``streetcross export-windows``, run through
+``cargo run --release`` on first use and cached under ``--windows-dir``):
+ETH/UCY (``--dataset eth_ucy --scene S --min-scored 0``), L-CAS, DUT, and
+``--dataset scenarios --data D``, a simulated crossing data set, windows of
 what the robot's tracker saw (xy, T_obs 8, T_pred 12, 2.5 fps, N_max 80).
 
 ``--frame agent`` (the default; SPEC "Agent frame"): every slot with a valid
@@ -31,12 +33,15 @@ augmentation; loss NLL + validity BCE (+ ``--ade-weight`` times the mean
 distance); selection on val ADE + FDE / 2. ``--frame scene`` is the
 paper's scene tensor (selection on val ADE).
 
-Windowing is the Social-GAN protocol of the Rust evaluator: per file, sorted
-distinct frame ids; every run of 20 consecutive distinct frames (stride 1) is a
-window (T_obs 8, T_pred 12); slots are the agents seen in the 8 observed
-frames ordered by first detection in the window, ties by smaller id, at most
-N_max (the rest are dropped and counted). Targets are each slot's 12 future
-positions with a future mask (agent has a row at that step).
+ETH/UCY windowing is the Social-GAN protocol of the Rust evaluator
+(``src/eval/eth_ucy.rs``): per file, sorted distinct frame ids; every run of
+20 consecutive distinct frames (stride 1) is a window (T_obs 8, T_pred 12);
+slots are the agents seen in the 8 observed frames ordered by first
+detection in the window, ties by smaller id, at most N_max (the rest are
+dropped and counted). Training keeps every window with at least one observed
+agent (``--min-scored 0``); val is scored as the evaluator scores, on the
+windows with at least 2 agents present in all 20 frames. Targets are each
+slot's 12 future positions with a future mask (agent has a row at that step).
 """
 
 from __future__ import annotations
@@ -64,21 +69,11 @@ from streetcross_ref.ia_tcnn import CausalConv1d, decode_ego, ego_views, residua
 from streetcross_ref.loss import masked_mean  # noqa: E402
 
 SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
-T_OBS, T_PRED = 8, 12
-SEQ = T_OBS + T_PRED
 REPO = Path(__file__).resolve().parent.parent
 
 
 # --------------------------------------------------------------------------
 # data
-
-
-def read_table(path: Path) -> np.ndarray:
-    """[rows, 4] float64: frame, ped, x, y (every column parsed as a float)."""
-    table = np.loadtxt(path, dtype=np.float64, ndmin=2)
-    if table.shape[1] != 4:
-        raise ValueError(f"{path}: expected 4 columns, got {table.shape[1]}")
-    return table
 
 
 @dataclass
@@ -89,7 +84,7 @@ class Windows:
     mask: np.ndarray  # [W, N, T_obs] 0/1
     future: np.ndarray  # [W, N, T_pred, 2]
     future_mask: np.ndarray  # [W, N, T_pred]
-    seen: np.ndarray  # [W] agents seen in the observed frames (before dropping)
+    seen: np.ndarray  # [W] agents in slots (the export counts the ones beyond N_max: meta["dropped_agents"])
 
     def __len__(self) -> int:
         return len(self.window)
@@ -99,73 +94,35 @@ class Windows:
         """[W, N]: present in all 20 frames."""
         return (self.mask > 0.5).all(-1) & (self.future_mask > 0.5).all(-1)
 
-    @property
-    def dropped(self) -> np.ndarray:
-        return np.maximum(self.seen - self.window.shape[1], 0)
-
     def subset(self, keep: np.ndarray) -> Windows:
         return Windows(self.window[keep], self.mask[keep], self.future[keep], self.future_mask[keep], self.seen[keep])
 
-    @staticmethod
-    def concat(parts: list[Windows], n_max: int) -> Windows:
-        if not parts:
-            z = np.zeros
-            return Windows(z((0, n_max, T_OBS, 2), np.float32), z((0, n_max, T_OBS), np.float32),
-                           z((0, n_max, T_PRED, 2), np.float32), z((0, n_max, T_PRED), np.float32),
-                           z((0,), np.int64))
-        return Windows(*(np.concatenate([getattr(p, f) for p in parts]) for f in
-                         ("window", "mask", "future", "future_mask", "seen")))
 
-
-def make_windows(table: np.ndarray, n_max: int) -> Windows:
-    """Every Social-GAN window of one file's table (windows with no observed agent are skipped)."""
-    frames, frame_idx = np.unique(table[:, 0], return_inverse=True)
-    peds, ped_idx = np.unique(table[:, 1], return_inverse=True)  # ascending ids
-    present = np.zeros((len(frames), len(peds)), dtype=bool)
-    xy = np.zeros((len(frames), len(peds), 2), dtype=np.float64)
-    present[frame_idx, ped_idx] = True
-    xy[frame_idx, ped_idx] = table[:, 2:4]
-    out = []
-    for s in range(len(frames) - SEQ + 1):
-        pres = present[s : s + SEQ]  # [20, P]
-        obs = pres[:T_OBS]
-        seen = np.flatnonzero(obs.any(0))  # ascending id order
-        if len(seen) == 0:
-            continue
-        first = obs[:, seen].argmax(0)
-        order = seen[np.argsort(first, kind="stable")]  # first detection, ties: smaller id
-        slots = order[:n_max]
-        k = len(slots)
-        w = np.zeros((n_max, SEQ, 2), np.float32)
-        m = np.zeros((n_max, SEQ), np.float32)
-        m[:k] = pres[:, slots].T
-        w[:k] = np.where(m[:k, :, None] > 0.5, xy[s : s + SEQ, slots].transpose(1, 0, 2), 0.0)
-        out.append((w, m, len(seen)))
-    if not out:
-        return Windows.concat([], n_max)
-    w = np.stack([o[0] for o in out])
-    m = np.stack([o[1] for o in out])
-    return Windows(w[:, :, :T_OBS], m[:, :, :T_OBS], w[:, :, T_OBS:], m[:, :, T_OBS:],
-                   np.array([o[2] for o in out], np.int64))
-
-
-def load_split(folder: Path, n_max: int) -> Windows:
-    files = sorted(folder.glob("*.txt"))
-    if not files:
-        raise FileNotFoundError(f"no *.txt in {folder}")
-    return Windows.concat([make_windows(read_table(f), n_max) for f in files], n_max)
-
-
-# L-CAS and DUT windows come from the engine itself (`streetcross export-windows`),
+# Every data set's windows come from the engine itself (`streetcross export-windows`),
 # so training and evaluation cannot disagree on the protocol.
 DATASET_N_MAX = {"eth_ucy": 80, "lcas": 32, "dut": 96, "scenarios": 80}
 
+# ETH/UCY: the evaluator scores windows with at least this many agents present in all
+# 20 frames (src/eval/eth_ucy.rs MIN_SCORED); training reads every window (--min-scored 0).
+ETH_UCY_MIN_SCORED = 2
 
-def exported_windows(dataset: str, split: str, n_max: int, folder: Path, data: Path | None) -> tuple[Windows, dict]:
-    """The engine's windows of one L-CAS / DUT split, exported on first use."""
+
+def exported_windows(dataset: str, split: str, n_max: int, folder: Path, data: Path | None,
+                     scene: str | None = None) -> tuple[Windows, dict]:
+    """The engine's windows of one split, exported on first use.
+
+    ``eth_ucy``: the windows of ``<data>/<scene>/<split>/`` with ``--min-scored 0``
+    (``data`` the folder holding the scenes); the others: the data set's own split.
+    """
     from streetcross_ref.files import read_safetensors
 
     stem = f"{dataset}_{split}_n{n_max}"
+    extra: list[str] = []
+    if dataset == "eth_ucy":
+        if scene is None:
+            raise ValueError("eth_ucy windows need a scene")
+        stem = f"{dataset}_{scene}_{split}_n{n_max}_min0"
+        extra = ["--scene", scene, "--min-scored", "0"]
     if dataset == "scenarios":
         # One cache per simulated data set: its folder, resolved, names it.
         data = data.resolve()
@@ -173,7 +130,7 @@ def exported_windows(dataset: str, split: str, n_max: int, folder: Path, data: P
     path = folder / f"{stem}.safetensors"
     if not path.exists():
         folder.mkdir(parents=True, exist_ok=True)
-        cmd = ["cargo", "run", "--release", "--quiet", "--", "export-windows", "--dataset", dataset,
+        cmd = ["cargo", "run", "--release", "--quiet", "--", "export-windows", "--dataset", dataset, *extra,
                "--split", split, "--n-max", str(n_max), "--out", str(path)]
         if data is not None:
             cmd += ["--data", str(data)]
@@ -572,10 +529,10 @@ def train_agent(args: argparse.Namespace, train: Windows, val: Windows, profile:
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--dataset", default="eth_ucy", choices=tuple(DATASET_N_MAX),
-                   help="lcas / dut: the engine's splits, exported with `streetcross export-windows`")
+                   help="every data set's windows are the engine's, exported with `streetcross export-windows`")
     p.add_argument("--scene", choices=SCENES + ("all",), help="eth_ucy: the held-out scene")
     p.add_argument("--windows-dir", type=Path, default=REPO / "target" / "windows",
-                   help="lcas / dut: where the exported windows are cached")
+                   help="where the engine's exported windows are cached")
     p.add_argument("--variant", default="ia_tcnn", choices=("ia_tcnn", "ia_linconv", "ia_drestcnn"))
     p.add_argument("--epochs", type=int, default=1000, help="upper bound; --minutes usually stops first")
     p.add_argument("--minutes", type=float, default=6.0, help="wall-clock training budget")
@@ -652,10 +609,11 @@ def train_one(args: argparse.Namespace) -> int:
     gen = torch.Generator().manual_seed(args.seed + 1)
     t0 = time.monotonic()
     if args.dataset == "eth_ucy":
-        root = (args.data or default_data_root()) / "eth_ucy" / args.scene
-        train = load_split(root / "train", args.n_max)
-        val = load_split(root / "val", args.n_max)
-        profile, t_obs, t_pred, min_scored = "xy", T_OBS, T_PRED, 2
+        root = ((args.data or default_data_root()) / "eth_ucy").resolve()  # the export runs in the repo
+        train, meta = exported_windows("eth_ucy", "train", args.n_max, args.windows_dir, root, args.scene)
+        val, _ = exported_windows("eth_ucy", "val", args.n_max, args.windows_dir, root, args.scene)
+        profile, t_obs, t_pred = meta["profile"], int(meta["t_obs"]), int(meta["t_pred"])
+        min_scored = ETH_UCY_MIN_SCORED  # the files hold every window (min_scored 0); val is scored as evaluated
         name = args.scene
         held_out = (f"eth_ucy leave-one-out, held-out scene {args.scene}: trained on {args.scene}/train "
                     f"({len(train)} windows), selected on {args.scene}/val")
@@ -670,9 +628,8 @@ def train_one(args: argparse.Namespace) -> int:
     train = train.subset(train.future_mask.reshape(len(train), -1).any(1))  # something to predict
     if args.frame == "agent":
         return train_agent(args, train, val, profile, t_obs, t_pred, min_scored, held_out, name)
-    over = int((train.seen > args.n_max).sum())
-    print(f"{name}: train {len(train)} windows ({over} over N_max {args.n_max}, "
-          f"max {int(train.seen.max())} agents, {int(train.dropped.sum())} agents dropped); "
+    print(f"{name}: train {len(train)} windows (N_max {args.n_max}, at most {int(train.seen.max())} agents in "
+          f"slots, {meta['dropped_agents']} agents dropped by the export); "
           f"val {len(val)} windows; loaded in {time.monotonic() - t0:.1f} s", flush=True)
 
     config = IATCNNConfig(profile=profile, n_max=args.n_max, t_obs=t_obs, t_pred=t_pred, variant=args.variant,
