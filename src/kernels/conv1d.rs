@@ -29,7 +29,7 @@ use std::ops::Range;
 use crate::error::{Error, Problems, Result};
 use crate::kernels::buffer::AlignedBuffer;
 use crate::kernels::isa::Isa;
-use crate::kernels::parallel::{SendPtr, ThreadPool};
+use crate::kernels::parallel::{BlockMut, Blocks, OutputGrid, ThreadPool};
 use crate::kernels::simd::Simd;
 pub use crate::kernels::tile::Activation;
 use crate::kernels::tile::{
@@ -247,9 +247,10 @@ const SEQUENCES_PER_ITEM: usize = 8;
 /// thread count gives identical results.
 pub fn conv1d(pool: &ThreadPool, conv: &PackedConv1d, args: Conv1dArgs<'_>) -> Result<()> {
     check_call(conv.shape, &args)?;
-    let job = Job::new(conv, args);
-    pool.run(job.items(), &|item| run_on(conv.isa, &job, item));
-    Ok(())
+    let (job, mut grid) = Job::new(conv, args);
+    pool.run_grid([&mut grid], &|item, [out]| {
+        run_on(conv.isa, &job, item, out)
+    })
 }
 
 /// Runs `N` independent conv calls as one parallel job, so that short calls
@@ -261,16 +262,11 @@ pub(crate) fn conv1d_each<const N: usize>(
     for (conv, args) in &calls {
         check_call(conv.shape, args)?;
     }
-    let jobs = calls.map(|(conv, args)| Job::new(conv, args));
-    let items = jobs.each_ref().map(Job::items);
-    pool.run(items.iter().sum(), &|mut item| {
-        for (job, &n) in jobs.iter().zip(&items) {
-            if item < n {
-                return run_on(job.conv.isa, job, item);
-            }
-            item -= n;
-        }
-    });
+    let mut jobs = calls.map(|(conv, args)| Job::new(conv, args));
+    pool.run_grids(
+        jobs.each_mut().map(|(job, grid)| (&*job, grid)),
+        &|job, item, out| run_on(job.conv.isa, job, item, out),
+    );
     Ok(())
 }
 
@@ -318,87 +314,109 @@ pub(crate) fn check_call(s: Conv1dShape, a: &Conv1dArgs<'_>) -> Result<()> {
     bad.into_result("conv1d call")
 }
 
-/// Where a conv call writes and what it applies at the store, as raw
-/// pointers `check_call` has checked. Shared with the Toom-Cook output
-/// transform, which stores the same way.
+/// What a conv call applies when it stores, and where its output rows
+/// are: its step `r` is the conv's step `start + r`. Shared with the
+/// Toom-Cook output transform, which stores the same way.
 #[derive(Clone, Copy)]
-pub(crate) struct Store {
-    pub output: SendPtr,
-    /// Its step `r` is the conv's step `start + r`.
+pub(crate) struct Store<'a> {
     pub layout: SeqLayout,
     pub start: usize,
-    pub residual: Option<(*const f32, SeqLayout)>,
+    pub residual: Option<(&'a [f32], SeqLayout)>,
     pub activation: Activation,
 }
 
-impl Store {
-    /// The store of a call `check_call` has accepted.
-    pub(crate) fn of(args: Conv1dArgs<'_>) -> Self {
-        Store {
-            output: SendPtr(args.output.as_mut_ptr()),
+impl<'a> Store<'a> {
+    /// The store of a call `check_call` has accepted, and its output.
+    pub(crate) fn of(args: Conv1dArgs<'a>) -> (Self, &'a mut [f32]) {
+        let store = Store {
             layout: args.out_layout,
             start: args.out_start,
-            residual: args.residual.map(|(r, l)| (r.as_ptr(), l)),
+            residual: args.residual,
             activation: args.activation,
-        }
+        };
+        (store, args.output)
     }
 }
 
-/// Everything a parallel item needs, as raw pointers checked by `check_call`.
+/// Everything a parallel item reads, checked by `check_call`.
 struct Job<'a> {
     conv: &'a PackedConv1d,
-    input: *const f32,
+    input: &'a [f32],
     in_layout: SeqLayout,
     in_valid: usize,
-    out: Store,
+    out: Store<'a>,
 }
 
-// SAFETY: the pointers come from slices borrowed for the whole `conv1d`
-// call; items read shared inputs and write disjoint output regions.
-unsafe impl Sync for Job<'_> {}
-
 impl<'a> Job<'a> {
-    /// The job of a call `check_call` has accepted.
-    fn new(conv: &'a PackedConv1d, args: Conv1dArgs<'_>) -> Self {
-        Job {
+    /// The job of a call `check_call` has accepted, and its output cut into
+    /// the items' blocks: rows of `SEQUENCES_PER_ITEM` sequences by panels.
+    fn new(conv: &'a PackedConv1d, args: Conv1dArgs<'a>) -> (Self, OutputGrid<'a>) {
+        let (input, in_layout, in_valid) = (args.input, args.in_layout, args.in_valid);
+        let (out, output) = Store::of(args);
+        let sequence_rows = out.layout.pad + out.layout.len;
+        let blocks = Blocks::rows(
+            out.layout.channels,
+            in_layout.batch.div_ceil(SEQUENCES_PER_ITEM),
+            SEQUENCES_PER_ITEM * sequence_rows,
+        )
+        .with_col_blocks(conv.nr);
+        let job = Job {
             conv,
-            input: args.input.as_ptr(),
-            in_layout: args.in_layout,
-            in_valid: args.in_valid,
-            out: Store::of(args),
-        }
+            input,
+            in_layout,
+            in_valid,
+            out,
+        };
+        (job, OutputGrid::new(output, blocks))
     }
 
-    /// Parallel items: groups of sequences times panels.
-    fn items(&self) -> usize {
-        self.in_layout.batch.div_ceil(SEQUENCES_PER_ITEM) * self.conv.panels
+    /// Row of the item's block that holds output step `r` of sequence `b`,
+    /// the block starting at sequence `first`.
+    fn block_row(&self, first: usize, b: usize, r: usize) -> usize {
+        let layout = self.out.layout;
+        (b - first) * (layout.pad + layout.len) + layout.pad + r
     }
 }
 
 impl TiledKernel for Job<'_> {
+    type Out<'b> = BlockMut<'b>;
+
     /// All output rows of one panel for a group of sequences.
     #[inline(always)]
-    fn run_item<S: Simd, const MR: usize, const NV: usize>(&self, s: S, item: usize) {
+    fn run_item<S: Simd, const MR: usize, const NV: usize>(
+        &self,
+        s: S,
+        item: usize,
+        mut out: BlockMut<'_>,
+    ) {
         let (group, panel) = (item / self.conv.panels, item % self.conv.panels);
         let first = group * SEQUENCES_PER_ITEM;
         let sequences = first..(first + SEQUENCES_PER_ITEM).min(self.in_layout.batch);
-        tap_by_tap::<S, MR, NV>(s, self, sequences, panel);
+        tap_by_tap::<S, MR, NV>(s, self, sequences, panel, &mut out);
     }
 }
 
-/// The conv for one panel of `sequences`: bias into the panel's output
-/// rows, then every tap over exactly its live rows of each sequence, then
-/// residual and activation.
+/// The conv for one panel of `sequences`, into their block `out`: bias
+/// into the panel's output rows, then every tap over exactly its live rows
+/// of each sequence, then residual and activation.
 #[inline(always)]
 fn tap_by_tap<S: Simd, const MR: usize, const NV: usize>(
     s: S,
     job: &Job<'_>,
     sequences: Range<usize>,
     panel: usize,
+    out: &mut BlockMut<'_>,
 ) {
     let conv = job.conv;
     let shape = conv.shape;
     let len = job.out.layout.len;
+    let first_sequence = sequences.start;
+    let tile = |b: usize| Tile {
+        job,
+        b,
+        first_sequence,
+        panel,
+    };
     if shape.kernel == 1 && job.out.start + len <= job.in_valid {
         // One tap live on every row (a linear layer): each tile starts from
         // the bias and ends in the epilogue, with no partial sums stored.
@@ -407,11 +425,10 @@ fn tap_by_tap<S: Simd, const MR: usize, const NV: usize>(
             let rows = tiles.get(i);
             with_rows!(rows.len(), MR, |M| tap_tile::<S, M, NV, true>(
                 s,
-                job,
-                b,
-                panel,
+                tile(b),
                 0,
-                job.out.start + rows.start
+                job.out.start + rows.start,
+                out
             ));
         }
         return;
@@ -421,15 +438,10 @@ fn tap_by_tap<S: Simd, const MR: usize, const NV: usize>(
         .clone()
         .flat_map(|b| (0..len).map(move |r| (b, r)))
     {
-        let out_row = job.out.layout.index(b, r, 0);
-        for (col, width) in columns.clone() {
-            // SAFETY: `bias` holds `panels * nr` values and `col < panels * nr`;
-            // `check_call` verified the output covers `out_layout` and this
-            // item alone writes these sequences' columns of `panel`.
-            unsafe {
-                let bias = s.load(conv.bias.as_ptr().add(col));
-                store_partial(s, job.out.output.0.add(out_row + col), bias, width);
-            }
+        let row = out.row_mut(job.block_row(first_sequence, b, r));
+        for (col, local, width) in columns.clone() {
+            let bias = s.load_slice(&conv.bias[col..]);
+            store_partial(s, &mut row[local..], bias, width);
         }
     }
     for j in 0..shape.kernel {
@@ -449,11 +461,10 @@ fn tap_by_tap<S: Simd, const MR: usize, const NV: usize>(
             let rows = tiles.get(i);
             with_rows!(rows.len(), MR, |M| tap_tile::<S, M, NV, false>(
                 s,
-                job,
-                b,
-                panel,
+                tile(b),
                 j,
-                first + rows.start
+                first + rows.start,
+                out
             ));
         }
     }
@@ -462,34 +473,40 @@ fn tap_by_tap<S: Simd, const MR: usize, const NV: usize>(
     }
     for (b, r) in sequences.flat_map(|b| (0..len).map(move |r| (b, r))) {
         let t = job.out.start + r;
-        let out_row = job.out.layout.index(b, r, 0);
-        for (col, width) in columns.clone() {
-            // SAFETY: as for the bias above; the residual buffer covers its
-            // layout (`check_call`) and `width` values from `col` are inside
-            // its row.
-            unsafe {
-                let at = job.out.output.0.add(out_row + col);
-                let mut y = load_partial(s, at, width);
-                if let Some((res, layout)) = job.out.residual {
-                    y = s.add(y, load_partial(s, res.add(layout.index(b, t, col)), width));
-                }
-                store_partial(s, at, activate(s, job.out.activation, y), width);
+        let row = out.row_mut(job.block_row(first_sequence, b, r));
+        for (col, local, width) in columns.clone() {
+            let at = &mut row[local..];
+            let mut y = load_partial(s, at, width);
+            if let Some((res, layout)) = job.out.residual {
+                y = s.add(y, load_partial(s, &res[layout.index(b, t, col)..], width));
             }
+            store_partial(s, at, activate(s, job.out.activation, y), width);
         }
     }
 }
 
-/// The `(first column, width)` of each of the panel's `NV` vectors that
-/// holds output channels (the last panel may be partly past `c_out`).
+/// The `(first column, column in the panel, width)` of each of the panel's
+/// `NV` vectors that holds output channels (the last panel may be partly
+/// past `c_out`).
 fn panel_columns<S: Simd, const NV: usize>(
     conv: &PackedConv1d,
     panel: usize,
-) -> impl Iterator<Item = (usize, usize)> + Clone {
+) -> impl Iterator<Item = (usize, usize, usize)> + Clone {
     let c_out = conv.shape.c_out;
     (0..NV)
-        .map(move |v| panel * conv.nr + v * S::LANES)
-        .take_while(move |&col| col < c_out)
-        .map(move |col| (col, (c_out - col).min(S::LANES)))
+        .map(move |v| (panel * conv.nr + v * S::LANES, v * S::LANES))
+        .take_while(move |&(col, _)| col < c_out)
+        .map(move |(col, local)| (col, local, (c_out - col).min(S::LANES)))
+}
+
+/// Which rows a tile works on: sequence `b` of the item's block (which
+/// starts at `first_sequence`), one panel.
+#[derive(Clone, Copy)]
+struct Tile<'j, 'a> {
+    job: &'j Job<'a>,
+    b: usize,
+    first_sequence: usize,
+    panel: usize,
 }
 
 /// Adds tap `j` to `M` output rows from conv step `t0` on, all live for
@@ -500,66 +517,59 @@ fn panel_columns<S: Simd, const NV: usize>(
 #[inline(always)]
 fn tap_tile<S: Simd, const M: usize, const NV: usize, const WHOLE: bool>(
     s: S,
-    job: &Job<'_>,
-    b: usize,
-    panel: usize,
+    tile: Tile<'_, '_>,
     j: usize,
     t0: usize,
+    out: &mut BlockMut<'_>,
 ) {
+    let Tile {
+        job,
+        b,
+        first_sequence,
+        panel,
+    } = tile;
     let conv = job.conv;
     let shape = conv.shape;
     let (c_in, nr) = (shape.c_in, conv.nr);
-    let out_row = |r: usize| job.out.layout.index(b, t0 - job.out.start + r, 0);
+    let out_row = |r: usize| job.block_row(first_sequence, b, t0 - job.out.start + r);
     let mut acc = [[s.splat(0.0); NV]; M];
     for (r, acc_row) in acc.iter_mut().enumerate() {
-        for ((col, width), slot) in panel_columns::<S, NV>(conv, panel).zip(acc_row.iter_mut()) {
+        let row = out.row_mut(out_row(r));
+        for ((col, local, width), slot) in
+            panel_columns::<S, NV>(conv, panel).zip(acc_row.iter_mut())
+        {
             *slot = if WHOLE {
-                // SAFETY: `bias` holds `panels * nr` values, `col < panels * nr`.
-                unsafe { s.load(conv.bias.as_ptr().add(col)) }
+                s.load_slice(&conv.bias[col..])
             } else {
-                // SAFETY: rows `t0 - out_start + r` are output rows of
-                // sequence `b` (the caller keeps them inside `[out_start,
-                // out_start + len)`), written by this item alone; `width`
-                // values from `col` are inside.
-                unsafe { load_partial(s, job.out.output.0.add(out_row(r) + col), width) }
+                load_partial(s, &row[local..], width)
             };
         }
     }
-    // SAFETY: the caller keeps every source row `t0 + r - shift(j)` in
-    // `[0, in_valid)`, inside the input layout `check_call` verified; packed
-    // weights hold `kernel * c_in * nr` values per panel, `panel < panels`.
-    unsafe {
-        let op = Operands {
-            a: job
-                .input
-                .add(job.in_layout.index(b, t0 - shape.shift(j), 0)),
-            segment_stride: 0,
-            segments: 1,
-            run: c_in,
-            row_step: c_in,
-            w: conv
-                .weights
-                .as_ptr()
-                .add((panel * shape.kernel + j) * c_in * nr),
-            nr,
-        };
-        accumulate::<S, M, NV>(s, &mut acc, op);
-    }
+    // Source rows `t0 + r - shift(j)` lie in `[0, in_valid)` (the caller
+    // keeps them there).
+    let op = Operands {
+        a: &job.input[job.in_layout.index(b, t0 - shape.shift(j), 0)..],
+        segment_stride: 0,
+        segments: 1,
+        run: c_in,
+        row_step: c_in,
+        w: &conv.weights[(panel * shape.kernel + j) * c_in * nr..][..c_in * nr],
+    };
+    accumulate::<S, M, NV>(s, &mut acc, op);
     for (r, acc_row) in acc.iter().enumerate() {
-        for ((col, width), &sum) in panel_columns::<S, NV>(conv, panel).zip(acc_row.iter()) {
+        let row = out.row_mut(out_row(r));
+        for ((col, local, width), &sum) in panel_columns::<S, NV>(conv, panel).zip(acc_row.iter()) {
             let mut y = sum;
             if WHOLE {
                 if let Some((res, layout)) = job.out.residual {
-                    // SAFETY: `check_call` verified the residual covers its
-                    // layout, which holds step `t0 + r` of sequence `b`.
-                    y = s.add(y, unsafe {
-                        load_partial(s, res.add(layout.index(b, t0 + r, col)), width)
-                    });
+                    y = s.add(
+                        y,
+                        load_partial(s, &res[layout.index(b, t0 + r, col)..], width),
+                    );
                 }
                 y = activate(s, job.out.activation, y);
             }
-            // SAFETY: as for the loads above.
-            unsafe { store_partial(s, job.out.output.0.add(out_row(r) + col), y, width) };
+            store_partial(s, &mut row[local..], y, width);
         }
     }
 }

@@ -18,7 +18,7 @@ use std::ops::Range;
 use crate::error::{Error, Problems, Result};
 use crate::kernels::buffer::AlignedBuffer;
 use crate::kernels::isa::Isa;
-use crate::kernels::parallel::{SendPtr, ThreadPool};
+use crate::kernels::parallel::{BlockMut, Blocks, OutputGrid, ThreadPool};
 use crate::kernels::simd::Simd;
 use crate::kernels::tile::{
     Activation, Operands, RowTiles, TiledKernel, accumulate, activate, padded_bias, panel_width,
@@ -270,19 +270,27 @@ pub fn conv2d(pool: &ThreadPool, conv: &PackedConv2d, args: Conv2dArgs<'_>) -> R
     check_args(conv, &args)?;
     let (mr, _, _) = tile_of(conv.isa);
     let out = args.out_layout;
+    // Item = (image, output row, panel): the row's interior pixels by the
+    // panel's channels, and the same row's sums.
+    let mut output = OutputGrid::new(
+        args.output,
+        Blocks::image_rows(out).with_col_blocks(conv.nr),
+    );
+    let sums_blocks = Blocks::rows(out.c, out.batch * out.h, 1).with_col_blocks(conv.nr);
+    let has_row_sums = args.row_sums.is_some();
+    let mut row_sums = OutputGrid::new(args.row_sums.unwrap_or_default(), sums_blocks);
     let job = Job {
         conv,
-        input: args.input.as_ptr(),
+        input: args.input,
         in_layout: args.in_layout,
-        output: SendPtr(args.output.as_mut_ptr()),
         out_layout: out,
         activation: args.activation,
-        row_sums: args.row_sums.map(|s| SendPtr(s.as_mut_ptr())),
+        has_row_sums,
         tiles: RowTiles::new(out.w, mr),
     };
-    let items = out.batch * out.h * conv.panels;
-    pool.run(items, &|item| run_on(conv.isa, &job, item));
-    Ok(())
+    pool.run_grid([&mut output, &mut row_sums], &|item, [out, sums]| {
+        run_on(conv.isa, &job, item, (out, sums))
+    })
 }
 
 fn check_args(conv: &PackedConv2d, a: &Conv2dArgs<'_>) -> Result<()> {
@@ -329,27 +337,32 @@ fn check_args(conv: &PackedConv2d, a: &Conv2dArgs<'_>) -> Result<()> {
     bad.into_result("conv2d call")
 }
 
-/// Everything a parallel item needs, as raw pointers checked by `check_args`.
+/// Everything a parallel item reads, checked by `check_args`.
 struct Job<'a> {
     conv: &'a PackedConv2d,
-    input: *const f32,
+    input: &'a [f32],
     in_layout: ImageLayout,
-    output: SendPtr,
     out_layout: ImageLayout,
     activation: Activation,
-    row_sums: Option<SendPtr>,
+    /// Whether the call wants the row sums (their blocks are empty if not).
+    has_row_sums: bool,
     tiles: RowTiles,
 }
 
-// SAFETY: the pointers come from slices borrowed for the whole `conv2d`
-// call; items read shared inputs and write disjoint output regions.
-unsafe impl Sync for Job<'_> {}
-
 impl TiledKernel for Job<'_> {
+    /// The item's output row of one panel (a row per pixel), and that
+    /// row's sums (one row).
+    type Out<'b> = (BlockMut<'b>, BlockMut<'b>);
+
     /// One output row of one panel: the panel's weights stay in cache while
     /// the row's tiles run.
     #[inline(always)]
-    fn run_item<S: Simd, const MR: usize, const NV: usize>(&self, s: S, item: usize) {
+    fn run_item<S: Simd, const MR: usize, const NV: usize>(
+        &self,
+        s: S,
+        item: usize,
+        (mut out, mut row_sums): Self::Out<'_>,
+    ) {
         let panels = self.conv.panels;
         let (b, oy, panel) = (
             item / (self.out_layout.h * panels),
@@ -360,28 +373,27 @@ impl TiledKernel for Job<'_> {
         for i in 0..self.tiles.count {
             let cols = self.tiles.get(i);
             with_rows!(cols.len(), MR, |M| tile::<S, M, NV>(
-                s, self, b, oy, panel, cols, &mut sums
+                s, self, b, oy, panel, cols, &mut out, &mut sums
             ));
         }
-        if let Some(row_sums) = self.row_sums {
+        if self.has_row_sums {
             let c_out = self.conv.shape.c_out;
-            let base = (b * self.out_layout.h + oy) * c_out;
+            let row = row_sums.row_mut(0);
             for (v, &sum) in sums.iter().enumerate() {
                 let col = panel * self.conv.nr + v * S::LANES;
                 if col >= c_out {
                     break;
                 }
                 let width = (c_out - col).min(S::LANES);
-                // SAFETY: `check_args` verified `row_sums` holds
-                // `[batch][out_h][c_out]`; this item alone writes this row's
-                // columns of `panel`.
-                unsafe { store_partial(s, row_sums.0.add(base + col), sum, width) };
+                store_partial(s, &mut row[v * S::LANES..], sum, width);
             }
         }
     }
 }
 
-/// `M` output pixels `cols` of row `oy` by one panel of channels.
+/// `M` output pixels `cols` of row `oy` by one panel of channels, into the
+/// item's block `out` (pixel `x` of the row is its row `x`).
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn tile<S: Simd, const M: usize, const NV: usize>(
     s: S,
@@ -390,11 +402,12 @@ fn tile<S: Simd, const M: usize, const NV: usize>(
     oy: usize,
     panel: usize,
     cols: Range<usize>,
+    out: &mut BlockMut<'_>,
     sums: &mut [S::V; NV],
 ) {
     let conv = job.conv;
     let sh = conv.shape;
-    let (il, ol) = (job.in_layout, job.out_layout);
+    let il = job.in_layout;
     let nr = conv.nr;
     // Top-left input pixel of the tile's first output, in bordered
     // coordinates (>= 0 because border >= pad).
@@ -404,44 +417,37 @@ fn tile<S: Simd, const M: usize, const NV: usize>(
     // bigger than L2 (56x56x256 is 3.2 MB) otherwise makes every store of
     // the epilogue wait for its line.
     for r in 0..M {
-        let out = ol.index(b, oy, cols.start + r, panel * nr);
+        let row = out.row_mut(cols.start + r);
         for v in 0..NV {
-            prefetch_for_write(job.output.0.wrapping_add(out + v * S::LANES));
+            prefetch_for_write(row.as_ptr().wrapping_add(v * S::LANES));
         }
     }
     let mut acc = [[s.splat(0.0); NV]; M];
-    // SAFETY: `check_args` verified the input covers `in_layout` and that
-    // the output size matches, so every tap of every pixel of the tile lies
-    // inside the bordered image; the panel holds `kh * kw * c_in * nr` values.
-    unsafe {
-        let image = job.input.add(b * il.image_stride());
-        let op = Operands {
-            a: image.add(iy * il.row_stride() + ix * il.c),
-            segment_stride: il.row_stride(),
-            segments: sh.kh,
-            run: sh.kw * sh.c_in,
-            row_step: sh.stride * sh.c_in,
-            w: conv
-                .weights
-                .as_ptr()
-                .add(panel * sh.kh * sh.kw * sh.c_in * nr),
-            nr,
-        };
-        accumulate::<S, M, NV>(s, &mut acc, op);
-    }
+    // `check_args` verified that the input covers `in_layout` and that the
+    // output size matches, so every tap of every pixel of the tile lies
+    // inside the bordered image.
+    let panel_len = sh.kh * sh.kw * sh.c_in * nr;
+    let op = Operands {
+        a: &job.input[b * il.image_stride() + iy * il.row_stride() + ix * il.c..],
+        segment_stride: il.row_stride(),
+        segments: sh.kh,
+        run: sh.kw * sh.c_in,
+        row_step: sh.stride * sh.c_in,
+        w: &conv.weights[panel * panel_len..][..panel_len],
+    };
+    accumulate::<S, M, NV>(s, &mut acc, op);
     for (r, acc_row) in acc.iter().enumerate() {
-        let out = ol.index(b, oy, cols.start + r, 0);
+        let row = out.row_mut(cols.start + r);
         for (v, &sum) in acc_row.iter().enumerate() {
             let col = panel * nr + v * S::LANES;
             if col >= sh.c_out {
                 break;
             }
             let width = (sh.c_out - col).min(S::LANES);
-            // SAFETY: `bias` holds `panels * nr` values and `col < panels * nr`.
             let y = activate(
                 s,
                 job.activation,
-                s.add(sum, unsafe { s.load(conv.bias.as_ptr().add(col)) }),
+                s.add(sum, s.load_slice(&conv.bias[col..])),
             );
             // Lanes past `c_out` are zero weights and zero bias, but an
             // activation may map 0 to non-zero (sigmoid): mask them out of
@@ -454,9 +460,7 @@ fn tile<S: Simd, const M: usize, const NV: usize>(
                     keep_first(s, y, width)
                 },
             );
-            // SAFETY: `check_args` verified the output covers `out_layout`;
-            // this item alone writes row `oy`'s columns of `panel`.
-            unsafe { store_partial(s, job.output.0.add(out + col), y, width) };
+            store_partial(s, &mut row[v * S::LANES..], y, width);
         }
     }
 }
@@ -465,11 +469,9 @@ fn tile<S: Simd, const M: usize, const NV: usize>(
 #[inline(always)]
 fn keep_first<S: Simd>(s: S, v: S::V, width: usize) -> S::V {
     let mut buf = [0.0f32; 16];
-    // SAFETY: `buf` holds 16 >= LANES values.
-    unsafe { s.store(buf.as_mut_ptr(), v) };
+    s.store_slice(&mut buf, v);
     buf[width..].fill(0.0);
-    // SAFETY: as above.
-    unsafe { s.load(buf.as_ptr()) }
+    s.load_slice(&buf)
 }
 
 #[cfg(test)]

@@ -24,6 +24,8 @@
 //! Each item writes its own part of the output, so results are identical for
 //! any thread count.
 
+use std::marker::PhantomData;
+use std::ops::Range;
 use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
@@ -31,6 +33,8 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use crate::error::{Error, Result};
+use crate::kernels::conv1d::SeqLayout;
+use crate::kernels::conv2d::ImageLayout;
 
 /// How long an idle worker waits for the next call before it sleeps: long
 /// enough to cover the gap between two kernel calls of one forward pass,
@@ -391,16 +395,421 @@ fn worker_loop(shared: &Shared, me: usize) {
     }
 }
 
-/// A raw pointer that may cross threads, for kernels whose parallel items
-/// write disjoint parts of one output buffer.
+/// A raw pointer that may cross threads: the base of a buffer that the
+/// items of one call write in disjoint parts ([`ThreadPool::run_split`],
+/// [`OutputGrid`], [`TileGrid`]). Never public: every dereference is in
+/// this file.
 #[derive(Clone, Copy, Debug)]
-pub struct SendPtr(pub *mut f32);
+struct SendPtr(*mut f32);
 
-// SAFETY: a `SendPtr` is only dereferenced by kernels that hand each item a
-// disjoint region of the buffer; the pointer itself is plain data.
+// SAFETY: a `SendPtr` is dereferenced only through `run_split` and
+// `OutputGrid`, which hand each item a disjoint region of the buffer; the
+// pointer itself is plain data.
 unsafe impl Send for SendPtr {}
-// SAFETY: as above; shared access never writes the same element twice.
+// SAFETY: as above; shared access never reaches one element from two items.
 unsafe impl Sync for SendPtr {}
+
+/// How the items of one parallel call cut an output buffer into disjoint
+/// blocks.
+///
+/// The buffer is seen as rows of `row_len` values. Row block `j` is
+/// `block_rows` rows from `first_row + (j / per_group) * group_stride +
+/// (j % per_group) * block_stride` (cut where the buffer ends), so a block
+/// can be a run of sequences, one step of a sequence, or the interior
+/// pixels of one image row. Columns are cut in blocks of `block_cols` (the
+/// last one where the row ends). Item `i` owns row block `i / col_blocks`
+/// by column block `i % col_blocks`. The fields are private and every
+/// constructor keeps the blocks disjoint.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Blocks {
+    row_len: usize,
+    row_blocks: usize,
+    first_row: usize,
+    block_rows: usize,
+    per_group: usize,
+    block_stride: usize,
+    group_stride: usize,
+    block_cols: usize,
+}
+
+impl Blocks {
+    /// `row_blocks` consecutive blocks of `block_rows` whole rows of
+    /// `row_len` values each.
+    pub(crate) fn rows(row_len: usize, row_blocks: usize, block_rows: usize) -> Blocks {
+        Blocks {
+            row_len,
+            row_blocks,
+            first_row: 0,
+            block_rows,
+            per_group: 1,
+            block_stride: block_rows,
+            group_stride: block_rows,
+            block_cols: row_len.max(1),
+        }
+    }
+
+    /// One block per step `0..steps` (at most `layout.len`) of every
+    /// sequence of `layout`, in that order: the step's `channels` values.
+    pub(crate) fn seq_rows(layout: SeqLayout, steps: usize) -> Blocks {
+        let steps = steps.min(layout.len);
+        Blocks {
+            row_len: layout.channels,
+            row_blocks: layout.batch * steps,
+            first_row: layout.pad,
+            block_rows: 1,
+            per_group: steps.max(1),
+            block_stride: 1,
+            group_stride: layout.pad + layout.len,
+            block_cols: layout.channels.max(1),
+        }
+    }
+
+    /// One block per pixel row of every image of `layout`, in that order:
+    /// the row's `w` interior pixels of `c` values (a pixel is a row here).
+    pub(crate) fn image_rows(layout: ImageLayout) -> Blocks {
+        let side = layout.w + 2 * layout.border;
+        Blocks {
+            row_len: layout.c,
+            row_blocks: layout.batch * layout.h,
+            first_row: layout.border * side + layout.border,
+            block_rows: layout.w,
+            per_group: layout.h.max(1),
+            block_stride: side,
+            group_stride: (layout.h + 2 * layout.border) * side,
+            block_cols: layout.c.max(1),
+        }
+    }
+
+    /// The same rows, each cut into column blocks of `block_cols` values.
+    pub(crate) fn with_col_blocks(self, block_cols: usize) -> Blocks {
+        Blocks {
+            block_cols: block_cols.max(1),
+            ..self
+        }
+    }
+
+    /// Column blocks per row block.
+    pub(crate) fn col_blocks(&self) -> usize {
+        self.row_len.div_ceil(self.block_cols).max(1)
+    }
+
+    /// Items: row blocks times column blocks.
+    pub(crate) fn items(&self) -> usize {
+        self.row_blocks * self.col_blocks()
+    }
+
+    /// What the constructors keep, and what makes the blocks disjoint: rows
+    /// of one block do not reach the next block of its group, blocks of one
+    /// group do not reach the next group, and columns are cut in blocks of
+    /// at least one value.
+    fn disjoint(&self) -> bool {
+        let group_rows = self.per_group.checked_mul(self.block_stride);
+        self.per_group > 0
+            && self.block_cols > 0
+            && self.block_rows <= self.block_stride
+            && group_rows.is_some_and(|rows| rows <= self.group_stride)
+    }
+
+    /// Rows of row block `j` that lie inside a buffer of `buffer_rows` rows.
+    fn rows_of(&self, j: usize, buffer_rows: usize) -> Range<usize> {
+        let start = (j / self.per_group)
+            .checked_mul(self.group_stride)
+            .and_then(|g| g.checked_add((j % self.per_group) * self.block_stride))
+            .and_then(|r| r.checked_add(self.first_row))
+            .unwrap_or(usize::MAX)
+            .min(buffer_rows);
+        start..start.saturating_add(self.block_rows).min(buffer_rows)
+    }
+
+    /// Columns of column block `k`.
+    fn cols_of(&self, k: usize) -> Range<usize> {
+        let start = k.saturating_mul(self.block_cols).min(self.row_len);
+        start..start.saturating_add(self.block_cols).min(self.row_len)
+    }
+}
+
+/// An output buffer lent to the items of one parallel call, each of which
+/// gets its own [`BlockMut`] of it (see [`Blocks`]). Made by
+/// [`OutputGrid::new`], used by [`ThreadPool::run_grid`] and
+/// [`ThreadPool::run_grids`], which hand out each item's block once per call
+/// and take the grid by `&mut`, so no two calls run on it at once.
+pub(crate) struct OutputGrid<'a> {
+    base: SendPtr,
+    /// Whole rows in the buffer.
+    buffer_rows: usize,
+    blocks: Blocks,
+    _buffer: PhantomData<&'a mut [f32]>,
+}
+
+impl<'a> OutputGrid<'a> {
+    /// `buffer`, cut into `blocks`.
+    pub(crate) fn new(buffer: &'a mut [f32], blocks: Blocks) -> Self {
+        // Holds for every `Blocks` its constructors make.
+        let buffer_rows = if blocks.disjoint() {
+            buffer.len().checked_div(blocks.row_len).unwrap_or(0)
+        } else {
+            0
+        };
+        OutputGrid {
+            base: SendPtr(buffer.as_mut_ptr()),
+            buffer_rows,
+            blocks,
+            _buffer: PhantomData,
+        }
+    }
+
+    /// Items of the grid.
+    pub(crate) fn items(&self) -> usize {
+        self.blocks.items()
+    }
+
+    /// Item `item`'s block.
+    ///
+    /// # Safety
+    /// No other live `BlockMut` of this grid may belong to `item`.
+    unsafe fn block(&self, item: usize) -> BlockMut<'_> {
+        let col_blocks = self.blocks.col_blocks();
+        let rows = self.blocks.rows_of(item / col_blocks, self.buffer_rows);
+        let cols = self.blocks.cols_of(item % col_blocks);
+        BlockMut {
+            // Stays inside the buffer or one past its end: `rows` is cut at
+            // the buffer's rows and `cols.start <= row_len`.
+            base: self
+                .base
+                .0
+                .wrapping_add(rows.start * self.blocks.row_len + cols.start),
+            rows: rows.len(),
+            cols: cols.len(),
+            row_len: self.blocks.row_len,
+            _buffer: PhantomData,
+        }
+    }
+}
+
+/// One item's block of an [`OutputGrid`]: `rows` rows of `cols` values.
+/// No other item reaches any of them.
+pub(crate) struct BlockMut<'a> {
+    base: *mut f32,
+    rows: usize,
+    cols: usize,
+    row_len: usize,
+    _buffer: PhantomData<&'a mut [f32]>,
+}
+
+impl BlockMut<'_> {
+    /// Row `r`'s `cols` values.
+    ///
+    /// # Panics
+    /// If `r` is not a row of the block (a kernel bug).
+    #[inline(always)]
+    pub(crate) fn row_mut(&mut self, r: usize) -> &mut [f32] {
+        assert!(r < self.rows, "row {r} of a block of {}", self.rows);
+        // SAFETY: the block's rows lie inside the grid's buffer (borrowed
+        // mutably for `'a`), `cols` values from each row's start; no other
+        // item's block shares them, and `&mut self` makes this the only
+        // live slice of the row.
+        unsafe { std::slice::from_raw_parts_mut(self.base.add(r * self.row_len), self.cols) }
+    }
+}
+
+/// A batch of images of `layout` cut into square tiles of `tile` pixels
+/// (row-major in each image, images in order; the last row and column of
+/// tiles clipped at the image's edge), the tiles split into `blocks` even
+/// ranges (block `b` is tiles `b * tiles / blocks ..`) and each pixel's
+/// channels into blocks of `block_cols`. Item `i` owns tile range
+/// `i / col_blocks` by channel block `i % col_blocks`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct ImageTiles {
+    layout: ImageLayout,
+    tile: usize,
+    tiles_x: usize,
+    tiles_y: usize,
+    blocks: usize,
+    block_cols: usize,
+}
+
+impl ImageTiles {
+    pub(crate) fn new(layout: ImageLayout, tile: usize, blocks: usize, block_cols: usize) -> Self {
+        let tile = tile.max(1);
+        ImageTiles {
+            layout,
+            tile,
+            tiles_x: layout.w.div_ceil(tile),
+            tiles_y: layout.h.div_ceil(tile),
+            blocks,
+            block_cols: block_cols.max(1),
+        }
+    }
+
+    fn tiles(&self) -> usize {
+        self.layout.batch * self.tiles_x * self.tiles_y
+    }
+
+    fn col_blocks(&self) -> usize {
+        self.layout.c.div_ceil(self.block_cols).max(1)
+    }
+
+    /// Items: tile ranges times channel blocks.
+    pub(crate) fn items(&self) -> usize {
+        self.blocks * self.col_blocks()
+    }
+}
+
+/// An image buffer lent to the items of one parallel call, each of which
+/// gets its own [`TileBlockMut`] of it (see [`ImageTiles`]), through
+/// [`ThreadPool::run_tiles`].
+pub(crate) struct TileGrid<'a> {
+    base: SendPtr,
+    tiles: ImageTiles,
+    _buffer: PhantomData<&'a mut [f32]>,
+}
+
+impl<'a> TileGrid<'a> {
+    /// `buffer`, cut into `tiles`; an error when it does not cover the
+    /// tiles' layout.
+    pub(crate) fn new(buffer: &'a mut [f32], tiles: ImageTiles) -> Result<Self> {
+        if buffer.len() < tiles.layout.buffer_len() {
+            return Err(Error::invalid(
+                "parallel output",
+                "image buffer shorter than its layout",
+            ));
+        }
+        Ok(TileGrid {
+            base: SendPtr(buffer.as_mut_ptr()),
+            tiles,
+            _buffer: PhantomData,
+        })
+    }
+
+    /// Item `item`'s tiles and channels.
+    ///
+    /// # Safety
+    /// No other live `TileBlockMut` of this grid may belong to `item`.
+    unsafe fn block(&self, item: usize) -> TileBlockMut<'_> {
+        let t = self.tiles;
+        let (range, chunk) = (item / t.col_blocks(), item % t.col_blocks());
+        let total = t.tiles();
+        let blocks = t.blocks.max(1);
+        let start = (chunk * t.block_cols).min(t.layout.c);
+        TileBlockMut {
+            base: self.base.0,
+            tiles: (range * total / blocks)..((range + 1) * total / blocks).min(total),
+            cols: start..(start + t.block_cols).min(t.layout.c),
+            grid: t,
+            _buffer: PhantomData,
+        }
+    }
+}
+
+/// One item's tiles and channels of a [`TileGrid`]. No other item reaches
+/// any of them.
+pub(crate) struct TileBlockMut<'a> {
+    base: *mut f32,
+    tiles: Range<usize>,
+    cols: Range<usize>,
+    grid: ImageTiles,
+    _buffer: PhantomData<&'a mut [f32]>,
+}
+
+impl TileBlockMut<'_> {
+    /// The block's channels.
+    pub(crate) fn cols(&self) -> Range<usize> {
+        self.cols.clone()
+    }
+
+    /// The block's channels of pixel `(dy, dx)` of tile `tile` (one of the
+    /// block's), or `None` where the tile is clipped at the image's edge.
+    ///
+    /// # Panics
+    /// If `tile` is not the block's or `(dy, dx)` is not inside a tile (a
+    /// kernel bug).
+    #[inline(always)]
+    pub(crate) fn pixel_mut(&mut self, tile: usize, dy: usize, dx: usize) -> Option<&mut [f32]> {
+        let g = self.grid;
+        assert!(self.tiles.contains(&tile) && dy < g.tile && dx < g.tile);
+        let per_image = g.tiles_x * g.tiles_y;
+        let (b, rem) = (tile / per_image, tile % per_image);
+        let (y, x) = (
+            (rem / g.tiles_x) * g.tile + dy,
+            (rem % g.tiles_x) * g.tile + dx,
+        );
+        if y >= g.layout.h || x >= g.layout.w {
+            return None;
+        }
+        let at = g.layout.index(b, y, x, self.cols.start);
+        // SAFETY: (b, y, x) is a pixel of the layout, which the buffer
+        // (borrowed mutably for `'a`) covers (`TileGrid::new`), and `cols`
+        // lies inside its `c` channels. The pixel belongs to `tile` alone,
+        // the tile to this block alone, and `&mut self` makes this the only
+        // live slice of it.
+        Some(unsafe { std::slice::from_raw_parts_mut(self.base.add(at), self.cols.len()) })
+    }
+}
+
+impl ThreadPool {
+    /// Runs `func(i, blocks)` for every item `i` of `grids` (which must all
+    /// have the same items), `blocks[k]` being item `i`'s block of
+    /// `grids[k]`: each item writes only its own blocks.
+    /// Taking the grids by `&mut` keeps two calls from handing out the
+    /// same blocks at once.
+    pub(crate) fn run_grid<const K: usize>(
+        &self,
+        grids: [&mut OutputGrid<'_>; K],
+        func: &(dyn Fn(usize, [BlockMut<'_>; K]) + Sync),
+    ) -> Result<()> {
+        let grids = grids.map(|g| &*g);
+        let items = grids.first().map_or(0, |g| g.items());
+        if grids.iter().any(|g| g.items() != items) {
+            return Err(Error::invalid(
+                "parallel output",
+                "the grids of one call cut different items",
+            ));
+        }
+        self.run(items, &|i| {
+            // SAFETY: `run` calls each item once, and only this call
+            // takes item `i`'s blocks.
+            func(i, grids.map(|g| unsafe { g.block(i) }))
+        });
+        Ok(())
+    }
+
+    /// Runs `func(i, block)` for every item `i` of `grid`, `block` being
+    /// item `i`'s tiles and channels.
+    pub(crate) fn run_tiles(
+        &self,
+        grid: &mut TileGrid<'_>,
+        func: &(dyn Fn(usize, TileBlockMut<'_>) + Sync),
+    ) {
+        let grid = &*grid;
+        self.run(grid.tiles.items(), &|i| {
+            // SAFETY: `run` calls each item once, and only this call takes
+            // item `i`'s block.
+            func(i, unsafe { grid.block(i) })
+        });
+    }
+
+    /// Runs the items of `N` calls as one parallel call, so that short
+    /// independent calls share one fork and join: `func(job, i, block)` for
+    /// every item `i` of every `(job, grid)` of `calls`.
+    pub(crate) fn run_grids<T: Sync, const N: usize>(
+        &self,
+        calls: [(&T, &mut OutputGrid<'_>); N],
+        func: &(dyn Fn(&T, usize, BlockMut<'_>) + Sync),
+    ) {
+        let calls = calls.map(|(job, grid)| (job, &*grid));
+        let items = calls.map(|(_, grid)| grid.items());
+        self.run(items.iter().sum(), &|mut item| {
+            for (&(job, grid), &n) in calls.iter().zip(&items) {
+                if item < n {
+                    // SAFETY: `run` calls each overall item once, and overall
+                    // items map one to one to (call, item) pairs.
+                    return func(job, item, unsafe { grid.block(item) });
+                }
+                item -= n;
+            }
+        });
+    }
+}
 
 #[cfg(test)]
 mod tests {
@@ -506,6 +915,53 @@ mod tests {
                     assert_eq!(h.load(Ordering::Relaxed), usize::from(i < items));
                 }
             }
+        }
+    }
+
+    /// Every item writes 1 into each value of its blocks: no value may be
+    /// reached twice, and exactly the values of the layout's rows are.
+    #[test]
+    fn output_blocks_are_disjoint_and_cover_the_layout() {
+        let pool = ThreadPool::new(2).unwrap();
+        let image = ImageLayout::bordered(2, 3, 5, 7, 1);
+        let seq = SeqLayout {
+            batch: 3,
+            len: 4,
+            channels: 5,
+            pad: 2,
+        };
+        // (blocks, buffer length, values the blocks hold)
+        let cases = [
+            (Blocks::rows(6, 4, 3).with_col_blocks(4), 6 * 13, 6 * 12),
+            (
+                Blocks::seq_rows(seq, 3),
+                seq.buffer_len() + 3,
+                seq.batch * 3 * seq.channels,
+            ),
+            (
+                Blocks::image_rows(image).with_col_blocks(3),
+                image.buffer_len(),
+                image.batch * image.h * image.w * image.c,
+            ),
+        ];
+        for (blocks, len, want) in cases {
+            let hits: Vec<AtomicUsize> = (0..len).map(|_| AtomicUsize::new(0)).collect();
+            let mut buffer = vec![0.0f32; len];
+            let base = buffer.as_ptr() as usize;
+            let mut grid = OutputGrid::new(&mut buffer, blocks);
+            pool.run_grid([&mut grid], &|_, [mut block]| {
+                for r in 0..block.rows {
+                    for v in block.row_mut(r) {
+                        *v += 1.0;
+                        let at = (v as *mut f32 as usize - base) / 4;
+                        hits[at].fetch_add(1, Ordering::Relaxed);
+                    }
+                }
+            })
+            .unwrap();
+            assert!(hits.iter().all(|h| h.load(Ordering::Relaxed) <= 1));
+            let written = buffer.iter().filter(|&&v| v == 1.0).count();
+            assert_eq!(written, want, "{blocks:?}");
         }
     }
 

@@ -13,7 +13,7 @@
 use crate::error::{Problems, Result};
 use crate::kernels::conv2d::ImageLayout;
 use crate::kernels::isa::Isa;
-use crate::kernels::parallel::{SendPtr, ThreadPool};
+use crate::kernels::parallel::{BlockMut, Blocks, OutputGrid, ThreadPool};
 use crate::kernels::simd::Simd;
 use crate::kernels::tile::{
     Activation, TiledKernel, activate, load_partial, run_on, store_partial,
@@ -62,49 +62,46 @@ pub fn max_pool_3x3_s2(
     check_buffer(&mut bad, "output", output.len(), out_layout);
     bad.into_result("max_pool call")?;
     let job = MaxPool {
-        input: input.as_ptr(),
+        input,
         il: in_layout,
-        output: SendPtr(output.as_mut_ptr()),
         ol: out_layout,
     };
-    pool.run(out_layout.batch * out_layout.h, &|item| {
-        run_on(isa, &job, item)
-    });
-    Ok(())
+    let mut output = OutputGrid::new(output, Blocks::image_rows(out_layout));
+    pool.run_grid([&mut output], &|item, [out]| run_on(isa, &job, item, out))
 }
 
-struct MaxPool {
-    input: *const f32,
+struct MaxPool<'a> {
+    input: &'a [f32],
     il: ImageLayout,
-    output: SendPtr,
     ol: ImageLayout,
 }
 
-// SAFETY: shared reads of the input; each item writes its own output row.
-unsafe impl Sync for MaxPool {}
+impl TiledKernel for MaxPool<'_> {
+    /// The item's output row, a row per pixel.
+    type Out<'b> = BlockMut<'b>;
 
-impl TiledKernel for MaxPool {
     #[inline(always)]
-    fn run_item<S: Simd, const MR: usize, const NV: usize>(&self, s: S, item: usize) {
+    fn run_item<S: Simd, const MR: usize, const NV: usize>(
+        &self,
+        s: S,
+        item: usize,
+        mut out: BlockMut<'_>,
+    ) {
         let (il, ol) = (self.il, self.ol);
         let (b, oy) = (item / ol.h, item % ol.h);
         let ys = (2 * oy).saturating_sub(1)..(2 * oy + 2).min(il.h);
         for ox in 0..ol.w {
             let xs = (2 * ox).saturating_sub(1)..(2 * ox + 2).min(il.w);
+            let pixel = out.row_mut(ox);
             for (c, width) in chunks::<S>(il.c) {
                 let mut m = s.splat(f32::NEG_INFINITY);
                 for y in ys.clone() {
                     for x in xs.clone() {
-                        // SAFETY: (y, x) is inside the image, `width`
-                        // channels from `c` are inside the pixel, and the
-                        // caller checked the buffer covers the layout.
-                        let v =
-                            unsafe { load_partial(s, self.input.add(il.index(b, y, x, c)), width) };
+                        let v = load_partial(s, &self.input[il.index(b, y, x, c)..], width);
                         m = s.max(v, m);
                     }
                 }
-                // SAFETY: as above, for the output row this item owns.
-                unsafe { store_partial(s, self.output.0.add(ol.index(b, oy, ox, c)), m, width) };
+                store_partial(s, &mut pixel[c..], m, width);
             }
         }
     }
@@ -128,41 +125,41 @@ pub fn global_avg_pool(
         bad.push("empty image");
     }
     bad.into_result("global_avg_pool call")?;
-    let job = AvgPool {
-        input: input.as_ptr(),
-        layout,
-        output: SendPtr(output.as_mut_ptr()),
-    };
-    pool.run(layout.batch, &|item| run_on(isa, &job, item));
-    Ok(())
+    let job = AvgPool { input, layout };
+    let mut output = OutputGrid::new(output, Blocks::rows(layout.c, layout.batch, 1));
+    pool.run_grid([&mut output], &|item, [out]| run_on(isa, &job, item, out))
 }
 
-struct AvgPool {
-    input: *const f32,
+struct AvgPool<'a> {
+    input: &'a [f32],
     layout: ImageLayout,
-    output: SendPtr,
 }
 
-// SAFETY: shared reads of the input; each item writes its own output row.
-unsafe impl Sync for AvgPool {}
+impl TiledKernel for AvgPool<'_> {
+    /// Image `b`'s row of `[batch][c]`.
+    type Out<'b> = BlockMut<'b>;
 
-impl TiledKernel for AvgPool {
     #[inline(always)]
-    fn run_item<S: Simd, const MR: usize, const NV: usize>(&self, s: S, b: usize) {
+    fn run_item<S: Simd, const MR: usize, const NV: usize>(
+        &self,
+        s: S,
+        b: usize,
+        mut out: BlockMut<'_>,
+    ) {
         let l = self.layout;
         let inv = s.splat(1.0 / (l.h * l.w) as f32);
+        let means = out.row_mut(0);
         for (c, width) in chunks::<S>(l.c) {
             let mut acc = s.splat(0.0);
             for y in 0..l.h {
                 for x in 0..l.w {
-                    // SAFETY: inside the checked layout.
-                    acc = s.add(acc, unsafe {
-                        load_partial(s, self.input.add(l.index(b, y, x, c)), width)
-                    });
+                    acc = s.add(
+                        acc,
+                        load_partial(s, &self.input[l.index(b, y, x, c)..], width),
+                    );
                 }
             }
-            // SAFETY: `output` holds `[batch][c]`, checked by the caller.
-            unsafe { store_partial(s, self.output.0.add(b * l.c + c), s.mul(acc, inv), width) };
+            store_partial(s, &mut means[c..], s.mul(acc, inv), width);
         }
     }
 }
@@ -215,61 +212,63 @@ pub fn se_residual(pool: &ThreadPool, isa: Isa, args: SeResidualArgs<'_>) -> Res
     }
     bad.into_result("se_residual call")?;
     let job = SeResidual {
-        r: (args.r.0.as_ptr(), rl),
-        shortcut: (args.shortcut.0.as_ptr(), args.shortcut.1),
-        z: args.z.as_ptr(),
-        scale: args.scale.as_ptr(),
-        shift: args.shift.as_ptr(),
+        r: args.r,
+        shortcut: args.shortcut,
+        z: args.z,
+        scale: args.scale,
+        shift: args.shift,
         activation: args.activation,
-        y: args.y.map(|(y, l)| (SendPtr(y.as_mut_ptr()), l)),
-        a: (SendPtr(args.a.0.as_mut_ptr()), args.a.1),
     };
-    pool.run(rl.batch * rl.h, &|item| run_on(isa, &job, item));
-    Ok(())
+    let has_y = args.y.is_some();
+    // Without `y`, its blocks are the (empty) blocks of an empty buffer.
+    let (y, y_layout) = args.y.unwrap_or((&mut [], args.a.1));
+    let mut y = OutputGrid::new(y, Blocks::image_rows(y_layout));
+    let mut a = OutputGrid::new(args.a.0, Blocks::image_rows(args.a.1));
+    pool.run_grid([&mut y, &mut a], &|item, [y, a]| {
+        run_on(isa, &job, item, (has_y.then_some(y), a))
+    })
 }
 
-struct SeResidual {
-    r: (*const f32, ImageLayout),
-    shortcut: (*const f32, ImageLayout),
-    z: *const f32,
-    scale: *const f32,
-    shift: *const f32,
+struct SeResidual<'a> {
+    r: (&'a [f32], ImageLayout),
+    shortcut: (&'a [f32], ImageLayout),
+    z: &'a [f32],
+    scale: &'a [f32],
+    shift: &'a [f32],
     activation: Activation,
-    y: Option<(SendPtr, ImageLayout)>,
-    a: (SendPtr, ImageLayout),
 }
 
-// SAFETY: shared reads of the inputs; each item writes its own rows of `y`
-// and `a`.
-unsafe impl Sync for SeResidual {}
+impl TiledKernel for SeResidual<'_> {
+    /// The item's row of `y` (when stored) and of `a`, a row per pixel.
+    type Out<'b> = (Option<BlockMut<'b>>, BlockMut<'b>);
 
-impl TiledKernel for SeResidual {
     #[inline(always)]
-    fn run_item<S: Simd, const MR: usize, const NV: usize>(&self, s: S, item: usize) {
+    fn run_item<S: Simd, const MR: usize, const NV: usize>(
+        &self,
+        s: S,
+        item: usize,
+        (mut y_out, mut a_out): Self::Out<'_>,
+    ) {
         let rl = self.r.1;
         let (b, py) = (item / rl.h, item % rl.h);
+        let z = &self.z[b * rl.c..][..rl.c];
         for px in 0..rl.w {
+            let r = &self.r.0[rl.pixel(b, py, px)];
+            let shortcut = &self.shortcut.0[self.shortcut.1.pixel(b, py, px)];
+            let a_pixel = a_out.row_mut(px);
+            let mut y_pixel = y_out.as_mut().map(|y| y.row_mut(px));
             for (c, width) in chunks::<S>(rl.c) {
-                // SAFETY: every pointer below addresses `width` channels from
-                // `c` of pixel (py, px) in a layout the caller checked, or
-                // `width` values of `[batch][c]` / `[c]` vectors.
-                unsafe {
-                    let r = load_partial(s, self.r.0.add(rl.index(b, py, px, c)), width);
-                    let sc = load_partial(
-                        s,
-                        self.shortcut.0.add(self.shortcut.1.index(b, py, px, c)),
-                        width,
-                    );
-                    let z = load_partial(s, self.z.add(b * rl.c + c), width);
-                    let y = s.mul_add(r, z, sc);
-                    if let Some((out, l)) = self.y {
-                        store_partial(s, out.0.add(l.index(b, py, px, c)), y, width);
-                    }
-                    let scale = load_partial(s, self.scale.add(c), width);
-                    let shift = load_partial(s, self.shift.add(c), width);
-                    let a = activate(s, self.activation, s.mul_add(y, scale, shift));
-                    store_partial(s, self.a.0.0.add(self.a.1.index(b, py, px, c)), a, width);
+                let r = load_partial(s, &r[c..], width);
+                let sc = load_partial(s, &shortcut[c..], width);
+                let z = load_partial(s, &z[c..], width);
+                let y = s.mul_add(r, z, sc);
+                if let Some(y_pixel) = &mut y_pixel {
+                    store_partial(s, &mut y_pixel[c..], y, width);
                 }
+                let scale = load_partial(s, &self.scale[c..], width);
+                let shift = load_partial(s, &self.shift[c..], width);
+                let a = activate(s, self.activation, s.mul_add(y, scale, shift));
+                store_partial(s, &mut a_pixel[c..], a, width);
             }
         }
     }
@@ -306,49 +305,46 @@ pub fn affine_activation(
     }
     bad.into_result("affine_activation call")?;
     let job = Affine {
-        input: input.as_ptr(),
+        input,
         il: in_layout,
-        scale: scale.as_ptr(),
-        shift: shift.as_ptr(),
+        scale,
+        shift,
         activation,
-        output: SendPtr(output.as_mut_ptr()),
-        ol: out_layout,
     };
-    pool.run(in_layout.batch * in_layout.h, &|item| {
-        run_on(isa, &job, item)
-    });
-    Ok(())
+    let mut output = OutputGrid::new(output, Blocks::image_rows(out_layout));
+    pool.run_grid([&mut output], &|item, [out]| run_on(isa, &job, item, out))
 }
 
-struct Affine {
-    input: *const f32,
+struct Affine<'a> {
+    input: &'a [f32],
     il: ImageLayout,
-    scale: *const f32,
-    shift: *const f32,
+    scale: &'a [f32],
+    shift: &'a [f32],
     activation: Activation,
-    output: SendPtr,
-    ol: ImageLayout,
 }
 
-// SAFETY: shared reads of the input; each item writes its own output row.
-unsafe impl Sync for Affine {}
+impl TiledKernel for Affine<'_> {
+    /// The item's output row, a row per pixel.
+    type Out<'b> = BlockMut<'b>;
 
-impl TiledKernel for Affine {
     #[inline(always)]
-    fn run_item<S: Simd, const MR: usize, const NV: usize>(&self, s: S, item: usize) {
-        let (il, ol) = (self.il, self.ol);
+    fn run_item<S: Simd, const MR: usize, const NV: usize>(
+        &self,
+        s: S,
+        item: usize,
+        mut out: BlockMut<'_>,
+    ) {
+        let il = self.il;
         let (b, y) = (item / il.h, item % il.h);
         for x in 0..il.w {
+            let input = &self.input[il.pixel(b, y, x)];
+            let pixel = out.row_mut(x);
             for (c, width) in chunks::<S>(il.c) {
-                // SAFETY: pixel (y, x), channels `c..c + width`, inside the
-                // checked layouts; scale and shift hold `c` channels.
-                unsafe {
-                    let v = load_partial(s, self.input.add(il.index(b, y, x, c)), width);
-                    let scale = load_partial(s, self.scale.add(c), width);
-                    let shift = load_partial(s, self.shift.add(c), width);
-                    let a = activate(s, self.activation, s.mul_add(v, scale, shift));
-                    store_partial(s, self.output.0.add(ol.index(b, y, x, c)), a, width);
-                }
+                let v = load_partial(s, &input[c..], width);
+                let scale = load_partial(s, &self.scale[c..], width);
+                let shift = load_partial(s, &self.shift[c..], width);
+                let a = activate(s, self.activation, s.mul_add(v, scale, shift));
+                store_partial(s, &mut pixel[c..], a, width);
             }
         }
     }

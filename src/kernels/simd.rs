@@ -12,8 +12,10 @@
 
 /// Vector operations on `LANES` f32 values.
 ///
-/// Pointer loads and stores are `unsafe`: the caller guarantees `LANES`
-/// readable (writable) f32 at the pointer. Everything else is safe.
+/// Kernels load and store through [`load_slice`](Simd::load_slice) and
+/// [`store_slice`](Simd::store_slice), which check the slice's length; the
+/// pointer loads and stores under them are `unsafe` (the caller guarantees
+/// `LANES` readable or writable f32 at the pointer). Everything else is safe.
 pub trait Simd: Copy + Send + Sync + 'static {
     /// f32 lanes per vector.
     const LANES: usize;
@@ -32,6 +34,28 @@ pub trait Simd: Copy + Send + Sync + 'static {
     /// # Safety
     /// `p` must point to `LANES` writable f32.
     unsafe fn store(self, p: *mut f32, v: Self::V);
+    /// Loads the first `LANES` values of `src`. The length is checked here,
+    /// once for every kernel; a slice taken outside a loop with a known
+    /// length lets the compiler drop the check.
+    ///
+    /// # Panics
+    /// If `src` holds fewer than `LANES` values (a kernel bug).
+    #[inline(always)]
+    fn load_slice(self, src: &[f32]) -> Self::V {
+        let src = &src[..Self::LANES];
+        // SAFETY: `src` holds exactly `LANES` readable f32.
+        unsafe { self.load(src.as_ptr()) }
+    }
+    /// Stores `v` into the first `LANES` values of `dst`.
+    ///
+    /// # Panics
+    /// If `dst` holds fewer than `LANES` values (a kernel bug).
+    #[inline(always)]
+    fn store_slice(self, dst: &mut [f32], v: Self::V) {
+        let dst = &mut dst[..Self::LANES];
+        // SAFETY: `dst` holds exactly `LANES` writable f32.
+        unsafe { self.store(dst.as_mut_ptr(), v) }
+    }
     /// `a + b`.
     fn add(self, a: Self::V, b: Self::V) -> Self::V;
     /// `a - b`.

@@ -90,37 +90,65 @@ impl RowTiles {
 }
 
 /// Where the microkernel reads: `segments` runs of `run` values, segment
-/// `g` of output row `r` starting at `a + g * segment_stride + r * row_step`,
-/// against weights `w + (g * run + k) * nr`.
+/// `g` of output row `r` starting at `a[g * segment_stride + r * row_step]`,
+/// against weights `w[(g * run + k) * NV * LANES ..]`, one panel.
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct Operands {
-    pub a: *const f32,
+pub(crate) struct Operands<'a> {
+    /// Starts at segment 0 of row 0.
+    pub a: &'a [f32],
     pub segment_stride: usize,
     pub segments: usize,
     pub run: usize,
     pub row_step: usize,
-    pub w: *const f32,
-    pub nr: usize,
+    /// One panel: `[segments][run][NV * LANES]`.
+    pub w: &'a [f32],
 }
 
 /// `acc[r][v] += sum_{g,k} a[g][r][k] * w[g][k][v]`.
 ///
-/// # Safety
-/// Every address described by `op` for rows `0..M` must be readable, and
-/// `op.w` must hold `segments * run * nr` values with `nr >= NV * LANES`.
+/// The one place where kernel data is read through raw pointers: the
+/// microkernel's loop over a segment's values must carry no bounds checks
+/// (sliced rows leave one per value, which the compiler does not remove for
+/// several rows), so every address the loops reach is checked against the
+/// slices here, once per call, and the loops then read unchecked.
+///
+/// # Panics
+/// If `op` reaches past its slices (a kernel bug).
 #[inline(always)]
-pub(crate) unsafe fn accumulate<S: Simd, const M: usize, const NV: usize>(
+pub(crate) fn accumulate<S: Simd, const M: usize, const NV: usize>(
     s: S,
     acc: &mut [[S::V; NV]; M],
-    op: Operands,
+    op: Operands<'_>,
 ) {
-    // SAFETY: the caller guarantees every address below is readable.
+    let nr = NV * S::LANES;
+    if M == 0 || op.segments == 0 || op.run == 0 {
+        return;
+    }
+    // The last value read: segment `segments - 1`, row `M - 1`, value
+    // `run - 1`; the addresses grow with each index. The weights: the
+    // segments' `segments * run` rows of `nr`.
+    let a_end = (op.segments - 1)
+        .checked_mul(op.segment_stride)
+        .and_then(|n| n.checked_add((M - 1).checked_mul(op.row_step)?))
+        .and_then(|n| n.checked_add(op.run));
+    let w_end = op
+        .segments
+        .checked_mul(op.run)
+        .and_then(|n| n.checked_mul(nr));
+    assert!(
+        a_end.is_some_and(|end| end <= op.a.len()) && w_end.is_some_and(|end| end <= op.w.len()),
+        "accumulate reaches past its operands"
+    );
+    let (a, w) = (op.a.as_ptr(), op.w.as_ptr());
+    // SAFETY: every offset below is at most the last one checked above:
+    // `g * segment_stride + r * row_step + k < a_end <= a.len()` and
+    // `(g * run + k) * nr + v * LANES + LANES <= w_end <= w.len()`.
     unsafe {
         for g in 0..op.segments {
-            let ag = op.a.add(g * op.segment_stride);
-            let wg = op.w.add(g * op.run * op.nr);
+            let ag = a.add(g * op.segment_stride);
+            let wg = w.add(g * op.run * nr);
             for k in 0..op.run {
-                let wk = wg.add(k * op.nr);
+                let wk = wg.add(k * nr);
                 let mut wv = [s.splat(0.0); NV];
                 for (v, slot) in wv.iter_mut().enumerate() {
                     *slot = s.load(wk.add(v * S::LANES));
@@ -136,41 +164,27 @@ pub(crate) unsafe fn accumulate<S: Simd, const M: usize, const NV: usize>(
     }
 }
 
-/// Loads `width <= LANES` values; the rest of the vector is zero.
-///
-/// # Safety
-/// `p` must point to `width` readable f32.
+/// Loads `src[..width]`, `width <= LANES`; the rest of the vector is zero.
 #[inline(always)]
-pub(crate) unsafe fn load_partial<S: Simd>(s: S, p: *const f32, width: usize) -> S::V {
+pub(crate) fn load_partial<S: Simd>(s: S, src: &[f32], width: usize) -> S::V {
     if width == S::LANES {
-        // SAFETY: `width == LANES` readable values, per the contract.
-        return unsafe { s.load(p) };
+        return s.load_slice(src);
     }
     let mut buf = [0.0f32; 16];
-    // SAFETY: `width` readable values at `p`, `width < LANES <= 16`.
-    unsafe {
-        std::ptr::copy_nonoverlapping(p, buf.as_mut_ptr(), width);
-        s.load(buf.as_ptr())
-    }
+    buf[..width].copy_from_slice(&src[..width]);
+    s.load_slice(&buf)
 }
 
-/// Stores the first `width <= LANES` lanes of `v`.
-///
-/// # Safety
-/// `p` must point to `width` writable f32.
+/// Stores the first `width <= LANES` lanes of `v` into `dst[..width]`.
 #[inline(always)]
-pub(crate) unsafe fn store_partial<S: Simd>(s: S, p: *mut f32, v: S::V, width: usize) {
+pub(crate) fn store_partial<S: Simd>(s: S, dst: &mut [f32], v: S::V, width: usize) {
     if width == S::LANES {
-        // SAFETY: `width == LANES` writable values, per the contract.
-        unsafe { s.store(p, v) };
+        s.store_slice(dst, v);
         return;
     }
     let mut buf = [0.0f32; 16];
-    // SAFETY: `buf` holds 16 >= LANES values; `width` writable values at `p`.
-    unsafe {
-        s.store(buf.as_mut_ptr(), v);
-        std::ptr::copy_nonoverlapping(buf.as_ptr(), p, width);
-    }
+    s.store_slice(&mut buf, v);
+    dst[..width].copy_from_slice(&buf[..width]);
 }
 
 /// Asks for the cache line holding `p` in a writable state, so that a store
@@ -192,22 +206,30 @@ pub(crate) fn prefetch_for_write(p: *const f32) {
 /// A kernel whose parallel items are written once, generic over the ISA
 /// and its register tile.
 pub(crate) trait TiledKernel: Sync {
+    /// What one item writes: the parts of the outputs it alone owns (the
+    /// blocks of an [`OutputGrid`](crate::kernels::parallel::OutputGrid)).
+    type Out<'b>;
     /// Runs item `item` with vector ops `s` and an `MR x NV` register tile.
-    fn run_item<S: Simd, const MR: usize, const NV: usize>(&self, s: S, item: usize);
+    fn run_item<S: Simd, const MR: usize, const NV: usize>(
+        &self,
+        s: S,
+        item: usize,
+        out: Self::Out<'_>,
+    );
 }
 
-/// Runs `item` of `kernel` on `isa`'s instantiation. `isa` must be
-/// available: kernels are packed only for available paths.
-pub(crate) fn run_on<K: TiledKernel>(isa: Isa, kernel: &K, item: usize) {
-    struct Item<'a, K>(&'a K, usize);
-    impl<K: TiledKernel> OnIsa for Item<'_, K> {
+/// Runs `item` of `kernel` on `isa`'s instantiation, writing `out`. `isa`
+/// must be available: kernels are packed only for available paths.
+pub(crate) fn run_on<K: TiledKernel>(isa: Isa, kernel: &K, item: usize, out: K::Out<'_>) {
+    struct Item<'a, 'b, K: TiledKernel>(&'a K, usize, K::Out<'b>);
+    impl<K: TiledKernel> OnIsa for Item<'_, '_, K> {
         type Output = ();
         #[inline(always)]
         fn run<S: Simd, const MR: usize, const NV: usize>(self, s: S) {
-            self.0.run_item::<S, MR, NV>(s, self.1)
+            self.0.run_item::<S, MR, NV>(s, self.1, self.2)
         }
     }
-    if dispatch(isa, Item(kernel, item)).is_none() {
+    if dispatch(isa, Item(kernel, item, out)).is_none() {
         panic!("kernels are packed for {isa} only after checking the CPU");
     }
 }

@@ -38,7 +38,7 @@ use crate::kernels::conv1d::{
     Conv1dArgs, Conv1dShape, PackedConv1d, SeqLayout, Store, check_call, check_weights, conv1d_each,
 };
 use crate::kernels::isa::Isa;
-use crate::kernels::parallel::{SendPtr, ThreadPool};
+use crate::kernels::parallel::{BlockMut, Blocks, OutputGrid, ThreadPool};
 use crate::kernels::reference::conv1d::causal_conv1d_macs;
 use crate::kernels::simd::Simd;
 use crate::kernels::tile::{
@@ -446,20 +446,19 @@ pub fn toom_conv1d(
     }
 
     let input_job = InputTransform {
-        input: args.input.as_ptr(),
+        input: args.input,
         in_layout: args.in_layout,
         in_valid: args.in_valid,
         dilation: shape.dilation,
         steps: conv.block.steps(),
         evaluation: &conv.evaluation,
-        blocks: SendPtr(scratch.blocks.as_mut_ptr()),
-        blocks_layout,
-        per_point: per_blocks,
         blocks_valid: g.blocks_valid,
     };
-    pool.run(sequences * g.blocks_valid, &|item| {
-        run_on(conv.isa, &input_job, item)
-    });
+    let blocks = &mut scratch.blocks[..points * per_blocks];
+    match conv.block {
+        ToomBlock::Three => input_job.run::<5>(pool, conv.isa, blocks, blocks_layout)?,
+        ToomBlock::Four => input_job.run::<7>(pool, conv.isa, blocks, blocks_layout)?,
+    }
 
     let point_convs = PointConvs {
         convs: &conv.points,
@@ -475,21 +474,22 @@ pub fn toom_conv1d(
         ToomBlock::Four => point_convs.run::<7>(pool)?,
     }
 
+    let (out, output) = Store::of(args);
     let output_job = OutputTransform {
-        products: scratch.products.as_ptr(),
+        products: &scratch.products[..points * per_products],
         products_layout,
         per_point: per_products,
         n_lo: g.n_lo,
         dilation: shape.dilation,
         steps: conv.block.steps(),
         interpolation: &conv.interpolation,
-        bias: conv.bias.as_ptr(),
-        out: Store::of(args),
+        bias: &conv.bias,
+        out,
     };
-    pool.run(batch * output_job.out.layout.len, &|item| {
-        run_on(conv.isa, &output_job, item)
-    });
-    Ok(())
+    let mut output = OutputGrid::new(output, Blocks::seq_rows(out.layout, out.layout.len));
+    pool.run_grid([&mut output], &|item, [row]| {
+        run_on(conv.isa, &output_job, item, row)
+    })
 }
 
 /// The point convs of one call, over the transformed input.
@@ -533,60 +533,74 @@ impl PointConvs<'_> {
 
 /// The input transform: one item per (sequence, class, block).
 struct InputTransform<'a> {
-    input: *const f32,
+    input: &'a [f32],
     in_layout: SeqLayout,
     in_valid: usize,
     dilation: usize,
     steps: usize,
     evaluation: &'a [f32],
-    /// `[point][sequence * classes + class][block][c_in]`.
-    blocks: SendPtr,
-    blocks_layout: SeqLayout,
-    per_point: usize,
     blocks_valid: usize,
 }
 
-// SAFETY: the pointers come from slices borrowed for the whole
-// `toom_conv1d` call, checked against their layouts; items write disjoint
-// blocks.
-unsafe impl Sync for InputTransform<'_> {}
-
-impl TiledKernel for InputTransform<'_> {
-    #[inline(always)]
-    fn run_item<S: Simd, const MR: usize, const NV: usize>(&self, s: S, item: usize) {
-        let (seq, p) = (item / self.blocks_valid, item % self.blocks_valid);
-        let (b, class) = (seq / self.dilation, seq % self.dilation);
-        let (c_in, m) = (self.in_layout.channels, self.steps);
-        // The block's rows in the input, or None past the valid input.
-        let rows: [Option<usize>; 4] = std::array::from_fn(|e| {
-            let t = class + self.dilation * (m * p + e);
-            (e < m && t < self.in_valid).then(|| self.in_layout.index(b, t, 0))
+impl InputTransform<'_> {
+    /// Writes the transformed blocks of the `N` points into `blocks`
+    /// (`[point][sequence * classes + class][block][c_in]`, each point laid
+    /// out by `layout`).
+    fn run<const N: usize>(
+        &self,
+        pool: &ThreadPool,
+        isa: Isa,
+        blocks: &mut [f32],
+        layout: SeqLayout,
+    ) -> Result<()> {
+        let mut points = blocks.chunks_exact_mut(layout.buffer_len());
+        let mut grids: [OutputGrid<'_>; N] = std::array::from_fn(|_| {
+            let point = points.next().unwrap_or_default();
+            OutputGrid::new(point, Blocks::seq_rows(layout, self.blocks_valid))
         });
-        let dst = self.blocks_layout.index(seq, p, 0);
+        pool.run_grid(grids.each_mut(), &|item, rows| {
+            run_on(isa, &Points::<N>(self), item, rows)
+        })
+    }
+}
+
+/// The input transform of `N` points: an item writes one block's row of
+/// each point.
+struct Points<'j, 'a, const N: usize>(&'j InputTransform<'a>);
+
+impl<const N: usize> TiledKernel for Points<'_, '_, N> {
+    /// The item's row of each point's blocks.
+    type Out<'b> = [BlockMut<'b>; N];
+
+    #[inline(always)]
+    fn run_item<S: Simd, const MR: usize, const NV: usize>(
+        &self,
+        s: S,
+        item: usize,
+        mut rows: [BlockMut<'_>; N],
+    ) {
+        let job = self.0;
+        let (seq, p) = (item / job.blocks_valid, item % job.blocks_valid);
+        let (b, class) = (seq / job.dilation, seq % job.dilation);
+        let (c_in, m) = (job.in_layout.channels, job.steps);
+        // The block's rows in the input, or None past the valid input.
+        let sources: [Option<&[f32]>; 4] = std::array::from_fn(|e| {
+            let t = class + job.dilation * (m * p + e);
+            (e < m && t < job.in_valid).then(|| &job.input[job.in_layout.row(b, t)])
+        });
+        let mut rows = rows.each_mut().map(|row| row.row_mut(0));
         for col in (0..c_in).step_by(S::LANES) {
             let width = (c_in - col).min(S::LANES);
-            let a = rows.map(|row| match row {
-                // SAFETY: `row` indexes a step below `in_valid` of sequence
-                // `b`, inside the input layout `check_call` verified.
-                Some(at) => unsafe { load_partial(s, self.input.add(at + col), width) },
+            let a = sources.map(|row| match row {
+                Some(row) => load_partial(s, &row[col..], width),
                 None => s.splat(0.0),
             });
-            for (k, at) in self.evaluation.chunks_exact(m).enumerate() {
+            for (at, row) in job.evaluation.chunks_exact(m).zip(rows.iter_mut()) {
                 let mut v = s.mul(s.splat(at[0]), a[0]);
                 for e in 1..m {
                     v = s.mul_add(s.splat(at[e]), a[e], v);
                 }
-                // SAFETY: the scratch holds `points * per_point` values
-                // (checked by the caller) and `dst + col + width` is inside
-                // one point's layout.
-                unsafe {
-                    store_partial(
-                        s,
-                        self.blocks.0.add(k * self.per_point + dst + col),
-                        v,
-                        width,
-                    )
-                };
+                store_partial(s, &mut row[col..], v, width);
             }
         }
     }
@@ -595,23 +609,29 @@ impl TiledKernel for InputTransform<'_> {
 /// The output transform: one item per output step of one sequence.
 struct OutputTransform<'a> {
     /// `[point][sequence * classes + class][block - n_lo][c_out]`.
-    products: *const f32,
+    products: &'a [f32],
     products_layout: SeqLayout,
     per_point: usize,
     n_lo: usize,
     dilation: usize,
     steps: usize,
     interpolation: &'a [f32],
-    bias: *const f32,
-    out: Store,
+    /// `c_out` rounded up to 16 values.
+    bias: &'a [f32],
+    out: Store<'a>,
 }
 
-// SAFETY: as for `InputTransform`; each item writes one output row.
-unsafe impl Sync for OutputTransform<'_> {}
-
 impl TiledKernel for OutputTransform<'_> {
+    /// The item's output row.
+    type Out<'b> = BlockMut<'b>;
+
     #[inline(always)]
-    fn run_item<S: Simd, const MR: usize, const NV: usize>(&self, s: S, item: usize) {
+    fn run_item<S: Simd, const MR: usize, const NV: usize>(
+        &self,
+        s: S,
+        item: usize,
+        mut out: BlockMut<'_>,
+    ) {
         let rows = self.out.layout.len;
         let (b, r) = (item / rows, item % rows);
         let t = self.out.start + r;
@@ -625,42 +645,28 @@ impl TiledKernel for OutputTransform<'_> {
         let before = (e + m < points && n > self.n_lo)
             .then(|| (self.products_layout.index(seq, n - 1 - self.n_lo, 0), e + m));
         let c_out = self.out.layout.channels;
+        let row = out.row_mut(0);
         for col in (0..c_out).step_by(S::LANES) {
             let width = (c_out - col).min(S::LANES);
-            // SAFETY: the bias holds `c_out` rounded up to 16 values.
-            let mut y = unsafe { s.load(self.bias.add(col)) };
+            let mut y = s.load_slice(&self.bias[col..]);
             for (at, coef) in [here, before].into_iter().flatten() {
                 let weights = &self.interpolation[coef * points..(coef + 1) * points];
                 for (k, &w) in weights.iter().enumerate() {
                     if w != 0.0 {
-                        // SAFETY: blocks `n` and `n - 1` (when used) lie in
+                        // Blocks `n` and `n - 1` (when used) lie in
                         // `[n_lo, n_hi)` of sequence `seq`, inside point
-                        // `k`'s products (the geometry covers every
-                        // computed step).
-                        let p = unsafe {
-                            load_partial(s, self.products.add(k * self.per_point + at + col), width)
-                        };
+                        // `k`'s products.
+                        let p =
+                            load_partial(s, &self.products[k * self.per_point + at + col..], width);
                         y = s.mul_add(s.splat(w), p, y);
                     }
                 }
             }
             if let Some((res, layout)) = self.out.residual {
-                // SAFETY: `check_call` verified the residual covers step `t`.
-                y = s.add(y, unsafe {
-                    load_partial(s, res.add(layout.index(b, t, col)), width)
-                });
+                y = s.add(y, load_partial(s, &res[layout.index(b, t, col)..], width));
             }
             let y = activate(s, self.out.activation, y);
-            // SAFETY: row `r` of sequence `b` is inside the output layout
-            // `check_call` verified, written by this item alone.
-            unsafe {
-                store_partial(
-                    s,
-                    self.out.output.0.add(self.out.layout.index(b, r, col)),
-                    y,
-                    width,
-                )
-            };
+            store_partial(s, &mut row[col..], y, width);
         }
     }
 }

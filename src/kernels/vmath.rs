@@ -214,17 +214,14 @@ fn map_inplace<S: Simd, O: Op>(s: S, x: &mut [f32]) {
     const { assert!(S::LANES <= MAX_LANES) };
     let mut chunks = x.chunks_exact_mut(S::LANES);
     for c in &mut chunks {
-        let p = c.as_mut_ptr();
-        // SAFETY: `p` points to the `S::LANES` f32 of `c`.
-        unsafe { s.store(p, O::apply(s, s.load(p))) };
+        s.store_slice(c, O::apply(s, s.load_slice(c)));
     }
     let tail = chunks.into_remainder();
     if !tail.is_empty() {
         let mut buf = [0.0f32; MAX_LANES];
         buf[..tail.len()].copy_from_slice(tail);
-        let p = buf.as_mut_ptr();
-        // SAFETY: `p` points to `MAX_LANES >= S::LANES` f32 of `buf`.
-        unsafe { s.store(p, O::apply(s, s.load(p))) };
+        let y = O::apply(s, s.load_slice(&buf));
+        s.store_slice(&mut buf, y);
         tail.copy_from_slice(&buf[..tail.len()]);
     }
 }
@@ -251,12 +248,10 @@ fn softmax_rows_body<S: Simd>(s: S, x: &mut [f32], row_len: usize) {
 
         let mut vmax = s.splat(f32::NEG_INFINITY);
         for c in body.chunks_exact(lanes) {
-            // SAFETY: `c` holds exactly `S::LANES` f32.
-            vmax = s.max(vmax, unsafe { s.load(c.as_ptr()) });
+            vmax = s.max(vmax, s.load_slice(c));
         }
         if !tail.is_empty() {
-            // SAFETY: `buf` holds `MAX_LANES >= S::LANES` f32.
-            vmax = s.max(vmax, unsafe { s.load(buf.as_ptr()) });
+            vmax = s.max(vmax, s.load_slice(&buf));
         }
         // Subtracting the max keeps every exponent <= 0: no overflow, and the
         // largest term is exactly 1, so the sum is at least 1.
@@ -264,32 +259,23 @@ fn softmax_rows_body<S: Simd>(s: S, x: &mut [f32], row_len: usize) {
 
         let mut vsum = s.splat(0.0);
         for c in body.chunks_exact_mut(lanes) {
-            let p = c.as_mut_ptr();
-            // SAFETY: `p` points to the `S::LANES` f32 of `c`.
-            let e = exp_v(s, s.sub(unsafe { s.load(p) }, m));
-            // SAFETY: as above.
-            unsafe { s.store(p, e) };
+            let e = exp_v(s, s.sub(s.load_slice(c), m));
+            s.store_slice(c, e);
             vsum = s.add(vsum, e);
         }
         if !tail.is_empty() {
-            let p = buf.as_mut_ptr();
-            // SAFETY: `p` points to `MAX_LANES >= S::LANES` f32 of `buf`.
-            let e = exp_v(s, s.sub(unsafe { s.load(p) }, m));
+            let e = exp_v(s, s.sub(s.load_slice(&buf), m));
             vsum = s.add(vsum, e);
-            // SAFETY: as above.
-            unsafe { s.store(p, e) };
+            s.store_slice(&mut buf, e);
         }
 
         let inv = s.splat(1.0 / s.reduce_add(vsum));
         for c in body.chunks_exact_mut(lanes) {
-            let p = c.as_mut_ptr();
-            // SAFETY: `p` points to the `S::LANES` f32 of `c`.
-            unsafe { s.store(p, s.mul(s.load(p), inv)) };
+            s.store_slice(c, s.mul(s.load_slice(c), inv));
         }
         if !tail.is_empty() {
-            let p = buf.as_mut_ptr();
-            // SAFETY: `p` points to `MAX_LANES >= S::LANES` f32 of `buf`.
-            unsafe { s.store(p, s.mul(s.load(p), inv)) };
+            let y = s.mul(s.load_slice(&buf), inv);
+            s.store_slice(&mut buf, y);
             tail.copy_from_slice(&buf[..tail.len()]);
         }
     }

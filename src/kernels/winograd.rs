@@ -54,13 +54,15 @@
 //! results do not depend on the thread count.
 
 use std::ops::Range;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Mutex, MutexGuard, TryLockError};
 
 use crate::error::{Error, Problems, Result};
 use crate::kernels::buffer::AlignedBuffer;
 use crate::kernels::conv2d::{Conv2dShape, ImageLayout, check_weights};
 use crate::kernels::isa::Isa;
-use crate::kernels::parallel::{SendPtr, ThreadPool};
+use crate::kernels::parallel::{
+    BlockMut, Blocks, ImageTiles, OutputGrid, ThreadPool, TileBlockMut, TileGrid,
+};
 use crate::kernels::simd::Simd;
 use crate::kernels::tile::{
     Activation, Operands, RowTiles, TiledKernel, accumulate, activate, load_partial, padded_bias,
@@ -134,7 +136,10 @@ const FUSED_CHANNELS: usize = 128;
 /// are 288 KB, in L2 (1 MB) next to the weight panels streaming through.
 const M_BUDGET: usize = 2048;
 
-/// Most scratch slots of the second pass (bits of one `AtomicU64`).
+/// Transform points of the largest tile, F(4x4)'s 6 x 6.
+const MAX_POINTS: usize = 36;
+
+/// Most scratch slots of the second pass.
 const MAX_SLOTS: usize = 64;
 
 /// Floats of a block's `V` per transform point, read once per panel of the
@@ -442,122 +447,176 @@ pub fn winograd(pool: &ThreadPool, conv: &PackedWinograd, args: WinogradArgs<'_>
     zero.fill(0.0);
     let (v, own) = rest.split_at_mut(plan.v_len());
     let slots = plan.slots(own.len() / plan.item_len().max(1));
+    let mut own = own.chunks_exact_mut(plan.item_len().max(1)).take(slots);
     let job = Job {
         conv,
         plan,
-        input: args.input.as_ptr(),
+        input: args.input,
         in_layout: i,
-        output: SendPtr(args.output.as_mut_ptr()),
-        out_layout: o,
         activation: args.activation,
-        zero: zero.as_ptr(),
-        v: SendPtr(v.as_mut_ptr()),
-        own: SendPtr(own.as_mut_ptr()),
-        slots,
-        busy: AtomicU64::new(0),
+        zero,
+        slots: std::array::from_fn(|_| Mutex::new(own.next().unwrap_or_default())),
+        slot_count: slots,
     };
     if !plan.fused {
-        let transform = InputPass(&job);
-        pool.run(plan.rows(), &|item| run_on(conv.isa, &transform, item));
+        match plan.tile {
+            WinogradTile::F2 => job.input_pass::<4, 16>(pool, v)?,
+            WinogradTile::F4 => job.input_pass::<6, 36>(pool, v)?,
+        }
     }
-    let gemm = GemmPass(&job);
-    pool.run(plan.items(), &|item| run_on(conv.isa, &gemm, item));
+    let tile_size = plan.tile.size();
+    let tiles = ImageTiles::new(o, tile_size, plan.blocks, plan.chunk_width());
+    let mut output = TileGrid::new(args.output, tiles)?;
+    let gemm = GemmPass { job: &job, v };
+    pool.run_tiles(&mut output, &|item, out| run_on(conv.isa, &gemm, item, out));
     Ok(())
 }
 
-/// Everything the items need, as raw pointers checked by `winograd`.
+/// Everything the items read, checked by `winograd`, and the second pass's
+/// scratch slots.
 struct Job<'a> {
     conv: &'a PackedWinograd,
     plan: Plan,
-    input: *const f32,
+    input: &'a [f32],
     in_layout: ImageLayout,
-    output: SendPtr,
-    out_layout: ImageLayout,
     activation: Activation,
     /// `cin_pad` zeros.
-    zero: *const f32,
-    /// The shared `V` (empty when fused), then `slots` regions of
-    /// `item_len` for the second-pass items' own scratch.
-    v: SendPtr,
-    own: SendPtr,
-    slots: usize,
-    /// Bit `i` set while an item uses slot `i`.
-    busy: AtomicU64,
+    zero: &'a [f32],
+    /// The first `slot_count` hold `item_len` floats each: a second-pass
+    /// item's own `V` (when fused), then its `M`. An item locks a free one
+    /// while it runs (the rest are empty and never locked).
+    slots: [Mutex<&'a mut [f32]>; MAX_SLOTS],
+    slot_count: usize,
 }
 
-impl Job<'_> {
-    /// A free slot, marked busy. Items run at most one per thread at a
-    /// time, so with as many slots as threads one is always free; with
-    /// fewer, an item waits for one. Which slot an item gets changes only
-    /// where its scratch lives, never its results; reusing the few slots
-    /// keeps them in the threads' L2 instead of touching new memory per
-    /// item.
-    fn claim_slot(&self) -> usize {
+impl<'a> Job<'a> {
+    /// Locks a free slot. Items run at most one per thread at a time, so
+    /// with as many slots as threads one is always free; with fewer, an
+    /// item waits for one. Which slot an item gets changes only where its
+    /// scratch lives, never its results; reusing the few slots keeps them in
+    /// the threads' L2 instead of touching new memory per item.
+    fn claim_slot(&self) -> MutexGuard<'_, &'a mut [f32]> {
+        let slots = &self.slots[..self.slot_count];
         loop {
-            let busy = self.busy.load(Ordering::Relaxed);
-            let free = (!busy).trailing_zeros() as usize;
-            if free < self.slots {
-                let bit = 1u64 << free;
-                if self
-                    .busy
-                    .compare_exchange_weak(busy, busy | bit, Ordering::Acquire, Ordering::Relaxed)
-                    .is_ok()
-                {
-                    return free;
+            for slot in slots {
+                match slot.try_lock() {
+                    Ok(guard) => return guard,
+                    // An item panicked holding it: the scratch is rewritten
+                    // before it is read, so it is as good as any.
+                    Err(TryLockError::Poisoned(poisoned)) => return poisoned.into_inner(),
+                    Err(TryLockError::WouldBlock) => {}
                 }
-            } else {
-                std::thread::yield_now();
             }
+            std::thread::yield_now();
         }
     }
 
-    fn release_slot(&self, slot: usize) {
-        self.busy.fetch_and(!(1u64 << slot), Ordering::Release);
+    /// The first pass: the input transform of every tile row into the
+    /// shared `v` (`[point][tile][cin_pad]`, `N = P * P` points).
+    fn input_pass<const P: usize, const N: usize>(
+        &self,
+        pool: &ThreadPool,
+        v: &mut [f32],
+    ) -> Result<()> {
+        let plan = &self.plan;
+        let mut points = v.chunks_exact_mut(plan.tiles * plan.cin_pad);
+        let mut grids: [OutputGrid<'_>; N] = std::array::from_fn(|_| {
+            let point = points.next().unwrap_or_default();
+            OutputGrid::new(point, Blocks::rows(plan.cin_pad, plan.rows(), plan.tiles_x))
+        });
+        pool.run_grid(grids.each_mut(), &|item, rows| {
+            run_on(self.conv.isa, &InputPass::<P, N>(self), item, rows)
+        })
     }
 }
-
-/// Where the transformed input of tiles `first..` lives: tile `t`'s row of
-/// point `p` at `ptr + (p * rows + t - first) * cin_pad`.
-#[derive(Clone, Copy)]
-struct VView {
-    ptr: *mut f32,
-    rows: usize,
-    first: usize,
-}
-
-// SAFETY: the pointers come from slices borrowed for the whole `winograd`
-// call. First-pass items write disjoint rows of `V`; second-pass items,
-// which start only once the first pass returned, read `V` and write
-// disjoint output regions and their own `M`.
-unsafe impl Sync for Job<'_> {}
 
 /// The first pass (not when fused): item = one tile row of one image.
-struct InputPass<'a>(&'a Job<'a>);
+struct InputPass<'j, 'a, const P: usize, const N: usize>(&'j Job<'a>);
 
-/// The second pass: item = (block, chunk).
-struct GemmPass<'a>(&'a Job<'a>);
+/// The second pass: item = (block, chunk), over the first pass's `v`
+/// (empty when fused).
+struct GemmPass<'j, 'a> {
+    job: &'j Job<'a>,
+    v: &'j [f32],
+}
 
-impl TiledKernel for InputPass<'_> {
+impl<const P: usize, const N: usize> TiledKernel for InputPass<'_, '_, P, N> {
+    /// The item's tile row of each point of `V`, a row per tile.
+    type Out<'b> = [BlockMut<'b>; N];
+
     #[inline(always)]
-    fn run_item<S: Simd, const MR: usize, const NV: usize>(&self, s: S, item: usize) {
+    fn run_item<S: Simd, const MR: usize, const NV: usize>(
+        &self,
+        s: S,
+        item: usize,
+        rows: [BlockMut<'_>; N],
+    ) {
         let (job, plan) = (self.0, &self.0.plan);
         let tiles = item * plan.tiles_x..(item + 1) * plan.tiles_x;
-        let v = VView {
-            ptr: job.v.0,
-            rows: plan.tiles,
-            first: 0,
+        let mut rows = SharedRows {
+            first: tiles.start,
+            points: rows,
         };
-        match plan.tile {
-            WinogradTile::F2 => job.input_transform::<S, 4>(s, tiles, v),
-            WinogradTile::F4 => job.input_transform::<S, 6>(s, tiles, v),
-        }
+        job.input_transform::<S, P, N>(s, tiles, &mut rows);
     }
 }
 
-impl TiledKernel for GemmPass<'_> {
+/// Where the input transform writes a tile's `cin_pad` floats of each
+/// point (`N` of them, the first `P * P` used).
+trait PointRows<const N: usize> {
+    fn rows(&mut self, tile: usize) -> [&mut [f32]; N];
+}
+
+/// The first pass's: the item's tile row of each point of the shared `V`,
+/// from tile `first` on.
+struct SharedRows<'b, const N: usize> {
+    first: usize,
+    points: [BlockMut<'b>; N],
+}
+
+impl<const N: usize> PointRows<N> for SharedRows<'_, N> {
     #[inline(always)]
-    fn run_item<S: Simd, const MR: usize, const NV: usize>(&self, s: S, item: usize) {
-        let job = self.0;
+    fn rows(&mut self, tile: usize) -> [&mut [f32]; N] {
+        let first = self.first;
+        self.points
+            .each_mut()
+            .map(|point| point.row_mut(tile - first))
+    }
+}
+
+/// A fused item's own `V`: `[point][tile - first][cin_pad]`, points
+/// `point_stride` apart.
+struct OwnRows<'v> {
+    v: &'v mut [f32],
+    first: usize,
+    point_stride: usize,
+    cin_pad: usize,
+}
+
+impl PointRows<MAX_POINTS> for OwnRows<'_> {
+    #[inline(always)]
+    fn rows(&mut self, tile: usize) -> [&mut [f32]; MAX_POINTS] {
+        let at = (tile - self.first) * self.cin_pad;
+        let mut points = self.v.chunks_exact_mut(self.point_stride);
+        std::array::from_fn(|_| match points.next() {
+            Some(point) => &mut point[at..at + self.cin_pad],
+            None => &mut [],
+        })
+    }
+}
+
+impl TiledKernel for GemmPass<'_, '_> {
+    /// The item's tiles by its chunk of channels.
+    type Out<'b> = TileBlockMut<'b>;
+
+    #[inline(always)]
+    fn run_item<S: Simd, const MR: usize, const NV: usize>(
+        &self,
+        s: S,
+        item: usize,
+        mut out: TileBlockMut<'_>,
+    ) {
+        let job = self.job;
         let plan = &job.plan;
         let (block, chunk) = (item / plan.chunks, item % plan.chunks);
         let tiles = plan.block(block);
@@ -566,76 +625,87 @@ impl TiledKernel for GemmPass<'_> {
         }
         let first = chunk * plan.chunk_panels;
         let panels = first..(first + plan.chunk_panels).min(job.conv.panels);
-        let slot = job.claim_slot();
-        // SAFETY: `winograd` sized `slots` so the scratch holds that many
-        // regions of `item_len` floats after the shared `V`; this item alone
-        // uses slot `slot` until it releases it: its own `V` (when fused),
-        // then its `M`.
-        let (own_v, m) = unsafe {
-            let own = job.own.0.add(slot * plan.item_len());
-            (own, own.add(plan.own_v_len()))
-        };
+        let mut slot = job.claim_slot();
+        let (own_v, m) = slot.split_at_mut(plan.own_v_len());
         let v = if plan.fused {
-            let v = VView {
-                ptr: own_v,
-                rows: tiles.len(),
+            let mut rows = OwnRows {
+                v: &mut *own_v,
                 first: tiles.start,
+                point_stride: tiles.len() * plan.cin_pad,
+                cin_pad: plan.cin_pad,
             };
             match plan.tile {
-                WinogradTile::F2 => job.input_transform::<S, 4>(s, tiles.clone(), v),
-                WinogradTile::F4 => job.input_transform::<S, 6>(s, tiles.clone(), v),
+                WinogradTile::F2 => {
+                    job.input_transform::<S, 4, MAX_POINTS>(s, tiles.clone(), &mut rows)
+                }
+                WinogradTile::F4 => {
+                    job.input_transform::<S, 6, MAX_POINTS>(s, tiles.clone(), &mut rows)
+                }
             }
-            v
+            VView {
+                data: own_v,
+                rows: tiles.len(),
+                first: tiles.start,
+            }
         } else {
             VView {
-                ptr: job.v.0,
+                data: self.v,
                 rows: plan.tiles,
                 first: 0,
             }
         };
         job.gemm::<S, MR, NV>(s, tiles.clone(), panels.clone(), v, m);
         match plan.tile {
-            WinogradTile::F2 => job.output_transform::<S, 4>(s, tiles, panels.start, m),
-            WinogradTile::F4 => job.output_transform::<S, 6>(s, tiles, panels.start, m),
+            WinogradTile::F2 => job.output_transform::<S, 4>(s, tiles, m, &mut out),
+            WinogradTile::F4 => job.output_transform::<S, 6>(s, tiles, m, &mut out),
         }
-        job.release_slot(slot);
     }
 }
 
+/// Where the transformed input of tiles `first..` lives: tile `t`'s row of
+/// point `p` at `data[(p * rows + t - first) * cin_pad..]`.
+#[derive(Clone, Copy)]
+struct VView<'v> {
+    data: &'v [f32],
+    rows: usize,
+    first: usize,
+}
+
 impl Job<'_> {
-    /// `V = B^T d B` of `tiles` into `v`; `P` is the patch side.
+    /// `V = B^T d B` of `tiles` into `rows`; `P` is the patch side.
     #[inline(always)]
-    fn input_transform<S: Simd, const P: usize>(&self, s: S, tiles: Range<usize>, v: VView) {
+    fn input_transform<S: Simd, const P: usize, const N: usize>(
+        &self,
+        s: S,
+        tiles: Range<usize>,
+        rows: &mut impl PointRows<N>,
+    ) {
+        const { assert!(P * P <= N) };
         let (il, plan) = (self.in_layout, &self.plan);
         let t = P - 2;
         let c_in = self.conv.shape.c_in;
-        let point_stride = v.rows * plan.cin_pad;
         for tile in tiles {
             let (b, ty, tx) = plan.tile_at(tile);
             // Patch pixel (r, c) is input pixel (t ty - 1 + r, t tx - 1 + c);
             // outside the image it reads the zero pixel.
-            let mut at = [[self.zero; P]; P];
-            for (r, ptrs) in at.iter_mut().enumerate() {
+            let mut at = [[&self.zero[..c_in]; P]; P];
+            for (r, pixels) in at.iter_mut().enumerate() {
                 let y = (t * ty + r).wrapping_sub(1);
-                for (c, p) in ptrs.iter_mut().enumerate() {
+                for (c, pixel) in pixels.iter_mut().enumerate() {
                     let x = (t * tx + c).wrapping_sub(1);
                     if y < il.h && x < il.w {
-                        // SAFETY: `winograd` checked the input covers
-                        // `in_layout`, and (b, y, x) is inside it.
-                        *p = unsafe { self.input.add(il.index(b, y, x, 0)) };
+                        *pixel = &self.input[il.pixel(b, y, x)];
                     }
                 }
             }
+            let points = rows.rows(tile);
             let mut off = 0;
             while off < c_in {
                 let width = (c_in - off).min(S::LANES);
                 let mut d = [[s.splat(0.0); P]; P];
                 for r in 0..P {
                     for c in 0..P {
-                        // SAFETY: each pointer has `c_in` readable values
-                        // (a pixel of the input, or the zero pixel of
-                        // `cin_pad >= c_in`), and `off + width <= c_in`.
-                        d[r][c] = unsafe { load_partial(s, at[r][c].add(off), width) };
+                        d[r][c] = load_partial(s, &at[r][c][off..], width);
                     }
                 }
                 // Columns (along y), then rows (along x).
@@ -648,13 +718,9 @@ impl Job<'_> {
                 }
                 for (r, row) in tmp.iter().enumerate() {
                     for (c, &val) in bt(s, row).iter().enumerate() {
-                        let at = (r * P + c) * point_stride + (tile - v.first) * plan.cin_pad + off;
-                        // SAFETY: `v` holds `points * rows * cin_pad`
-                        // floats for tiles `first .. first + rows`, and
-                        // `off + LANES <= cin_pad` (a multiple of LANES
-                        // above `off`); this item alone writes this tile's
-                        // rows.
-                        unsafe { s.store(v.ptr.add(at), val) };
+                        // `off + LANES <= cin_pad`, a multiple of LANES
+                        // above `off`.
+                        s.store_slice(&mut points[r * P + c][off..], val);
                     }
                 }
                 off += S::LANES;
@@ -670,8 +736,8 @@ impl Job<'_> {
         s: S,
         tiles: Range<usize>,
         panels: Range<usize>,
-        v: VView,
-        m: *mut f32,
+        v: VView<'_>,
+        m: &mut [f32],
     ) {
         let (conv, plan) = (self.conv, &self.plan);
         let (c_in, nr, width) = (conv.shape.c_in, conv.nr, plan.chunk_width());
@@ -681,30 +747,17 @@ impl Job<'_> {
             for panel in panels.clone() {
                 for i in 0..rows.count {
                     let r = rows.get(i);
-                    // SAFETY: `v` holds `points x rows` rows of `cin_pad`
-                    // floats, the block's among them, and `m` the block's
-                    // `points x nt` rows of `width`; the panel of the
-                    // packed weights holds `c_in * nr` values.
-                    let (a, w, out) = unsafe {
-                        (
-                            v.ptr.add(
-                                (point * v.rows + tiles.start - v.first + r.start) * plan.cin_pad,
-                            ),
-                            conv.weights
-                                .as_ptr()
-                                .add((point * conv.panels + panel) * c_in * nr),
-                            m.add((point * nt + r.start) * width + (panel - panels.start) * nr),
-                        )
-                    };
                     let op = Operands {
-                        a,
+                        a: &v.data
+                            [(point * v.rows + tiles.start - v.first + r.start) * plan.cin_pad..],
                         segment_stride: 0,
                         segments: 1,
                         run: c_in,
                         row_step: plan.cin_pad,
-                        w,
-                        nr,
+                        w: &conv.weights[(point * conv.panels + panel) * c_in * nr..][..c_in * nr],
                     };
+                    let out =
+                        &mut m[(point * nt + r.start) * width + (panel - panels.start) * nr..];
                     with_rows!(r.len(), MR, |M| gemm_tile::<S, M, NV>(s, op, out, width));
                 }
             }
@@ -712,35 +765,30 @@ impl Job<'_> {
     }
 
     /// `Y = A^T M A` of every tile of the block, plus bias and activation,
-    /// into the output, for the chunk starting at panel `first`.
+    /// into the item's block `out` of the output.
     #[inline(always)]
     fn output_transform<S: Simd, const P: usize>(
         &self,
         s: S,
         tiles: Range<usize>,
-        first: usize,
-        m: *const f32,
+        m: &[f32],
+        out: &mut TileBlockMut<'_>,
     ) {
-        let (ol, plan, conv) = (self.out_layout, &self.plan, self.conv);
+        let (plan, conv) = (&self.plan, self.conv);
         let t = P - 2;
-        let c_out = conv.shape.c_out;
+        let live_cols = out.cols();
         let width = plan.chunk_width();
         let point_stride = tiles.len() * width;
         for (local, tile) in tiles.enumerate() {
-            let (b, ty, tx) = plan.tile_at(tile);
-            let (y0, x0) = (t * ty, t * tx);
-            let (rows, cols) = ((ol.h - y0).min(t), (ol.w - x0).min(t));
             let mut off = 0;
-            while off < width && first * conv.nr + off < c_out {
-                let col = first * conv.nr + off;
-                let live = (c_out - col).min(S::LANES);
+            while off < live_cols.len() {
+                let col = live_cols.start + off;
+                let live = (live_cols.len() - off).min(S::LANES);
                 let mut mm = [[s.splat(0.0); P]; P];
                 for (i, row) in mm.iter_mut().enumerate() {
                     for (j, val) in row.iter_mut().enumerate() {
                         let at = (i * P + j) * point_stride + local * width + off;
-                        // SAFETY: `m` holds the block's `points x tiles`
-                        // rows of `width` floats, `off + LANES <= width`.
-                        *val = unsafe { s.load(m.add(at)) };
+                        *val = s.load_slice(&m[at..]);
                     }
                 }
                 // Rows (along x), then columns (along y): `cols_t[k][i]`
@@ -748,24 +796,15 @@ impl Job<'_> {
                 let rows_t: [[S::V; 4]; P] = std::array::from_fn(|i| at(s, &mm[i]));
                 let cols_t: [[S::V; P]; 4] =
                     std::array::from_fn(|k| std::array::from_fn(|i| rows_t[i][k]));
-                // SAFETY: `bias` holds `panels * nr` values, `col < c_out`.
-                let bias = unsafe { s.load(conv.bias.as_ptr().add(col)) };
-                for (k, column) in cols_t.iter().enumerate().take(cols) {
+                let bias = s.load_slice(&conv.bias[col..]);
+                for (k, column) in cols_t.iter().enumerate().take(t) {
                     let y = at(s, column);
-                    for (u, &val) in y.iter().enumerate().take(rows) {
-                        let out = activate(s, self.activation, s.add(val, bias));
-                        // SAFETY: `winograd` checked the output covers
-                        // `out_layout`; (y0 + u, x0 + k) is inside it, and
-                        // this item alone writes this tile's channels
-                        // `col .. col + live`.
-                        unsafe {
-                            store_partial(
-                                s,
-                                self.output.0.add(ol.index(b, y0 + u, x0 + k, col)),
-                                out,
-                                live,
-                            )
-                        };
+                    for (u, &val) in y.iter().enumerate().take(t) {
+                        // Pixels past the image's edge are clipped.
+                        if let Some(pixel) = out.pixel_mut(tile, u, k) {
+                            let out = activate(s, self.activation, s.add(val, bias));
+                            store_partial(s, &mut pixel[off..], out, live);
+                        }
                     }
                 }
                 off += S::LANES;
@@ -778,18 +817,15 @@ impl Job<'_> {
 #[inline(always)]
 fn gemm_tile<S: Simd, const M: usize, const NV: usize>(
     s: S,
-    op: Operands,
-    out: *mut f32,
+    op: Operands<'_>,
+    out: &mut [f32],
     width: usize,
 ) {
     let mut acc = [[s.splat(0.0); NV]; M];
-    // SAFETY: the caller's `op` addresses rows `0..M` of `V` and one panel.
-    unsafe { accumulate::<S, M, NV>(s, &mut acc, op) };
+    accumulate::<S, M, NV>(s, &mut acc, op);
     for (r, row) in acc.iter().enumerate() {
         for (v, &val) in row.iter().enumerate() {
-            // SAFETY: the caller's `out` has `M` rows of `width >= nr` floats
-            // left, and `v * LANES < nr`.
-            unsafe { s.store(out.add(r * width + v * S::LANES), val) };
+            s.store_slice(&mut out[r * width + v * S::LANES..], val);
         }
     }
 }
