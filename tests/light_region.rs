@@ -80,7 +80,7 @@ fn settings(fit: Fit) -> Preprocess {
 }
 
 /// attenet_small's weights with `fit: "pad"` in the config (same tensors).
-fn attenet_small_pad() -> PathBuf {
+fn attenet_small_pad(name: &str) -> PathBuf {
     let src = golden("attenet_small.safetensors");
     let bytes = std::fs::read(&src).unwrap();
     let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
@@ -94,7 +94,9 @@ fn attenet_small_pad() -> PathBuf {
         .iter()
         .map(|(k, t)| (k.as_str(), t.shape.as_slice(), t.data.as_slice()))
         .collect();
-    let path = scratch("attenet_small_pad.safetensors");
+    // A file per test: tests run in parallel threads, and one must not
+    // read the file while another rewrites it.
+    let path = scratch(&format!("attenet_small_pad_{name}.safetensors"));
     write_tensors(&path, &list, Some(&meta)).unwrap();
     path
 }
@@ -200,7 +202,10 @@ fn classifying_a_region_equals_classifying_the_saved_crop() {
     let crop_png = scratch("light_crop.png");
     save_png(&cut(&frame, LIGHT), &crop_png);
     let pool = ThreadPool::new(1).unwrap();
-    for weights in [golden("attenet_small.safetensors"), attenet_small_pad()] {
+    for weights in [
+        golden("attenet_small.safetensors"),
+        attenet_small_pad("region"),
+    ] {
         let net = Attenet::load(&weights, Isa::selected().unwrap()).unwrap();
         let pre = net.config().preprocess();
         let mut ws = net.workspace(1);
@@ -235,7 +240,7 @@ fn classify_json(args: &[&str]) -> (Option<i32>, Value, String) {
 fn cli_roi_classifies_the_region() {
     let crop_png = scratch("cli_light_crop.png");
     save_png(&cut(&scene(), LIGHT), &crop_png);
-    let pad = attenet_small_pad();
+    let pad = attenet_small_pad("cli");
     for weights in [
         "tests/golden/attenet_small.safetensors",
         pad.to_str().unwrap(),
