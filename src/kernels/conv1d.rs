@@ -29,12 +29,13 @@ use std::ops::Range;
 use crate::error::{Error, Problems, Result};
 use crate::kernels::buffer::AlignedBuffer;
 use crate::kernels::isa::Isa;
+pub use crate::kernels::layout::SeqLayout;
 use crate::kernels::parallel::{BlockMut, Blocks, OutputGrid, ThreadPool};
 use crate::kernels::simd::Simd;
 pub use crate::kernels::tile::Activation;
 use crate::kernels::tile::{
-    Operands, RowTiles, TiledKernel, accumulate, activate, load_partial, padded_bias, panel_width,
-    run_on, store_partial, with_rows,
+    Operands, RowTiles, TiledKernel, accumulate, activate, load_panel, padded_bias, panel_width,
+    panel_widths, run_on, store_panel, with_rows,
 };
 
 /// Shape of one causal conv layer.
@@ -64,52 +65,6 @@ impl Conv1dShape {
     /// How many steps back tap `j` reads: `(kernel - 1 - j) * dilation`.
     pub fn shift(&self, j: usize) -> usize {
         (self.kernel - 1 - j) * self.dilation
-    }
-}
-
-/// Where a batch of time-major sequences lives in one buffer.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct SeqLayout {
-    /// Sequences.
-    pub batch: usize,
-    /// Steps per sequence.
-    pub len: usize,
-    /// Values per step.
-    pub channels: usize,
-    /// Zero rows before each sequence.
-    pub pad: usize,
-}
-
-impl SeqLayout {
-    /// A dense layout without padding rows.
-    pub fn dense(batch: usize, len: usize, channels: usize) -> Self {
-        SeqLayout {
-            batch,
-            len,
-            channels,
-            pad: 0,
-        }
-    }
-
-    /// Elements from one sequence's start to the next.
-    pub fn batch_stride(&self) -> usize {
-        (self.pad + self.len) * self.channels
-    }
-
-    /// Elements the whole buffer needs.
-    pub fn buffer_len(&self) -> usize {
-        self.batch * self.batch_stride()
-    }
-
-    /// Index of value `c` at step `t` of sequence `b`.
-    pub fn index(&self, b: usize, t: usize, c: usize) -> usize {
-        b * self.batch_stride() + (self.pad + t) * self.channels + c
-    }
-
-    /// Range of the `channels` values at step `t` of sequence `b`.
-    pub fn row(&self, b: usize, t: usize) -> Range<usize> {
-        let start = self.index(b, t, 0);
-        start..start + self.channels
     }
 }
 
@@ -433,16 +388,14 @@ fn tap_by_tap<S: Simd, const MR: usize, const NV: usize>(
         }
         return;
     }
-    let columns = panel_columns::<S, NV>(conv, panel);
+    let widths = job.panel_widths::<S, NV>(panel);
+    let bias = load_panel(s, &conv.bias[panel * conv.nr..], &widths);
     for (b, r) in sequences
         .clone()
         .flat_map(|b| (0..len).map(move |r| (b, r)))
     {
         let row = out.row_mut(job.block_row(first_sequence, b, r));
-        for (col, local, width) in columns.clone() {
-            let bias = s.load_slice(&conv.bias[col..]);
-            store_partial(s, &mut row[local..], bias, width);
-        }
+        store_panel(s, row, &widths, &bias);
     }
     for j in 0..shape.kernel {
         let shift = shape.shift(j);
@@ -472,31 +425,47 @@ fn tap_by_tap<S: Simd, const MR: usize, const NV: usize>(
         return;
     }
     for (b, r) in sequences.flat_map(|b| (0..len).map(move |r| (b, r))) {
-        let t = job.out.start + r;
         let row = out.row_mut(job.block_row(first_sequence, b, r));
-        for (col, local, width) in columns.clone() {
-            let at = &mut row[local..];
-            let mut y = load_partial(s, at, width);
-            if let Some((res, layout)) = job.out.residual {
-                y = s.add(y, load_partial(s, &res[layout.index(b, t, col)..], width));
-            }
-            store_partial(s, at, activate(s, job.out.activation, y), width);
-        }
+        let mut y = load_panel(s, row, &widths);
+        job.epilogue(s, b, job.out.start + r, panel, &widths, &mut y);
+        store_panel(s, row, &widths, &y);
     }
 }
 
-/// The `(first column, column in the panel, width)` of each of the panel's
-/// `NV` vectors that holds output channels (the last panel may be partly
-/// past `c_out`).
-fn panel_columns<S: Simd, const NV: usize>(
-    conv: &PackedConv1d,
-    panel: usize,
-) -> impl Iterator<Item = (usize, usize, usize)> + Clone {
-    let c_out = conv.shape.c_out;
-    (0..NV)
-        .map(move |v| (panel * conv.nr + v * S::LANES, v * S::LANES))
-        .take_while(move |&(col, _)| col < c_out)
-        .map(move |(col, local)| (col, local, (c_out - col).min(S::LANES)))
+impl Job<'_> {
+    /// The widths of panel `panel`'s vectors ([`panel_widths`]).
+    #[inline(always)]
+    fn panel_widths<S: Simd, const NV: usize>(&self, panel: usize) -> [usize; NV] {
+        panel_widths::<S, NV>(
+            self.out
+                .layout
+                .channels
+                .saturating_sub(panel * self.conv.nr),
+        )
+    }
+
+    /// Residual and activation on the panel's sums `y` of step `t` of
+    /// sequence `b`.
+    #[inline(always)]
+    fn epilogue<S: Simd, const NV: usize>(
+        &self,
+        s: S,
+        b: usize,
+        t: usize,
+        panel: usize,
+        widths: &[usize; NV],
+        y: &mut [S::V; NV],
+    ) {
+        if let Some((res, layout)) = self.out.residual {
+            let r = load_panel(s, &res[layout.index(b, t, panel * self.conv.nr)..], widths);
+            for (y, r) in y.iter_mut().zip(r) {
+                *y = s.add(*y, r);
+            }
+        }
+        for y in y.iter_mut() {
+            *y = activate(s, self.out.activation, *y);
+        }
+    }
 }
 
 /// Which rows a tile works on: sequence `b` of the item's block (which
@@ -531,18 +500,15 @@ fn tap_tile<S: Simd, const M: usize, const NV: usize, const WHOLE: bool>(
     let conv = job.conv;
     let shape = conv.shape;
     let (c_in, nr) = (shape.c_in, conv.nr);
-    let out_row = |r: usize| job.block_row(first_sequence, b, t0 - job.out.start + r);
+    let first_row = job.block_row(first_sequence, b, t0 - job.out.start);
+    let widths = job.panel_widths::<S, NV>(panel);
     let mut acc = [[s.splat(0.0); NV]; M];
-    for (r, acc_row) in acc.iter_mut().enumerate() {
-        let row = out.row_mut(out_row(r));
-        for ((col, local, width), slot) in
-            panel_columns::<S, NV>(conv, panel).zip(acc_row.iter_mut())
-        {
-            *slot = if WHOLE {
-                s.load_slice(&conv.bias[col..])
-            } else {
-                load_partial(s, &row[local..], width)
-            };
+    if WHOLE {
+        let bias = load_panel(s, &conv.bias[panel * nr..], &widths);
+        acc = [bias; M];
+    } else {
+        for (r, acc_row) in acc.iter_mut().enumerate() {
+            *acc_row = load_panel(s, out.row_mut(first_row + r), &widths);
         }
     }
     // Source rows `t0 + r - shift(j)` lie in `[0, in_valid)` (the caller
@@ -556,20 +522,10 @@ fn tap_tile<S: Simd, const M: usize, const NV: usize, const WHOLE: bool>(
         w: &conv.weights[(panel * shape.kernel + j) * c_in * nr..][..c_in * nr],
     };
     accumulate::<S, M, NV>(s, &mut acc, op);
-    for (r, acc_row) in acc.iter().enumerate() {
-        let row = out.row_mut(out_row(r));
-        for ((col, local, width), &sum) in panel_columns::<S, NV>(conv, panel).zip(acc_row.iter()) {
-            let mut y = sum;
-            if WHOLE {
-                if let Some((res, layout)) = job.out.residual {
-                    y = s.add(
-                        y,
-                        load_partial(s, &res[layout.index(b, t0 + r, col)..], width),
-                    );
-                }
-                y = activate(s, job.out.activation, y);
-            }
-            store_partial(s, &mut row[local..], y, width);
+    for (r, acc_row) in acc.iter_mut().enumerate() {
+        if WHOLE {
+            job.epilogue(s, b, t0 + r, panel, &widths, acc_row);
         }
+        store_panel(s, out.row_mut(first_row + r), &widths, acc_row);
     }
 }

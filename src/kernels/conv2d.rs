@@ -18,11 +18,13 @@ use std::ops::Range;
 use crate::error::{Error, Problems, Result};
 use crate::kernels::buffer::AlignedBuffer;
 use crate::kernels::isa::Isa;
+pub use crate::kernels::layout::ImageLayout;
 use crate::kernels::parallel::{BlockMut, Blocks, OutputGrid, ThreadPool};
 use crate::kernels::simd::Simd;
 use crate::kernels::tile::{
-    Activation, Operands, RowTiles, TiledKernel, accumulate, activate, padded_bias, panel_width,
-    prefetch_for_write, run_on, store_partial, tile_of, with_rows,
+    Activation, Operands, RowTiles, TiledKernel, accumulate, activate, load_panel, padded_bias,
+    panel_width, panel_widths, prefetch_for_write, run_on, store_panel, store_partial, tile_of,
+    with_rows,
 };
 
 /// Shape of one NHWC convolution.
@@ -70,75 +72,6 @@ impl Conv2dShape {
     pub fn macs(&self, h: usize, w: usize) -> u64 {
         let (oh, ow) = self.out_size(h, w).unwrap_or((0, 0));
         (oh * ow * self.c_out * self.kh * self.kw * self.c_in) as u64
-    }
-}
-
-/// Where a batch of NHWC images lives in one buffer: each image is
-/// `(h + 2 border) x (w + 2 border)` pixels of `c` channels, the border zero.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct ImageLayout {
-    /// Images.
-    pub batch: usize,
-    /// Height without the border.
-    pub h: usize,
-    /// Width without the border.
-    pub w: usize,
-    /// Channels.
-    pub c: usize,
-    /// Zero pixels around each image.
-    pub border: usize,
-}
-
-impl ImageLayout {
-    /// A dense layout (no border).
-    pub fn dense(batch: usize, h: usize, w: usize, c: usize) -> Self {
-        ImageLayout {
-            batch,
-            h,
-            w,
-            c,
-            border: 0,
-        }
-    }
-
-    /// A layout with a zero border of `border` pixels.
-    pub fn bordered(batch: usize, h: usize, w: usize, c: usize, border: usize) -> Self {
-        ImageLayout {
-            batch,
-            h,
-            w,
-            c,
-            border,
-        }
-    }
-
-    /// Elements from one pixel row to the next.
-    pub fn row_stride(&self) -> usize {
-        (self.w + 2 * self.border) * self.c
-    }
-
-    /// Elements from one image to the next.
-    pub fn image_stride(&self) -> usize {
-        (self.h + 2 * self.border) * self.row_stride()
-    }
-
-    /// Elements the whole buffer needs.
-    pub fn buffer_len(&self) -> usize {
-        self.batch * self.image_stride()
-    }
-
-    /// Index of channel `ch` of pixel `(y, x)` of image `b` (border excluded).
-    pub fn index(&self, b: usize, y: usize, x: usize, ch: usize) -> usize {
-        b * self.image_stride()
-            + (y + self.border) * self.row_stride()
-            + (x + self.border) * self.c
-            + ch
-    }
-
-    /// Range of pixel `(y, x)`'s channels.
-    pub fn pixel(&self, b: usize, y: usize, x: usize) -> Range<usize> {
-        let start = self.index(b, y, x, 0);
-        start..start + self.c
     }
 }
 
@@ -436,32 +369,23 @@ fn tile<S: Simd, const M: usize, const NV: usize>(
         w: &conv.weights[panel * panel_len..][..panel_len],
     };
     accumulate::<S, M, NV>(s, &mut acc, op);
+    let widths = panel_widths::<S, NV>(sh.c_out.saturating_sub(panel * nr));
+    let bias = load_panel(s, &conv.bias[panel * nr..], &widths);
     for (r, acc_row) in acc.iter().enumerate() {
-        let row = out.row_mut(cols.start + r);
-        for (v, &sum) in acc_row.iter().enumerate() {
-            let col = panel * nr + v * S::LANES;
-            if col >= sh.c_out {
-                break;
-            }
-            let width = (sh.c_out - col).min(S::LANES);
-            let y = activate(
-                s,
-                job.activation,
-                s.add(sum, s.load_slice(&conv.bias[col..])),
-            );
-            // Lanes past `c_out` are zero weights and zero bias, but an
-            // activation may map 0 to non-zero (sigmoid): mask them out of
-            // the sums by storing only `width` lanes and summing what is kept.
-            sums[v] = s.add(
-                sums[v],
-                if width == S::LANES {
-                    y
-                } else {
-                    keep_first(s, y, width)
-                },
-            );
-            store_partial(s, &mut row[v * S::LANES..], y, width);
+        let y: [S::V; NV] =
+            std::array::from_fn(|v| activate(s, job.activation, s.add(acc_row[v], bias[v])));
+        // Lanes past `c_out` are zero weights and zero bias, but an
+        // activation may map 0 to non-zero (sigmoid): mask them out of
+        // the sums by storing only `width` lanes and summing what is kept.
+        for ((sum, &y), &width) in sums.iter_mut().zip(&y).zip(&widths) {
+            let kept = match width {
+                w if w == S::LANES => y,
+                0 => s.splat(0.0),
+                w => keep_first(s, y, w),
+            };
+            *sum = s.add(*sum, kept);
         }
+        store_panel(s, out.row_mut(cols.start + r), &widths, &y);
     }
 }
 

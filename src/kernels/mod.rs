@@ -11,6 +11,7 @@ pub mod calibrate;
 pub mod conv1d;
 pub mod conv2d;
 pub mod isa;
+pub mod layout;
 pub mod parallel;
 pub mod pool;
 pub mod reference;

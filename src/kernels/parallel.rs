@@ -33,8 +33,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use crate::error::{Error, Result};
-use crate::kernels::conv1d::SeqLayout;
-use crate::kernels::conv2d::ImageLayout;
+use crate::kernels::layout::{ImageLayout, SeqLayout};
 
 /// How long an idle worker waits for the next call before it sleeps: long
 /// enough to cover the gap between two kernel calls of one forward pass,
@@ -489,6 +488,7 @@ impl Blocks {
     }
 
     /// Column blocks per row block.
+    #[inline(always)]
     pub(crate) fn col_blocks(&self) -> usize {
         self.row_len.div_ceil(self.block_cols).max(1)
     }
@@ -511,17 +511,41 @@ impl Blocks {
     }
 
     /// Rows of row block `j` that lie inside a buffer of `buffer_rows` rows.
+    #[inline(always)]
     fn rows_of(&self, j: usize, buffer_rows: usize) -> Range<usize> {
-        let start = (j / self.per_group)
+        let (group, in_group) = self.group_of(j);
+        let start = group
             .checked_mul(self.group_stride)
-            .and_then(|g| g.checked_add((j % self.per_group) * self.block_stride))
+            .and_then(|g| g.checked_add(in_group * self.block_stride))
             .and_then(|r| r.checked_add(self.first_row))
             .unwrap_or(usize::MAX)
             .min(buffer_rows);
         start..start.saturating_add(self.block_rows).min(buffer_rows)
     }
 
+    /// Rows of row block `j` of a grid whose last block lies inside its
+    /// buffer, so that every block does (a block starts after the one
+    /// before it): [`Blocks::rows_of`] without its overflow checks and cuts.
+    #[inline(always)]
+    fn rows_inside(&self, j: usize) -> Range<usize> {
+        let (group, in_group) = self.group_of(j);
+        let start = group * self.group_stride + in_group * self.block_stride + self.first_row;
+        start..start + self.block_rows
+    }
+
+    /// Group of row block `j`, and its place in the group.
+    #[inline(always)]
+    fn group_of(&self, j: usize) -> (usize, usize) {
+        // Many cuts have groups of one block: no division per item then.
+        if self.per_group == 1 {
+            (j, 0)
+        } else {
+            (j / self.per_group, j % self.per_group)
+        }
+    }
+
     /// Columns of column block `k`.
+    #[inline(always)]
     fn cols_of(&self, k: usize) -> Range<usize> {
         let start = k.saturating_mul(self.block_cols).min(self.row_len);
         start..start.saturating_add(self.block_cols).min(self.row_len)
@@ -538,6 +562,11 @@ pub(crate) struct OutputGrid<'a> {
     /// Whole rows in the buffer.
     buffer_rows: usize,
     blocks: Blocks,
+    /// `blocks.col_blocks()`, kept: it takes a division.
+    col_blocks: usize,
+    /// Whether the last row block, and so every one, lies inside the buffer
+    /// uncut ([`Blocks::rows_inside`]).
+    all_inside: bool,
     _buffer: PhantomData<&'a mut [f32]>,
 }
 
@@ -550,10 +579,16 @@ impl<'a> OutputGrid<'a> {
         } else {
             0
         };
+        let all_inside = blocks.row_blocks == 0 || {
+            let last = blocks.rows_of(blocks.row_blocks - 1, buffer_rows);
+            last.len() == blocks.block_rows && last.end <= buffer_rows
+        };
         OutputGrid {
             base: SendPtr(buffer.as_mut_ptr()),
             buffer_rows,
             blocks,
+            col_blocks: blocks.col_blocks(),
+            all_inside,
             _buffer: PhantomData,
         }
     }
@@ -567,10 +602,21 @@ impl<'a> OutputGrid<'a> {
     ///
     /// # Safety
     /// No other live `BlockMut` of this grid may belong to `item`.
+    #[inline(always)]
     unsafe fn block(&self, item: usize) -> BlockMut<'_> {
-        let col_blocks = self.blocks.col_blocks();
-        let rows = self.blocks.rows_of(item / col_blocks, self.buffer_rows);
-        let cols = self.blocks.cols_of(item % col_blocks);
+        let col_blocks = self.col_blocks;
+        // Most grids have one column block: no division per item then.
+        let (row_block, col_block) = if col_blocks == 1 {
+            (item, 0)
+        } else {
+            (item / col_blocks, item % col_blocks)
+        };
+        let rows = if self.all_inside && row_block < self.blocks.row_blocks {
+            self.blocks.rows_inside(row_block)
+        } else {
+            self.blocks.rows_of(row_block, self.buffer_rows)
+        };
+        let cols = self.blocks.cols_of(col_block);
         BlockMut {
             // Stays inside the buffer or one past its end: `rows` is cut at
             // the buffer's rows and `cols.start <= row_len`.
@@ -717,31 +763,65 @@ impl TileBlockMut<'_> {
         self.cols.clone()
     }
 
-    /// The block's channels of pixel `(dy, dx)` of tile `tile` (one of the
-    /// block's), or `None` where the tile is clipped at the image's edge.
+    /// Tile `tile` (one of the block's), whose pixels [`TileMut::pixel_mut`]
+    /// then reaches without locating the tile again.
     ///
     /// # Panics
-    /// If `tile` is not the block's or `(dy, dx)` is not inside a tile (a
-    /// kernel bug).
+    /// If `tile` is not the block's (a kernel bug).
     #[inline(always)]
-    pub(crate) fn pixel_mut(&mut self, tile: usize, dy: usize, dx: usize) -> Option<&mut [f32]> {
+    pub(crate) fn tile_mut(&mut self, tile: usize) -> TileMut<'_> {
         let g = self.grid;
-        assert!(self.tiles.contains(&tile) && dy < g.tile && dx < g.tile);
+        assert!(self.tiles.contains(&tile), "tile {tile} is not the block's");
         let per_image = g.tiles_x * g.tiles_y;
         let (b, rem) = (tile / per_image, tile % per_image);
-        let (y, x) = (
-            (rem / g.tiles_x) * g.tile + dy,
-            (rem % g.tiles_x) * g.tile + dx,
+        TileMut {
+            base: self.base,
+            cols: self.cols.clone(),
+            grid: g,
+            b,
+            y0: (rem / g.tiles_x) * g.tile,
+            x0: (rem % g.tiles_x) * g.tile,
+            _block: PhantomData,
+        }
+    }
+}
+
+/// One tile of a [`TileBlockMut`], borrowed from it: the tile's pixels in
+/// image `b` from row `y0`, column `x0`.
+pub(crate) struct TileMut<'b> {
+    base: *mut f32,
+    cols: Range<usize>,
+    grid: ImageTiles,
+    b: usize,
+    y0: usize,
+    x0: usize,
+    _block: PhantomData<&'b mut [f32]>,
+}
+
+impl TileMut<'_> {
+    /// The block's channels of the tile's pixel `(dy, dx)`, or `None`
+    /// where the tile is clipped at the image's edge.
+    ///
+    /// # Panics
+    /// If `(dy, dx)` is not inside a tile (a kernel bug).
+    #[inline(always)]
+    pub(crate) fn pixel_mut(&mut self, dy: usize, dx: usize) -> Option<&mut [f32]> {
+        let g = self.grid;
+        assert!(
+            dy < g.tile && dx < g.tile,
+            "pixel ({dy}, {dx}) is not in a tile"
         );
+        let (y, x) = (self.y0 + dy, self.x0 + dx);
         if y >= g.layout.h || x >= g.layout.w {
             return None;
         }
-        let at = g.layout.index(b, y, x, self.cols.start);
+        let at = g.layout.index(self.b, y, x, self.cols.start);
         // SAFETY: (b, y, x) is a pixel of the layout, which the buffer
         // (borrowed mutably for `'a`) covers (`TileGrid::new`), and `cols`
-        // lies inside its `c` channels. The pixel belongs to `tile` alone,
-        // the tile to this block alone, and `&mut self` makes this the only
-        // live slice of it.
+        // lies inside its `c` channels. The pixel belongs to this tile
+        // alone (`tile_mut` checked that the tile is its block's), the tile
+        // to its block alone, and `&mut self` (borrowing the block) makes
+        // this the only live slice of it.
         Some(unsafe { std::slice::from_raw_parts_mut(self.base.add(at), self.cols.len()) })
     }
 }

@@ -89,17 +89,21 @@ impl TiledKernel for MaxPool<'_> {
     ) {
         let (il, ol) = (self.il, self.ol);
         let (b, oy) = (item / ol.h, item % ol.h);
-        let ys = (2 * oy).saturating_sub(1)..(2 * oy + 2).min(il.h);
+        // The window's rows and columns, clamped into the image: a clamped
+        // tap repeats one of the window's own (2 oy or h - 1 = 2 oy), which
+        // leaves the max unchanged, and every window then has nine taps, a
+        // loop without branches.
+        let clamp = |at: usize, d: usize, n: usize| (2 * at + d).saturating_sub(1).min(n - 1);
+        let ys: [usize; 3] = std::array::from_fn(|d| clamp(oy, d, il.h));
         for ox in 0..ol.w {
-            let xs = (2 * ox).saturating_sub(1)..(2 * ox + 2).min(il.w);
+            let xs: [usize; 3] = std::array::from_fn(|d| clamp(ox, d, il.w));
+            let taps: [&[f32]; 9] =
+                std::array::from_fn(|k| &self.input[il.pixel(b, ys[k / 3], xs[k % 3])]);
             let pixel = out.row_mut(ox);
             for (c, width) in chunks::<S>(il.c) {
                 let mut m = s.splat(f32::NEG_INFINITY);
-                for y in ys.clone() {
-                    for x in xs.clone() {
-                        let v = load_partial(s, &self.input[il.index(b, y, x, c)..], width);
-                        m = s.max(v, m);
-                    }
+                for tap in &taps {
+                    m = s.max(load_partial(s, &tap[c..], width), m);
                 }
                 store_partial(s, &mut pixel[c..], m, width);
             }
@@ -251,24 +255,47 @@ impl TiledKernel for SeResidual<'_> {
     ) {
         let rl = self.r.1;
         let (b, py) = (item / rl.h, item % rl.h);
-        let z = &self.z[b * rl.c..][..rl.c];
+        let c = rl.c;
+        let z = &self.z[b * c..][..c];
+        let (scale, shift) = (&self.scale[..c], &self.shift[..c]);
+        // Whole vectors first, walked in lockstep by exact chunks (which
+        // need no check per load), then the narrower rest of `c`.
+        let whole = c / S::LANES * S::LANES;
         for px in 0..rl.w {
             let r = &self.r.0[rl.pixel(b, py, px)];
             let shortcut = &self.shortcut.0[self.shortcut.1.pixel(b, py, px)];
-            let a_pixel = a_out.row_mut(px);
             let mut y_pixel = y_out.as_mut().map(|y| y.row_mut(px));
-            for (c, width) in chunks::<S>(rl.c) {
-                let r = load_partial(s, &r[c..], width);
-                let sc = load_partial(s, &shortcut[c..], width);
-                let z = load_partial(s, &z[c..], width);
-                let y = s.mul_add(r, z, sc);
+            let a_pixel = a_out.row_mut(px);
+            let lanes = r[..whole]
+                .chunks_exact(S::LANES)
+                .zip(shortcut[..whole].chunks_exact(S::LANES))
+                .zip(z[..whole].chunks_exact(S::LANES))
+                .zip(scale[..whole].chunks_exact(S::LANES))
+                .zip(shift[..whole].chunks_exact(S::LANES))
+                .enumerate();
+            for (i, ((((r, sc), z), scale), shift)) in lanes {
+                let y = s.mul_add(s.load_slice(r), s.load_slice(z), s.load_slice(sc));
+                let at = i * S::LANES;
                 if let Some(y_pixel) = &mut y_pixel {
-                    store_partial(s, &mut y_pixel[c..], y, width);
+                    s.store_slice(&mut y_pixel[at..], y);
                 }
-                let scale = load_partial(s, &self.scale[c..], width);
-                let shift = load_partial(s, &self.shift[c..], width);
-                let a = activate(s, self.activation, s.mul_add(y, scale, shift));
-                store_partial(s, &mut a_pixel[c..], a, width);
+                let a = s.mul_add(y, s.load_slice(scale), s.load_slice(shift));
+                s.store_slice(&mut a_pixel[at..], activate(s, self.activation, a));
+            }
+            if whole < c {
+                let width = c - whole;
+                let part = |x: &[f32]| load_partial(s, &x[whole..], width);
+                let y = s.mul_add(part(r), part(z), part(shortcut));
+                if let Some(y_pixel) = &mut y_pixel {
+                    store_partial(s, &mut y_pixel[whole..], y, width);
+                }
+                let a = s.mul_add(y, part(scale), part(shift));
+                store_partial(
+                    s,
+                    &mut a_pixel[whole..],
+                    activate(s, self.activation, a),
+                    width,
+                );
             }
         }
     }
@@ -336,15 +363,19 @@ impl TiledKernel for Affine<'_> {
     ) {
         let il = self.il;
         let (b, y) = (item / il.h, item % il.h);
+        let (scale, shift) = (&self.scale[..il.c], &self.shift[..il.c]);
         for x in 0..il.w {
             let input = &self.input[il.pixel(b, y, x)];
-            let pixel = out.row_mut(x);
-            for (c, width) in chunks::<S>(il.c) {
-                let v = load_partial(s, &input[c..], width);
-                let scale = load_partial(s, &self.scale[c..], width);
-                let shift = load_partial(s, &self.shift[c..], width);
+            let lanes = input
+                .chunks(S::LANES)
+                .zip(scale.chunks(S::LANES).zip(shift.chunks(S::LANES)))
+                .zip(out.row_mut(x).chunks_mut(S::LANES));
+            for ((v, (scale, shift)), dst) in lanes {
+                let width = v.len();
+                let v = load_partial(s, v, width);
+                let (scale, shift) = (load_partial(s, scale, width), load_partial(s, shift, width));
                 let a = activate(s, self.activation, s.mul_add(v, scale, shift));
-                store_partial(s, &mut pixel[c..], a, width);
+                store_partial(s, dst, a, width);
             }
         }
     }

@@ -164,6 +164,57 @@ pub(crate) fn accumulate<S: Simd, const M: usize, const NV: usize>(
     }
 }
 
+/// The widths of a panel's `NV` vectors: `LANES` for each one inside the
+/// first `live` values, what is left of `live` for the one it cuts, 0 past
+/// it (the last panel of an output may be partly past its channels).
+#[inline(always)]
+pub(crate) fn panel_widths<S: Simd, const NV: usize>(live: usize) -> [usize; NV] {
+    std::array::from_fn(|v| live.saturating_sub(v * S::LANES).min(S::LANES))
+}
+
+/// Loads the `NV` vectors of a panel row from `src` (`widths` from
+/// [`panel_widths`]; lanes past a width read as zero). A whole panel is
+/// checked once, as one slice of `NV * LANES` values, so its loads need no
+/// check of their own.
+#[inline(always)]
+pub(crate) fn load_panel<S: Simd, const NV: usize>(
+    s: S,
+    src: &[f32],
+    widths: &[usize; NV],
+) -> [S::V; NV] {
+    if widths[NV - 1] == S::LANES {
+        let src = &src[..NV * S::LANES];
+        return std::array::from_fn(|v| s.load_slice(&src[v * S::LANES..]));
+    }
+    std::array::from_fn(|v| match widths[v] {
+        0 => s.splat(0.0),
+        w => load_partial(s, &src[v * S::LANES..], w),
+    })
+}
+
+/// Stores the `NV` vectors of a panel row into `dst`, each up to its width
+/// ([`load_panel`]'s counterpart).
+#[inline(always)]
+pub(crate) fn store_panel<S: Simd, const NV: usize>(
+    s: S,
+    dst: &mut [f32],
+    widths: &[usize; NV],
+    row: &[S::V; NV],
+) {
+    if widths[NV - 1] == S::LANES {
+        let dst = &mut dst[..NV * S::LANES];
+        for (v, &x) in row.iter().enumerate() {
+            s.store_slice(&mut dst[v * S::LANES..], x);
+        }
+        return;
+    }
+    for (v, (&w, &x)) in widths.iter().zip(row).enumerate() {
+        if w > 0 {
+            store_partial(s, &mut dst[v * S::LANES..], x, w);
+        }
+    }
+}
+
 /// Loads `src[..width]`, `width <= LANES`; the rest of the vector is zero.
 #[inline(always)]
 pub(crate) fn load_partial<S: Simd>(s: S, src: &[f32], width: usize) -> S::V {

@@ -62,6 +62,9 @@ enum Point {
     Infinity,
 }
 
+/// The most products of any block size ([`ToomBlock::Four`]'s).
+const MAX_POINTS: usize = 7;
+
 impl ToomBlock {
     /// Steps per block.
     pub fn steps(self) -> usize {
@@ -645,28 +648,38 @@ impl TiledKernel for OutputTransform<'_> {
         let before = (e + m < points && n > self.n_lo)
             .then(|| (self.products_layout.index(seq, n - 1 - self.n_lo, 0), e + m));
         let c_out = self.out.layout.channels;
-        let row = out.row_mut(0);
-        for col in (0..c_out).step_by(S::LANES) {
-            let width = (c_out - col).min(S::LANES);
-            let mut y = s.load_slice(&self.bias[col..]);
-            for (at, coef) in [here, before].into_iter().flatten() {
-                let weights = &self.interpolation[coef * points..(coef + 1) * points];
-                for (k, &w) in weights.iter().enumerate() {
-                    if w != 0.0 {
-                        // Blocks `n` and `n - 1` (when used) lie in
-                        // `[n_lo, n_hi)` of sequence `seq`, inside point
-                        // `k`'s products.
-                        let p =
-                            load_partial(s, &self.products[k * self.per_point + at + col..], width);
-                        y = s.mul_add(s.splat(w), p, y);
-                    }
+        // The products this step interpolates, each cut to its `c_out`
+        // values once, with their weights: blocks `n` and `n - 1` (when
+        // used) lie in `[n_lo, n_hi)` of sequence `seq`, inside each
+        // point's products.
+        let mut terms: [(f32, &[f32]); 2 * MAX_POINTS] = [(0.0, &[]); 2 * MAX_POINTS];
+        let mut used = 0;
+        for (at, coef) in [here, before].into_iter().flatten() {
+            let weights = &self.interpolation[coef * points..(coef + 1) * points];
+            for (k, &w) in weights.iter().enumerate() {
+                if w != 0.0 {
+                    terms[used] = (w, &self.products[k * self.per_point + at..][..c_out]);
+                    used += 1;
                 }
             }
-            if let Some((res, layout)) = self.out.residual {
-                y = s.add(y, load_partial(s, &res[layout.index(b, t, col)..], width));
+        }
+        let terms = &terms[..used];
+        let residual = self
+            .out
+            .residual
+            .map(|(res, layout)| &res[layout.index(b, t, 0)..][..c_out]);
+        let row = &mut out.row_mut(0)[..c_out];
+        for col in (0..c_out).step_by(S::LANES) {
+            let width = (c_out - col).min(S::LANES);
+            let dst = &mut row[col..];
+            let mut y = s.load_slice(&self.bias[col..]);
+            for &(w, p) in terms {
+                y = s.mul_add(s.splat(w), load_partial(s, &p[col..], width), y);
             }
-            let y = activate(s, self.out.activation, y);
-            store_partial(s, &mut row[col..], y, width);
+            if let Some(res) = residual {
+                y = s.add(y, load_partial(s, &res[col..], width));
+            }
+            store_partial(s, dst, activate(s, self.out.activation, y), width);
         }
     }
 }

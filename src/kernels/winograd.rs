@@ -136,9 +136,6 @@ const FUSED_CHANNELS: usize = 128;
 /// are 288 KB, in L2 (1 MB) next to the weight panels streaming through.
 const M_BUDGET: usize = 2048;
 
-/// Transform points of the largest tile, F(4x4)'s 6 x 6.
-const MAX_POINTS: usize = 36;
-
 /// Most scratch slots of the second pass.
 const MAX_SLOTS: usize = 64;
 
@@ -593,9 +590,9 @@ struct OwnRows<'v> {
     cin_pad: usize,
 }
 
-impl PointRows<MAX_POINTS> for OwnRows<'_> {
+impl<const N: usize> PointRows<N> for OwnRows<'_> {
     #[inline(always)]
-    fn rows(&mut self, tile: usize) -> [&mut [f32]; MAX_POINTS] {
+    fn rows(&mut self, tile: usize) -> [&mut [f32]; N] {
         let at = (tile - self.first) * self.cin_pad;
         let mut points = self.v.chunks_exact_mut(self.point_stride);
         std::array::from_fn(|_| match points.next() {
@@ -635,12 +632,8 @@ impl TiledKernel for GemmPass<'_, '_> {
                 cin_pad: plan.cin_pad,
             };
             match plan.tile {
-                WinogradTile::F2 => {
-                    job.input_transform::<S, 4, MAX_POINTS>(s, tiles.clone(), &mut rows)
-                }
-                WinogradTile::F4 => {
-                    job.input_transform::<S, 6, MAX_POINTS>(s, tiles.clone(), &mut rows)
-                }
+                WinogradTile::F2 => job.input_transform::<S, 4, 16>(s, tiles.clone(), &mut rows),
+                WinogradTile::F4 => job.input_transform::<S, 6, 36>(s, tiles.clone(), &mut rows),
             }
             VView {
                 data: own_v,
@@ -780,6 +773,7 @@ impl Job<'_> {
         let width = plan.chunk_width();
         let point_stride = tiles.len() * width;
         for (local, tile) in tiles.enumerate() {
+            let mut pixels = out.tile_mut(tile);
             let mut off = 0;
             while off < live_cols.len() {
                 let col = live_cols.start + off;
@@ -801,7 +795,7 @@ impl Job<'_> {
                     let y = at(s, column);
                     for (u, &val) in y.iter().enumerate().take(t) {
                         // Pixels past the image's edge are clipped.
-                        if let Some(pixel) = out.pixel_mut(tile, u, k) {
+                        if let Some(pixel) = pixels.pixel_mut(u, k) {
                             let out = activate(s, self.activation, s.add(val, bias));
                             store_partial(s, &mut pixel[off..], out, live);
                         }
