@@ -710,63 +710,54 @@ fn export_windows_eth_ucy_keeps_windows_by_min_scored() {
 fn export_windows_eth_ucy_usage_errors() {
     let out = scratch("never_eth_ucy.safetensors");
     let out = out.to_str().unwrap();
-    let base = ["export-windows", "--split", "train", "--out", out];
+    let base = ["export-windows", "--out", out];
     let run = |extra: &[&str]| {
         let args: Vec<&str> = base.iter().chain(extra).copied().collect();
         streetcross(&args)
     };
-    let o = run(&["--dataset", "eth_ucy", "--scene", "paris"]);
-    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    assert!(
-        text(&o).contains("--scene \"paris\": expected one of eth, hotel"),
-        "{}",
-        text(&o)
+    // Exit status 2 and the message of a usage error.
+    let usage = |extra: &[&str], want: &str| {
+        let args: Vec<&str> = extra.iter().copied().chain(["--split", "train"]).collect();
+        let o = run(&args);
+        assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+        assert!(text(&o).contains(want), "{}", text(&o));
+    };
+    usage(
+        &["--dataset", "eth_ucy", "--scene", "paris"],
+        "--scene \"paris\": expected one of eth, hotel",
     );
-    let o = run(&["--dataset", "eth_ucy"]);
-    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    assert!(
-        text(&o).contains("--dataset eth_ucy needs --scene"),
-        "{}",
-        text(&o)
+    usage(&["--dataset", "eth_ucy"], "--dataset eth_ucy needs --scene");
+    usage(
+        &["--dataset", "lcas", "--scene", "eth"],
+        "--scene is for --dataset eth_ucy",
     );
-    let o = run(&["--dataset", "lcas", "--scene", "eth"]);
-    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    assert!(
-        text(&o).contains("--scene is for --dataset eth_ucy"),
-        "{}",
-        text(&o)
+    usage(
+        &["--dataset", "dut", "--min-scored", "0"],
+        "--min-scored is for --dataset eth_ucy",
     );
-    let o = run(&["--dataset", "dut", "--min-scored", "0"]);
-    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    assert!(
-        text(&o).contains("--min-scored is for --dataset eth_ucy"),
-        "{}",
-        text(&o)
+    usage(
+        &["--dataset", "eth", "--scene", "eth"],
+        "expected eth_ucy, lcas, dut or scenarios",
     );
-    let o = run(&["--dataset", "eth", "--scene", "eth"]);
-    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
-    assert!(
-        text(&o).contains("expected eth_ucy, lcas, dut or scenarios"),
-        "{}",
-        text(&o)
-    );
+    // Exit status 1 and the message of a data error, exporting the hotel
+    // scene's `split` from `dir`.
+    let data_error = |dir: &PathBuf, split: &str, want: &str| {
+        let o = run(&[
+            "--dataset",
+            "eth_ucy",
+            "--scene",
+            "hotel",
+            "--split",
+            split,
+            "--data",
+            dir.to_str().unwrap(),
+        ]);
+        assert_eq!(o.status.code(), Some(1), "{}", text(&o));
+        assert!(text(&o).contains(want), "{}", text(&o));
+    };
     // A folder without the split: a data error naming it.
     let dir = social_gan_folder("eth_ucy_no_val");
-    let o = streetcross(&[
-        "export-windows",
-        "--dataset",
-        "eth_ucy",
-        "--scene",
-        "hotel",
-        "--split",
-        "val",
-        "--data",
-        dir.to_str().unwrap(),
-        "--out",
-        out,
-    ]);
-    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
-    assert!(text(&o).contains("hotel/val"), "{}", text(&o));
+    data_error(&dir, "val", "hotel/val");
     // Enough windows, but none with 2 scored agents: the file is not written.
     let dir2 = scratch("eth_ucy_none_scored");
     let _ = std::fs::remove_dir_all(&dir2);
@@ -776,25 +767,7 @@ fn export_windows_eth_ucy_usage_errors() {
         dir2.join("hotel/train/b.txt"),
     )
     .unwrap();
-    let o = streetcross(&[
-        "export-windows",
-        "--dataset",
-        "eth_ucy",
-        "--scene",
-        "hotel",
-        "--split",
-        "train",
-        "--data",
-        dir2.to_str().unwrap(),
-        "--out",
-        out,
-    ]);
-    assert_eq!(o.status.code(), Some(1), "{}", text(&o));
-    assert!(
-        text(&o).contains("no windows to export (min_scored 2)"),
-        "{}",
-        text(&o)
-    );
+    data_error(&dir2, "train", "no windows to export (min_scored 2)");
     for d in [dir, dir2] {
         let _ = std::fs::remove_dir_all(d);
     }

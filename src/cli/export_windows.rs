@@ -10,7 +10,7 @@ use super::args::Args;
 use super::error::{CliError, Result};
 use super::eval::{DEFAULT_DATA, SHARED_ETH_UCY, shared_data_dir, split_option};
 use streetcross::Error;
-use streetcross::eval::datasets::{self, Dataset, Split};
+use streetcross::eval::datasets::{self, Dataset, ExportedWindows, Split};
 use streetcross::eval::eth_ucy::{self, MIN_SCORED, SCENES, T_OBS, T_PRED};
 use streetcross::eval::scenarios::{self, ScenarioSet};
 
@@ -42,18 +42,11 @@ pub fn export_windows(mut args: Args) -> Result<()> {
     let p = dataset.protocol();
     let n_max: usize = args.parsed("n-max", p.n_max)?;
     let data = args.opt("data");
-    args.finish()?;
-    if let Some(extra) = args.positionals().first() {
-        return Err(CliError::Usage(format!("unexpected argument {extra:?}")));
-    }
-    if n_max == 0 {
-        return Err(CliError::Usage("--n-max must be at least 1".into()));
-    }
+    finish_options(&args, n_max)?;
     let data = shared_data_dir(data, dataset)?;
     let windows = datasets::dataset_windows(dataset, &data, split)?;
     let e = datasets::write_export(Path::new(&out), dataset, split, &windows, n_max)?;
-    let agents: usize = e.mask.chunks(e.t_obs).filter(|m| m.contains(&1.0)).count();
-    let scored = e.scored.iter().filter(|&&s| s == 1.0).count();
+    let (agents, scored) = slot_counts(&e);
     println!(
         "{out}: {dataset} {split}: {} windows, N_max {}, T_obs {}, T_pred {}, F {} \
          ({} profile, {:.4} fps); {agents} agent slots, {scored} scored",
@@ -65,14 +58,7 @@ pub fn export_windows(mut args: Args) -> Result<()> {
         p.profile.name(),
         p.fps
     );
-    if e.dropped_agents > 0 {
-        eprintln!(
-            "warning: {} agents ({} of them scored) did not fit into {} slots and are not in the file",
-            e.dropped_agents, e.dropped_scored, e.n_max
-        );
-    } else {
-        println!("dropped agents: 0");
-    }
+    report_dropped(&e);
     Ok(())
 }
 
@@ -98,13 +84,7 @@ fn export_eth_ucy(mut args: Args) -> Result<()> {
     let n_max: usize = args.parsed("n-max", ETH_UCY_N_MAX)?;
     let min_scored: usize = args.parsed("min-scored", MIN_SCORED)?;
     let data = args.opt("data");
-    args.finish()?;
-    if let Some(extra) = args.positionals().first() {
-        return Err(CliError::Usage(format!("unexpected argument {extra:?}")));
-    }
-    if n_max == 0 {
-        return Err(CliError::Usage("--n-max must be at least 1".into()));
-    }
+    finish_options(&args, n_max)?;
     let dir = eth_ucy_data_dir(data, &scene, split)?;
     let scene_data = eth_ucy::load_scene(&dir, &scene, split.name(), None, min_scored)?;
     let e = eth_ucy::write_export(
@@ -115,8 +95,7 @@ fn export_eth_ucy(mut args: Args) -> Result<()> {
         min_scored,
         n_max,
     )?;
-    let agents: usize = e.mask.chunks(e.t_obs).filter(|m| m.contains(&1.0)).count();
-    let scored = e.scored.iter().filter(|&&s| s == 1.0).count();
+    let (agents, scored) = slot_counts(&e);
     let step = scene_data.frame_step().map_or_else(
         || "frame steps differ by file".to_owned(),
         |s| format!("frame step {s}"),
@@ -135,14 +114,7 @@ fn export_eth_ucy(mut args: Args) -> Result<()> {
         e.features,
         eth_ucy::ANNOTATED_FPS
     );
-    if e.dropped_agents > 0 {
-        eprintln!(
-            "warning: {} agents ({} of them scored) did not fit into {} slots and are not in the file",
-            e.dropped_agents, e.dropped_scored, e.n_max
-        );
-    } else {
-        println!("dropped agents: 0");
-    }
+    report_dropped(&e);
     Ok(())
 }
 
@@ -188,18 +160,11 @@ fn export_scenarios(mut args: Args) -> Result<()> {
             "--dataset scenarios needs --data D (the simulated data set's folder)".into(),
         ));
     };
-    args.finish()?;
-    if let Some(extra) = args.positionals().first() {
-        return Err(CliError::Usage(format!("unexpected argument {extra:?}")));
-    }
-    if n_max == 0 {
-        return Err(CliError::Usage("--n-max must be at least 1".into()));
-    }
+    finish_options(&args, n_max)?;
     let set = ScenarioSet::open(&data, split)?;
     let windows = scenarios::scenario_windows(&set)?;
     let e = scenarios::write_scenario_export(Path::new(&out), &set, &windows, n_max)?;
-    let agents: usize = e.mask.chunks(e.t_obs).filter(|m| m.contains(&1.0)).count();
-    let scored = e.scored.iter().filter(|&&s| s == 1.0).count();
+    let (agents, scored) = slot_counts(&e);
     println!(
         "{out}: scenarios {split}: {} windows of {} episodes, N_max {}, T_obs {}, T_pred {}, \
          F {} (xy profile, {:.4} fps); {agents} agent slots, {scored} scored",
@@ -211,6 +176,33 @@ fn export_scenarios(mut args: Args) -> Result<()> {
         e.features,
         1.0 / set.info.dt_tracks
     );
+    report_dropped(&e);
+    Ok(())
+}
+
+/// Ends an export's options: none unknown, no stray argument, at least one
+/// agent slot.
+fn finish_options(args: &Args, n_max: usize) -> Result<()> {
+    args.finish()?;
+    if let Some(extra) = args.positionals().first() {
+        return Err(CliError::Usage(format!("unexpected argument {extra:?}")));
+    }
+    if n_max == 0 {
+        return Err(CliError::Usage("--n-max must be at least 1".into()));
+    }
+    Ok(())
+}
+
+/// Slots holding an agent, and slots of scored agents, over all windows.
+fn slot_counts(e: &ExportedWindows) -> (usize, usize) {
+    let agents = e.mask.chunks(e.t_obs).filter(|m| m.contains(&1.0)).count();
+    let scored = e.scored.iter().filter(|&&s| s == 1.0).count();
+    (agents, scored)
+}
+
+/// Says how many agents did not fit into the slots (a warning), or that
+/// none was dropped.
+fn report_dropped(e: &ExportedWindows) {
     if e.dropped_agents > 0 {
         eprintln!(
             "warning: {} agents ({} of them scored) did not fit into {} slots and are not in the file",
@@ -219,5 +211,4 @@ fn export_scenarios(mut args: Args) -> Result<()> {
     } else {
         println!("dropped agents: 0");
     }
-    Ok(())
 }
