@@ -224,6 +224,40 @@ fn tile_boundaries_match_the_reference() {
 }
 
 #[test]
+fn many_sequences_match_the_reference() {
+    // Batches around each path's row tile (4, 6, 8 rows), with taps live on
+    // few steps (a short observed history, a dilated tail), where the kernel
+    // tiles one step of many sequences instead of many steps of one.
+    let pool = ThreadPool::new(2).unwrap();
+    for isa in isas_to_test() {
+        let mut rng = SplitMix64::new(23);
+        for batch in [4, 5, 6, 7, 8, 9, 12, 13, 17, 30] {
+            for (len, in_valid, dilation, out_start) in
+                [(20, 8, 1, 0), (20, 20, 2, 0), (20, 20, 3, 8), (9, 3, 1, 2)]
+            {
+                let case = Case {
+                    shape: Conv1dShape {
+                        c_in: 11,
+                        c_out: 21,
+                        kernel: 8,
+                        dilation,
+                    },
+                    batch,
+                    len,
+                    in_valid,
+                    out_start,
+                    residual: batch % 2 == 1,
+                    activation: Activation::Tanh,
+                };
+                for algo in Conv1dAlgorithm::ALL {
+                    run_case(algo, isa, &pool, &case, &mut rng);
+                }
+            }
+        }
+    }
+}
+
+#[test]
 fn linear_layers_match_the_reference() {
     // Kernel 1 with every input step live runs a tile straight from the bias
     // to the epilogue; with a dead tail it takes the tap-by-tap path.

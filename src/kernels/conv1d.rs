@@ -8,7 +8,10 @@
 //! known zeros), and those rows are one contiguous range. So a conv with
 //! `k > 1` runs tap by tap, each tap over exactly its live rows in tiles of
 //! up to `MR` rows, accumulating into the output rows of the panel: nothing
-//! is multiplied by a padding zero. (Tiling output rows and summing every
+//! is multiplied by a padding zero. A tile's rows are `MR` steps of one
+//! sequence, or, where a tap is live on few steps (a first layer over 8
+//! observed frames, a Toom-Cook point conv over 2 blocks), one step of `MR`
+//! sequences: a parallel item holds `MR` sequences, so those tiles are full. (Tiling output rows and summing every
 //! tap live for any row of the tile multiplied zeros wherever the live
 //! windows of a tile's rows differ: 41% of the MACs of IA-TCNN xy's first
 //! layer with AVX-512's 8-row tiles.) The tap's weights stay in L1 while its
@@ -35,7 +38,7 @@ use crate::kernels::simd::Simd;
 pub use crate::kernels::tile::Activation;
 use crate::kernels::tile::{
     Operands, RowTiles, TiledKernel, accumulate, activate, load_panel, padded_bias, panel_width,
-    panel_widths, run_on, store_panel, with_rows,
+    panel_widths, run_on, store_panel, tile_of, with_rows,
 };
 
 /// Shape of one causal conv layer.
@@ -190,11 +193,15 @@ pub struct Conv1dArgs<'a> {
     pub activation: Activation,
 }
 
-/// Sequences one parallel item runs together, tap by tap, so each tap's
-/// weights (`c_in x NR`, tens of KB) are read from L1 for all of them
-/// instead of streaming the whole panel (up to a MB) from L2 or L3 once per
-/// sequence.
-const SEQUENCES_PER_ITEM: usize = 8;
+/// Sequences one parallel item runs together, tap by tap: the register
+/// tile's MR rows. Each tap's weights (`c_in x NR`, tens of KB) are then
+/// read from L1 for all of them instead of streaming the whole panel (up to
+/// a MB) from L2 or L3 once per sequence, and a tap live on fewer than MR
+/// steps of each sequence still fills whole tiles, one step of the MR
+/// sequences each ([`TileAxis::Sequences`]).
+fn sequences_per_item(isa: Isa) -> usize {
+    tile_of(isa).0
+}
 
 /// Runs `conv` on `args`, spread over `pool`. Each parallel item is one
 /// panel of output channels for up to `SEQUENCES_PER_ITEM` sequences, and
@@ -300,6 +307,8 @@ struct Job<'a> {
     in_layout: SeqLayout,
     in_valid: usize,
     out: Store<'a>,
+    /// Sequences per parallel item ([`sequences_per_item`]).
+    group: usize,
 }
 
 impl<'a> Job<'a> {
@@ -309,10 +318,11 @@ impl<'a> Job<'a> {
         let (input, in_layout, in_valid) = (args.input, args.in_layout, args.in_valid);
         let (out, output) = Store::of(args);
         let sequence_rows = out.layout.pad + out.layout.len;
+        let group = sequences_per_item(conv.isa);
         let blocks = Blocks::rows(
             out.layout.channels,
-            in_layout.batch.div_ceil(SEQUENCES_PER_ITEM),
-            SEQUENCES_PER_ITEM * sequence_rows,
+            in_layout.batch.div_ceil(group),
+            group * sequence_rows,
         )
         .with_col_blocks(conv.nr);
         let job = Job {
@@ -321,6 +331,7 @@ impl<'a> Job<'a> {
             in_layout,
             in_valid,
             out,
+            group,
         };
         (job, OutputGrid::new(output, blocks))
     }
@@ -328,8 +339,12 @@ impl<'a> Job<'a> {
     /// Row of the item's block that holds output step `r` of sequence `b`,
     /// the block starting at sequence `first`.
     fn block_row(&self, first: usize, b: usize, r: usize) -> usize {
-        let layout = self.out.layout;
-        (b - first) * (layout.pad + layout.len) + layout.pad + r
+        (b - first) * self.block_rows_per_sequence() + self.out.layout.pad + r
+    }
+
+    /// Rows of an item's block from one sequence's step to the next's.
+    fn block_rows_per_sequence(&self) -> usize {
+        self.out.layout.pad + self.out.layout.len
     }
 }
 
@@ -345,8 +360,8 @@ impl TiledKernel for Job<'_> {
         mut out: BlockMut<'_>,
     ) {
         let (group, panel) = (item / self.conv.panels, item % self.conv.panels);
-        let first = group * SEQUENCES_PER_ITEM;
-        let sequences = first..(first + SEQUENCES_PER_ITEM).min(self.in_layout.batch);
+        let first = group * self.group;
+        let sequences = first..(first + self.group).min(self.in_layout.batch);
         tap_by_tap::<S, MR, NV>(s, self, sequences, panel, &mut out);
     }
 }
@@ -366,11 +381,12 @@ fn tap_by_tap<S: Simd, const MR: usize, const NV: usize>(
     let shape = conv.shape;
     let len = job.out.layout.len;
     let first_sequence = sequences.start;
-    let tile = |b: usize| Tile {
+    let tile = |b: usize, axis: TileAxis| Tile {
         job,
         b,
         first_sequence,
         panel,
+        axis,
     };
     if shape.kernel == 1 && job.out.start + len <= job.in_valid {
         // One tap live on every row (a linear layer): each tile starts from
@@ -380,7 +396,7 @@ fn tap_by_tap<S: Simd, const MR: usize, const NV: usize>(
             let rows = tiles.get(i);
             with_rows!(rows.len(), MR, |M| tap_tile::<S, M, NV, true>(
                 s,
-                tile(b),
+                tile(b, TileAxis::Time),
                 0,
                 job.out.start + rows.start,
                 out
@@ -406,15 +422,30 @@ fn tap_by_tap<S: Simd, const MR: usize, const NV: usize>(
         if first >= end {
             continue;
         }
-        let tiles = RowTiles::new(end - first, MR);
+        let steps = RowTiles::new(end - first, MR);
+        let across = RowTiles::new(sequences.len(), MR);
+        if across.count * (end - first) < steps.count * sequences.len() {
+            // Fewer, fuller tiles: one step of up to MR sequences each.
+            for (t, i) in (first..end).flat_map(|t| (0..across.count).map(move |i| (t, i))) {
+                let rows = across.get(i);
+                with_rows!(rows.len(), MR, |M| tap_tile::<S, M, NV, false>(
+                    s,
+                    tile(sequences.start + rows.start, TileAxis::Sequences),
+                    j,
+                    t,
+                    out
+                ));
+            }
+            continue;
+        }
         for (b, i) in sequences
             .clone()
-            .flat_map(|b| (0..tiles.count).map(move |i| (b, i)))
+            .flat_map(|b| (0..steps.count).map(move |i| (b, i)))
         {
-            let rows = tiles.get(i);
+            let rows = steps.get(i);
             with_rows!(rows.len(), MR, |M| tap_tile::<S, M, NV, false>(
                 s,
-                tile(b),
+                tile(b, TileAxis::Time),
                 j,
                 first + rows.start,
                 out
@@ -468,14 +499,39 @@ impl Job<'_> {
     }
 }
 
-/// Which rows a tile works on: sequence `b` of the item's block (which
-/// starts at `first_sequence`), one panel.
+/// Which rows a tile works on: from sequence `b` of the item's block
+/// (which starts at `first_sequence`) along `axis`, one panel.
 #[derive(Clone, Copy)]
 struct Tile<'j, 'a> {
     job: &'j Job<'a>,
     b: usize,
     first_sequence: usize,
     panel: usize,
+    axis: TileAxis,
+}
+
+/// How a tile's rows follow each other. Either way each output value sums
+/// its taps in the same order, so the choice never changes a bit.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum TileAxis {
+    /// Consecutive steps of one sequence.
+    Time,
+    /// One step of consecutive sequences: a tap live on few steps of each
+    /// sequence (a first layer over the observed frames, the Toom-Cook
+    /// point convs over a few blocks, the agent frame's short histories).
+    Sequences,
+}
+
+impl Tile<'_, '_> {
+    /// The sequence and conv step of the tile's row `r`, its first row at
+    /// step `t0`.
+    #[inline(always)]
+    fn at(&self, t0: usize, r: usize) -> (usize, usize) {
+        match self.axis {
+            TileAxis::Time => (self.b, t0 + r),
+            TileAxis::Sequences => (self.b + r, t0),
+        }
+    }
 }
 
 /// Adds tap `j` to `M` output rows from conv step `t0` on, all live for
@@ -496,11 +552,16 @@ fn tap_tile<S: Simd, const M: usize, const NV: usize, const WHOLE: bool>(
         b,
         first_sequence,
         panel,
+        axis,
     } = tile;
     let conv = job.conv;
     let shape = conv.shape;
     let (c_in, nr) = (shape.c_in, conv.nr);
     let first_row = job.block_row(first_sequence, b, t0 - job.out.start);
+    let (row_step, in_row_step) = match axis {
+        TileAxis::Time => (1, c_in),
+        TileAxis::Sequences => (job.block_rows_per_sequence(), job.in_layout.batch_stride()),
+    };
     let widths = job.panel_widths::<S, NV>(panel);
     let mut acc = [[s.splat(0.0); NV]; M];
     if WHOLE {
@@ -508,24 +569,25 @@ fn tap_tile<S: Simd, const M: usize, const NV: usize, const WHOLE: bool>(
         acc = [bias; M];
     } else {
         for (r, acc_row) in acc.iter_mut().enumerate() {
-            *acc_row = load_panel(s, out.row_mut(first_row + r), &widths);
+            *acc_row = load_panel(s, out.row_mut(first_row + r * row_step), &widths);
         }
     }
-    // Source rows `t0 + r - shift(j)` lie in `[0, in_valid)` (the caller
-    // keeps them there).
+    // Source rows, step `t - shift(j)` of each row's sequence, lie in
+    // `[0, in_valid)` (the caller keeps them there).
     let op = Operands {
         a: &job.input[job.in_layout.index(b, t0 - shape.shift(j), 0)..],
         segment_stride: 0,
         segments: 1,
         run: c_in,
-        row_step: c_in,
+        row_step: in_row_step,
         w: &conv.weights[(panel * shape.kernel + j) * c_in * nr..][..c_in * nr],
     };
     accumulate::<S, M, NV>(s, &mut acc, op);
     for (r, acc_row) in acc.iter_mut().enumerate() {
         if WHOLE {
-            job.epilogue(s, b, t0 + r, panel, &widths, acc_row);
+            let (b, t) = tile.at(t0, r);
+            job.epilogue(s, b, t, panel, &widths, acc_row);
         }
-        store_panel(s, out.row_mut(first_row + r), &widths, acc_row);
+        store_panel(s, out.row_mut(first_row + r * row_step), &widths, acc_row);
     }
 }
