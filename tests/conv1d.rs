@@ -602,18 +602,20 @@ fn toom_cost_counts_live_block_pairs() {
     // IA-TCNN's layers, as (c_in, len, in_valid, dilation, out_start), with
     // the live taps of the direct conv and the points times the live (block,
     // chunk) pairs of Toom-Cook by blocks of 3 and of 4, per c_in * c_out;
-    // counted by hand from the geometry. Then the choice at batch 1: the
-    // xy layers are short, so their transformed weights are read for few
-    // products, and only the first layer gains; the last layers lose most
-    // of their pairs at the window's edges.
-    use ToomBlock::{Four, Three};
+    // counted by hand from the geometry. Then the choice at one sequence a
+    // call: the xy layers are short, so their transformed weights are read
+    // for few products, and only the first layer gains; the last layers
+    // lose most of their pairs at the window's edges. (Pose's last layer is
+    // a tie on AVX2, 128 against 132 us for Toom-Cook 3; Zen 4 measured
+    // Toom-Cook 3 there about 10% faster.)
+    use ToomBlock::Four;
     for ((c_in, len, in_valid, dilation, out_start), (direct, three, four), choice) in [
         ((192, 20, 8, 1, 0), (132, 90, 63), Some(Four)),
         ((128, 20, 20, 2, 0), (110, 100, 84), None),
         ((128, 20, 20, 3, 8), (62, 90, 63), None),
         ((240, 50, 25, 1, 0), (740, 445, 385), Some(Four)),
         ((128, 50, 50, 2, 0), (650, 450, 392), Some(Four)),
-        ((128, 50, 50, 3, 25), (325, 270, 294), Some(Three)),
+        ((128, 50, 50, 3, 25), (325, 270, 294), None),
     ] {
         let shape = Conv1dShape {
             c_in,
@@ -633,8 +635,44 @@ fn toom_cost_counts_live_block_pairs() {
             (30 * mac, 50 * mac, 56 * mac),
             "{shape:?}"
         );
-        assert_eq!(cost.choice(), choice, "{shape:?}");
+        assert_eq!(cost.choice(1), choice, "{shape:?}");
         let algorithm = choice.map_or(Conv1dAlgorithm::Direct, Conv1dAlgorithm::Toom);
-        assert_eq!(Conv1dAlgorithm::choose(&cost), algorithm, "{shape:?}");
+        assert_eq!(Conv1dAlgorithm::choose(&cost, 1), algorithm, "{shape:?}");
+    }
+}
+
+#[test]
+fn toom_cost_weighs_the_sequences_of_a_call() {
+    // As measured on AVX2 (`inspect --calibrate`, 1 thread): at 64 windows
+    // xy's first layer still gains by Toom-Cook 4 (3.0 against 4.9 ms) and
+    // its second stays direct (2.9 against 3.0), the weights now read for
+    // many products; the shipped agent-frame layers (64 filters, kernel 8)
+    // stay direct at any number of agents, their transforms costing more
+    // than the multiply-adds they save (188 against 167 us on the first at
+    // 30 agents).
+    let layer = |c_in, c_out, kernel, dilation| Conv1dShape {
+        c_in,
+        c_out,
+        kernel,
+        dilation,
+    };
+    for (shape, (len, in_valid, out_start), sequences, choice) in [
+        (
+            layer(192, 128, 30, 1),
+            (20, 8, 0),
+            64,
+            Some(ToomBlock::Four),
+        ),
+        (layer(128, 128, 30, 2), (20, 20, 0), 64, None),
+        (layer(128, 128, 30, 3), (20, 20, 8), 64, None),
+        (layer(24, 64, 8, 1), (20, 8, 0), 1, None),
+        (layer(24, 64, 8, 1), (20, 8, 0), 30, None),
+        (layer(64, 64, 8, 2), (20, 20, 0), 30, None),
+        (layer(64, 64, 8, 2), (20, 20, 0), 80, None),
+    ] {
+        let cost = ToomCost::of(shape, len, in_valid, out_start);
+        assert_eq!(cost.choice(sequences), choice, "{shape:?} x {sequences}");
+        assert_eq!(cost.direct.transformed, 0);
+        assert!(cost.three.transformed > 0 && cost.four.transformed > 0);
     }
 }

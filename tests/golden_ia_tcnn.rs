@@ -5,13 +5,18 @@
 //! (`*_agent*`) also compare each slot's ego frame and neighbours; their
 //! block and head traces only on the slots with a valid frame (the others
 //! run no sequence in the engine, and the reference leaves them unspecified).
+//! Each case runs with the cost rule's algorithms and again with each Conv1D
+//! algorithm on every layer, so no algorithm is covered only where the rule
+//! happens to pick it.
 
 mod common;
 
 use common::{assert_close, first_of_batch, isas_to_test, read_io};
 use streetcross::Isa;
+use streetcross::io::weights::WeightFile;
 use streetcross::kernels::ThreadPool;
 use streetcross::kernels::algorithm::Conv1dAlgorithm;
+use streetcross::kernels::calibrate::Selection;
 use streetcross::nets::ia_tcnn::{IaTcnn, Prediction, Trace};
 
 const TOL: f32 = 1e-4;
@@ -77,14 +82,22 @@ fn ego_rows(values: &[f32], rows: usize, mask: &[f32], b: usize, n_max: usize) -
 fn check_case(case: &str) {
     let io = read_io(&format!("{case}.io.safetensors"));
     let batch = io["window"].shape[0];
-    for isa in isas_to_test() {
-        let net = IaTcnn::load(common::golden(&format!("{case}.safetensors")), isa)
+    let file = WeightFile::open(&common::golden(&format!("{case}.safetensors")))
+        .unwrap_or_else(|e| panic!("{case}: {e}"));
+    let selections =
+        std::iter::once(Selection::Rule).chain(Conv1dAlgorithm::ALL.map(Selection::Conv1dPinned));
+    for (isa, selection) in isas_to_test()
+        .into_iter()
+        .flat_map(|isa| selections.clone().map(move |s| (isa, s)))
+    {
+        let net = IaTcnn::from_weights_with(&file, isa, selection)
             .unwrap_or_else(|e| panic!("{case}: {e}"));
         let n_max = net.config().n_max;
+        let algorithms = net.conv_algorithms().join(", ");
         for threads in [1, 2] {
             let pool = ThreadPool::new(threads).unwrap();
             for b in [1, batch] {
-                let what = format!("{case} [{isa}, {threads} thread(s), B={b}]");
+                let what = format!("{case} [{isa}, {algorithms}, {threads} thread(s), B={b}]");
                 let window = first_of_batch(&io["window"], b);
                 let mask = first_of_batch(&io["mask"], b);
                 let mut ws = net.workspace(b);
@@ -307,21 +320,23 @@ fn every_golden_file_is_covered() {
     }
 }
 
-/// The goldens run both conv algorithms: a Toom-Cook layer that drifted
-/// from the reference would fail the comparisons above.
+/// A pinned selection runs its algorithm on every conv layer, so
+/// `check_case` compares each algorithm with the reference on every golden
+/// (the cost rule alone picks the direct conv on all of them: small layers,
+/// whose transforms cost Toom-Cook more than it saves).
 #[test]
-fn goldens_cover_direct_and_toom_cook_layers() {
-    let mut seen = Vec::new();
+fn pinned_runs_cover_every_algorithm_on_every_layer() {
     for case in CASES {
-        let net = IaTcnn::load(common::golden(&format!("{case}.safetensors")), Isa::Scalar)
-            .unwrap_or_else(|e| panic!("{case}: {e}"));
-        eprintln!("{case}: {:?}", net.conv_algorithms());
-        seen.extend(net.conv_algorithms());
-    }
-    for algo in Conv1dAlgorithm::ALL {
-        assert!(
-            seen.contains(&algo.name()),
-            "no golden case runs a {algo} layer"
-        );
+        let file = WeightFile::open(&common::golden(&format!("{case}.safetensors"))).unwrap();
+        for algo in Conv1dAlgorithm::ALL {
+            let net = IaTcnn::from_weights_with(&file, Isa::Scalar, Selection::Conv1dPinned(algo))
+                .unwrap_or_else(|e| panic!("{case}: {e}"));
+            let ran = net.conv_algorithms();
+            assert!(!ran.is_empty(), "{case}: no conv layer");
+            assert!(
+                ran.iter().all(|name| *name == algo.name()),
+                "{case} pinned to {algo} runs {ran:?}"
+            );
+        }
     }
 }

@@ -46,11 +46,11 @@ impl Conv1dAlgorithm {
         }
     }
 
-    /// The algorithm estimated fastest by `cost` (see [`ToomCost::choice`]:
-    /// Toom-Cook only when at least 10% faster at batch 1 and with fewer
-    /// multiply-adds).
-    pub fn choose(cost: &ToomCost) -> Conv1dAlgorithm {
-        cost.choice()
+    /// The algorithm estimated fastest by `cost` for calls on `sequences`
+    /// sequences (see [`ToomCost::choice`]: Toom-Cook only when at least
+    /// 10% faster and with fewer multiply-adds).
+    pub fn choose(cost: &ToomCost, sequences: usize) -> Conv1dAlgorithm {
+        cost.choice(sequences)
             .map_or(Conv1dAlgorithm::Direct, Conv1dAlgorithm::Toom)
     }
 

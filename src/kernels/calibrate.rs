@@ -51,6 +51,10 @@ pub enum Selection<'a> {
         /// agent (`batch * agents` a call); the scene frame ignores it.
         agents: usize,
     },
+    /// Every causal Conv1D layer runs this algorithm whatever the rule says
+    /// (the 3x3 convs follow the rule): to check each algorithm against the
+    /// goldens, or to time one end to end.
+    Conv1dPinned(Conv1dAlgorithm),
 }
 
 /// One candidate's median time.
@@ -117,7 +121,7 @@ impl<A: Copy + PartialEq> LayerChoice<A> {
 /// One causal Conv1D layer's call, as its network makes it.
 #[derive(Clone, Copy, Debug)]
 pub struct Conv1dCall {
-    /// Sequences per call (timed with this many; the rule assumes 1).
+    /// Sequences per call (what the rule weighs, and timed with this many).
     pub sequences: usize,
     /// The layer.
     pub shape: Conv1dShape,
@@ -137,9 +141,16 @@ impl Conv1dCall {
         selection: Selection<'_>,
     ) -> Result<LayerChoice<Conv1dAlgorithm>> {
         let cost = ToomCost::of(self.shape, self.len, self.in_valid, self.out_start);
-        let by_rule = Conv1dAlgorithm::choose(&cost);
-        let Selection::Measure { pool, .. } = selection else {
-            return Ok(LayerChoice::rule(by_rule));
+        let by_rule = Conv1dAlgorithm::choose(&cost, self.sequences);
+        let pool = match selection {
+            Selection::Measure { pool, .. } => pool,
+            Selection::Conv1dPinned(chosen) => {
+                return Ok(LayerChoice {
+                    chosen,
+                    ..LayerChoice::rule(by_rule)
+                });
+            }
+            Selection::Rule => return Ok(LayerChoice::rule(by_rule)),
         };
         let batch = self.sequences.max(1);
         let shape = self.shape;

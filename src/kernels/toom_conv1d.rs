@@ -286,18 +286,31 @@ pub struct ConvCost {
     /// All packed weights (f32 values). A call reads them once whatever
     /// the batch, less the taps or chunks live for no computed step.
     pub weights: u64,
+    /// Values the Toom-Cook transforms write per sequence (the input blocks
+    /// at every point, then the products the output transform reads back);
+    /// 0 for the direct conv.
+    pub transformed: u64,
 }
 
+/// What one transformed value costs, in multiply-adds' time: its share of
+/// the input and output transforms and the round trip of the blocks and
+/// products through the cache.
+const TRANSFORMED_VALUE_MACS: u64 = 40;
+
 impl ConvCost {
-    /// Estimated cycles of one core at batch 1: one 16-lane FMA per cycle
-    /// (AVX-512 on two 256-bit pipes, or two AVX2 FMAs) plus the weights
-    /// at 64 bytes a cycle. A fit to `cargo bench --bench kernels --
-    /// conv1d/` on Zen 4 (the weights do not fit in L2 and come from L3;
-    /// the reads overlap the FMAs only in part), counting all packed
-    /// weights: it orders every IA-TCNN layer's three algorithms as
-    /// measured (the test `toom_cost_counts_live_block_pairs` pins them).
-    fn batch1_cycles(&self) -> u64 {
-        self.macs / 16 + self.weights * 4 / 64
+    /// Estimated cycles of one core for a call on `sequences` sequences:
+    /// one 16-lane FMA per cycle (AVX-512 on two 256-bit pipes, or two AVX2
+    /// FMAs) for the multiply-adds and the transformed values, plus the
+    /// weights, read once a call, at 64 bytes a cycle. Fitted on AVX2 (AMD
+    /// EPYC, `inspect --calibrate` of IA-TCNN xy at 1 and 64 windows, pose
+    /// at 1, the shipped agent frame at 30 agents, 1 thread: it orders the
+    /// three algorithms of all 12 layers as measured, the near-ties within
+    /// 5%) and consistent with the earlier fit at batch 1 on Zen 4 except
+    /// pose's last layer (Toom-Cook 3 there, a tie here; see
+    /// `toom_cost_counts_live_block_pairs`).
+    pub fn cycles(&self, sequences: usize) -> u64 {
+        let per_sequence = self.macs + TRANSFORMED_VALUE_MACS * self.transformed;
+        (sequences.max(1) as u64 * per_sequence + self.weights) / 16
     }
 }
 
@@ -332,15 +345,18 @@ impl ToomCost {
                         .count()
                 })
                 .sum();
+            let points = block.points() * g.classes;
             ConvCost {
-                macs: (block.points() * g.classes * pairs) as u64 * mac,
+                macs: (points * pairs) as u64 * mac,
                 weights: (block.points() * chunks) as u64 * mac,
+                transformed: (points * (g.in_len * shape.c_in + g.out_len() * shape.c_out)) as u64,
             }
         };
         ToomCost {
             direct: ConvCost {
                 macs: direct,
                 weights: shape.kernel as u64 * mac,
+                transformed: 0,
             },
             three: toom(ToomBlock::Three),
             four: toom(ToomBlock::Four),
@@ -357,15 +373,16 @@ impl ToomCost {
         }
     }
 
-    /// The block size to run by Toom-Cook, if either is estimated at least
-    /// 10% faster than the direct conv at batch 1 (the robot's case; a big
-    /// batch is bound by the multiply-adds alone, and those are fewer too
-    /// whenever this picks Toom-Cook).
-    pub fn choice(&self) -> Option<ToomBlock> {
+    /// The block size to run by Toom-Cook on `sequences` sequences a call,
+    /// if either is estimated at least 10% faster than the direct conv
+    /// ([`ConvCost::cycles`]) and does fewer multiply-adds. More sequences
+    /// spread the weights' reading over more products, and multiply the
+    /// transforms.
+    pub fn choice(&self, sequences: usize) -> Option<ToomBlock> {
         let (block, cost) = [(ToomBlock::Three, self.three), (ToomBlock::Four, self.four)]
             .into_iter()
-            .min_by_key(|(_, c)| c.batch1_cycles())?;
-        let faster = cost.batch1_cycles() * 110 <= self.direct.batch1_cycles() * 100;
+            .min_by_key(|(_, c)| c.cycles(sequences))?;
+        let faster = cost.cycles(sequences) * 110 <= self.direct.cycles(sequences) * 100;
         (faster && cost.macs < self.direct.macs).then_some(block)
     }
 }

@@ -317,13 +317,19 @@ impl IaTcnn {
             if let (Some(w), Some(bias)) = (w, bias) {
                 let (in_valid, out_start) = window_of(&config, i, names.len());
                 // The scene frame runs one sequence a window, the agent
-                // frame one an agent.
+                // frame one an agent. The rule weighs the robot's call, one
+                // window, in the agent frame half full.
                 let sequences = match selection {
                     Selection::Measure { batch, agents, .. } if config.frame == Frame::Agent => {
                         batch * agents
                     }
                     Selection::Measure { batch, .. } => batch,
-                    Selection::Rule => 1,
+                    Selection::Rule | Selection::Conv1dPinned(_)
+                        if config.frame == Frame::Agent =>
+                    {
+                        config.n_max.div_ceil(2)
+                    }
+                    Selection::Rule | Selection::Conv1dPinned(_) => 1,
                 };
                 let call = Conv1dCall {
                     sequences,
