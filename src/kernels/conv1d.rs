@@ -8,15 +8,16 @@
 //! known zeros), and those rows are one contiguous range. So a conv with
 //! `k > 1` runs tap by tap, each tap over exactly its live rows in tiles of
 //! up to `MR` rows, accumulating into the output rows of the panel: nothing
-//! is multiplied by a padding zero. A tile's rows are `MR` steps of one
-//! sequence, or, where a tap is live on few steps (a first layer over 8
-//! observed frames, a Toom-Cook point conv over 2 blocks), one step of `MR`
-//! sequences: a parallel item holds `MR` sequences, so those tiles are full. (Tiling output rows and summing every
+//! is multiplied by a padding zero. (Tiling output rows and summing every
 //! tap live for any row of the tile multiplied zeros wherever the live
 //! windows of a tile's rows differ: 41% of the MACs of IA-TCNN xy's first
-//! layer with AVX-512's 8-row tiles.) The tap's weights stay in L1 while its
-//! row tiles run. The extra load and store of the accumulators per tap cost
-//! about `2 / c_in` of the work. A linear layer is the one-tap case.
+//! layer with AVX-512's 8-row tiles.) A tile's rows are `MR` steps of one
+//! sequence, or, where a tap is live on few steps (a first layer over 8
+//! observed frames, a Toom-Cook point conv over 2 blocks), one step of `MR`
+//! sequences: a parallel item holds `MR` sequences, so those tiles are
+//! full. The tap's weights stay in L1 while its row tiles run. The extra
+//! load and store of the accumulators per tap cost about `2 / c_in` of the
+//! work. A linear layer is the one-tap case.
 //!
 //! Weights are packed at load time into panels of `NR` output channels,
 //! `[panel][tap][c_in][NR]`, so the microkernel streams them contiguously.
@@ -204,9 +205,9 @@ fn sequences_per_item(isa: Isa) -> usize {
 }
 
 /// Runs `conv` on `args`, spread over `pool`. Each parallel item is one
-/// panel of output channels for up to `SEQUENCES_PER_ITEM` sequences, and
-/// each output value is summed in the same order whatever the item, so any
-/// thread count gives identical results.
+/// panel of output channels for up to MR sequences (the register tile's
+/// rows), and each output value is summed in the same order whatever the
+/// item, so any thread count gives identical results.
 pub fn conv1d(pool: &ThreadPool, conv: &PackedConv1d, args: Conv1dArgs<'_>) -> Result<()> {
     check_call(conv.shape, &args)?;
     let (job, mut grid) = Job::new(conv, args);
@@ -313,7 +314,7 @@ struct Job<'a> {
 
 impl<'a> Job<'a> {
     /// The job of a call `check_call` has accepted, and its output cut into
-    /// the items' blocks: rows of `SEQUENCES_PER_ITEM` sequences by panels.
+    /// the items' blocks: rows of `group` sequences by panels.
     fn new(conv: &'a PackedConv1d, args: Conv1dArgs<'a>) -> (Self, OutputGrid<'a>) {
         let (input, in_layout, in_valid) = (args.input, args.in_layout, args.in_valid);
         let (out, output) = Store::of(args);
